@@ -7,9 +7,10 @@ Usage::
     python -m benchmarks.fps_vs_map --full               # the larger synthetic test set
     python -m benchmarks.fps_vs_map --coco ANN.json --images DIR [--camera PRESET] [--weights CKPT]
 
-One detector serves every row. For each image the decoded image (a float tensor in memory) is handed to each
-setup in turn and the time until merged boxes in original-image coordinates are back is measured (CUDA is
-synchronised). Predictions are scored with :func:`maritime_sod.eval.evaluate_coco`.
+One detector serves every row. For each image the decoded image (the 8-bit ``Tensor[3, H, W]`` a decoder gives, in
+memory) is handed to each setup in turn and the time until merged boxes in original-image coordinates are back is
+measured (CUDA is synchronised): conversion to float, rescaling, tiling, the detector and merging are all inside.
+DSS rows downscale the uint8 frame before converting it to float (:class:`maritime_sod.models.AltitudeAwareDetector`). Predictions are scored with :func:`maritime_sod.eval.evaluate_coco`.
 
 Rows (``--rows`` picks a subset):
 
@@ -134,6 +135,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
                  merge: Optional[Dict[str, object]] = None) -> List[Setup]:
     """The benchmark rows, all sharing one detector."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
+    from maritime_sod.models.sliced import prepare_images
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
     sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, **merge)
@@ -141,7 +143,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
     def full_res(image, meta):
         with torch.inference_mode():
-            out = detector([image])[0]
+            out = detector(prepare_images([image], device))[0]
         return {k: out[k] for k in ("boxes", "scores", "labels")}
 
     def altitude_row(policy_name: str, **options):
@@ -244,7 +246,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
 
     # Warm-up on the first image so one-time costs (allocations, kernel selection) are not counted.
     meta0 = dataset.get_meta(0)
-    img0 = load_image(Path(image_dir) / meta0["file_name"]).to(device)
+    img0 = load_image(Path(image_dir) / meta0["file_name"], dtype=torch.uint8).to(device)
     for s in setups:
         s.run(img0, meta0)
     del img0
@@ -252,7 +254,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     for i in range(n):
         meta = dataset.get_meta(i)
         image_ids.append(int(dataset.image_ids[i]))
-        image = load_image(Path(image_dir) / meta["file_name"]).to(device)  # decoded, in memory: not timed
+        # The decoded 8-bit frame, in memory (not timed); each setup converts what it needs inside its time.
+        image = load_image(Path(image_dir) / meta["file_name"], dtype=torch.uint8).to(device)
         h, w = image.shape[-2:]
         for s in setups:
             if device.type == "cuda":

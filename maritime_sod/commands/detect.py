@@ -152,6 +152,7 @@ def _meta_lookup(meta_path: Optional[str]) -> Dict[str, Tuple[int, Dict[str, Any
 
 def run(args: argparse.Namespace) -> int:
     import cv2
+    import torch
 
     from ..data.coco import write_coco_results
     from ..data.image import image_to_uint8_hwc, load_image
@@ -168,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     missing_meta = 0
     for n, path in enumerate(progress(files, desc="detect", force=not args.no_progress) if not args.no_progress
                              else files, start=1):
-        image = load_image(path)
+        image = load_image(path, dtype=torch.uint8)  # decoded pixels; DSS downscales them before float conversion
         image_id, meta = lookup.get(path.name, (n, None))
         if args.meta and meta is None:
             missing_meta += 1

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["load_image", "to_float_image", "FLOAT_TOLERANCE", "image_to_uint8_hwc", "save_image", "image_size", "IMAGE_EXTENSIONS"]
+__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "image_to_uint8_hwc", "save_image", "image_size", "IMAGE_EXTENSIONS"]
 
 PathLike = Union[str, os.PathLike]
 ImageLike = Union[Tensor, np.ndarray]
@@ -62,22 +62,30 @@ def _read_raw(path: PathLike) -> np.ndarray:
     return array
 
 
-def load_image(path: PathLike) -> Tensor:
-    """Read an image file as ``Tensor[3, H, W]`` float32 RGB in [0, 1].
+def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
+    """Read an image file as ``Tensor[3, H, W]`` RGB: float32 in [0, 1] (default), or uint8.
 
     Handles 8- and 16-bit files, grayscale, BGR and BGRA (alpha dropped), see the module docstring.
 
+    Args:
+        path: the image file.
+        dtype: ``torch.float32`` (:func:`to_float_image`) or ``torch.uint8`` (the decoded 8-bit pixels as they
+            are; 16-bit files are rounded to 8 bits, :func:`to_uint8_image`). uint8 is a quarter of the memory
+            and lets :class:`maritime_sod.models.AltitudeAwareDetector` downscale before converting to float.
+
     Raises:
         FileNotFoundError: the file does not exist (the path is in the message).
-        ValueError: the file cannot be decoded (the path is in the message).
+        ValueError: the file cannot be decoded (the path is in the message), or ``dtype`` is not one of the two.
     """
+    if dtype not in (torch.float32, torch.uint8):
+        raise ValueError(f"dtype: expected torch.float32 or torch.uint8, got {dtype!r}")
     array = _read_raw(path)
     if array.ndim == 3 and array.shape[2] == 3:
         array = cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
     elif array.ndim == 3 and array.shape[2] == 4:
         array = cv2.cvtColor(array, cv2.COLOR_BGRA2RGBA)
     try:
-        return to_float_image(array)
+        return to_float_image(array) if dtype == torch.float32 else to_uint8_image(array)
     except ValueError as exc:
         raise ValueError(f"could not read image {Path(path)}: {exc}") from None
 
@@ -104,6 +112,41 @@ def to_float_image(image: ImageLike) -> Tensor:
             not finite or outside [0, 1] (the range found is in the message). Values at most
             :data:`FLOAT_TOLERANCE` outside [0, 1] (float rounding of a resize) are clamped instead.
     """
+    tensor = _as_chw_tensor(image)
+
+    if tensor.dtype.is_floating_point:
+        out = tensor.to(torch.float32)
+        if out.numel():
+            lo_t, hi_t = torch.aminmax(out)  # one pass; NaN propagates and fails the range test below
+            lo, hi = float(lo_t), float(hi_t)
+            if not (lo >= -FLOAT_TOLERANCE and hi <= 1.0 + FLOAT_TOLERANCE):
+                if not bool(torch.isfinite(out).all()):
+                    raise ValueError("image: expected finite float values in [0, 1], got NaN or infinite values")
+                raise ValueError(f"image: expected float values in [0, 1], got range [{lo:g}, {hi:g}]")
+            if lo < 0.0 or hi > 1.0:  # rounding of a resampling step: clamp, do not refuse
+                out = out.clamp(0.0, 1.0)
+    elif tensor.dtype == torch.uint8:
+        out = tensor.to(torch.float32).div_(255.0)  # no int32 detour: one allocation
+    else:
+        scale = _TORCH_INT_SCALE[tensor.dtype]
+        # uint16 tensors support few ops: go through int32 first.
+        out = tensor.to(torch.int32).to(torch.float32).div_(scale)
+
+    return _three_channels(out)
+
+
+def _three_channels(image: Tensor) -> Tensor:
+    """Tensor[C, H, W] with C in (1, 3, 4) -> contiguous Tensor[3, H, W] (gray repeated, alpha dropped)."""
+    channels = image.shape[0]
+    if channels == 1:
+        image = image.expand(3, -1, -1)
+    elif channels == 4:
+        image = image[:3]
+    return image.contiguous()
+
+
+def _as_chw_tensor(image: ImageLike) -> Tensor:
+    """Check rank, channels and dtype as :func:`to_float_image` does; numpy HWC -> a CHW tensor view."""
     if isinstance(image, np.ndarray):
         if image.ndim == 2:
             image = image[:, :, None]
@@ -112,11 +155,10 @@ def to_float_image(image: ImageLike) -> Tensor:
                 "image: expected a numpy array [H, W], or [H, W, C] with C in (1, 3, 4) (numpy arrays are "
                 f"channels-last), got {_describe(image)}"
             )
-        dtype = image.dtype
-        if dtype not in _INT_SCALE and dtype.kind != "f":
+        if image.dtype not in _INT_SCALE and image.dtype.kind != "f":
             raise ValueError(f"image: expected dtype uint8, uint16 or float, got {_describe(image)}")
-        tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)
-    elif isinstance(image, Tensor):
+        return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)
+    if isinstance(image, Tensor):
         if image.ndim == 2:
             image = image[None]
         if image.ndim != 3 or image.shape[0] not in (1, 3, 4):
@@ -126,32 +168,23 @@ def to_float_image(image: ImageLike) -> Tensor:
             )
         if image.dtype == torch.bool or (not image.dtype.is_floating_point and image.dtype not in _TORCH_INT_SCALE):
             raise ValueError(f"image: expected dtype uint8, uint16 or float, got {_describe(image)}")
-        tensor = image
-    else:
-        raise ValueError(f"image: expected a torch.Tensor or numpy.ndarray, got {type(image).__name__}")
+        return image
+    raise ValueError(f"image: expected a torch.Tensor or numpy.ndarray, got {type(image).__name__}")
 
-    if tensor.dtype.is_floating_point:
-        out = tensor.to(torch.float32)
-        if out.numel():
-            finite = bool(torch.isfinite(out).all())
-            if not finite:
-                raise ValueError("image: expected finite float values in [0, 1], got NaN or infinite values")
-            lo, hi = float(out.min()), float(out.max())
-            if lo < -FLOAT_TOLERANCE or hi > 1.0 + FLOAT_TOLERANCE:
-                raise ValueError(f"image: expected float values in [0, 1], got range [{lo:g}, {hi:g}]")
-            if lo < 0.0 or hi > 1.0:  # rounding of a resampling step: clamp, do not refuse
-                out = out.clamp(0.0, 1.0)
-    else:
-        scale = _TORCH_INT_SCALE[tensor.dtype]
-        # uint16 tensors support few ops: go through int32 first.
-        out = tensor.to(torch.int32).to(torch.float32) / scale
 
-    channels = out.shape[0]
-    if channels == 1:
-        out = out.expand(3, -1, -1)
-    elif channels == 4:
-        out = out[:3]
-    return out.contiguous()
+def to_uint8_image(image: ImageLike) -> Tensor:
+    """Convert an image to ``Tensor[3, H, W]`` uint8 RGB (same device as a tensor input).
+
+    uint8 input is kept as it is (channels as in :func:`to_float_image`); uint16 and float images (checked as
+    :func:`to_float_image` does) become ``round(x * 255)`` of their float version.
+
+    Raises:
+        ValueError: as :func:`to_float_image`.
+    """
+    tensor = _as_chw_tensor(image)
+    if tensor.dtype == torch.uint8:
+        return _three_channels(tensor)
+    return to_float_image(tensor).mul(255.0).round_().clamp_(0, 255).to(torch.uint8)
 
 
 def image_to_uint8_hwc(image: ImageLike) -> np.ndarray:
@@ -162,8 +195,7 @@ def image_to_uint8_hwc(image: ImageLike) -> np.ndarray:
     """
     if isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3:
         return np.ascontiguousarray(image)
-    floats = to_float_image(image)
-    return (floats * 255.0).round_().clamp_(0, 255).to(torch.uint8).permute(1, 2, 0).cpu().numpy().copy()
+    return to_uint8_image(image).permute(1, 2, 0).cpu().numpy().copy()
 
 
 def save_image(path: PathLike, image: ImageLike, quality: int = 95) -> Path:

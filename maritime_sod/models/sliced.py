@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..data.image import to_float_image
+from ..data.image import to_float_image, to_uint8_image
 from ..tiling.boxes import clip_boxes
 from ..tiling.camera import Camera, camera_for_image, get_camera
-from ..tiling.grid import iter_tile_batches
+from ..tiling.grid import iter_tile_views
 from ..tiling.merge import merge_predictions
 from ..tiling.scaling import dss_policy, resize_image, unscale_boxes
 
@@ -34,18 +35,8 @@ def model_device(model: nn.Module) -> torch.device:
     return torch.device("cpu")
 
 
-def prepare_images(images: ImagesLike, device: Optional[torch.device] = None) -> List[Tensor]:
-    """Check and convert a batch of images to a list of Tensor[3, H, W] float in [0, 1] on ``device``.
-
-    Args:
-        images: a Tensor[B, C, H, W], a Tensor[C, H, W] (one image), or a list/tuple of images in any form
-            :func:`maritime_sod.data.image.to_float_image` accepts (numpy or tensor, HWC or CHW, grayscale,
-            RGBA, uint8, uint16, float in [0, 1]).
-        device: target device (default: keep).
-
-    Raises:
-        ValueError: empty batch, wrong rank, floats outside [0, 1], NaN/inf (from ``to_float_image``).
-    """
+def _image_sequence(images: ImagesLike) -> Sequence[Any]:
+    """``images`` (a Tensor[B, C, H, W], a Tensor[C, H, W] or a list) as a non-empty sequence of images."""
     if isinstance(images, Tensor):
         if images.dim() == 4:
             seq: Sequence[Any] = list(images.unbind(0))
@@ -62,14 +53,57 @@ def prepare_images(images: ImagesLike, device: Optional[torch.device] = None) ->
         raise ValueError(f"images: expected a tensor or a list of images, got {type(images).__name__}")
     if len(seq) == 0:
         raise ValueError("images: expected at least one image, got an empty batch")
+    return seq
+
+
+def _uint8_image(img: Any, device: Optional[torch.device]) -> Optional[Tensor]:
+    """A uint8 image (tensor or numpy) as Tensor[3, H, W] uint8 on ``device`` (the compact pixels travel, not
+    their float32 copy); ``None`` for any other input."""
+    if (isinstance(img, Tensor) and img.dtype == torch.uint8) or (isinstance(img, np.ndarray) and img.dtype == np.uint8):
+        t = to_uint8_image(img)
+        return t if device is None else t.to(device, non_blocking=True)
+    return None
+
+
+def prepare_images(images: ImagesLike, device: Optional[torch.device] = None) -> List[Tensor]:
+    """Check and convert a batch of images to a list of Tensor[3, H, W] float in [0, 1] on ``device``.
+
+    Args:
+        images: a Tensor[B, C, H, W], a Tensor[C, H, W] (one image), or a list/tuple of images in any form
+            :func:`maritime_sod.data.image.to_float_image` accepts (numpy or tensor, HWC or CHW, grayscale,
+            RGBA, uint8, uint16, float in [0, 1]). uint8 images are moved to ``device`` before conversion.
+        device: target device (default: keep).
+
+    Raises:
+        ValueError: empty batch, wrong rank, floats outside [0, 1], NaN/inf (from ``to_float_image``).
+    """
     out = []
-    for img in seq:
+    for img in _image_sequence(images):
         t = _fast_float_image(img)
         if t is None:
-            t = to_float_image(img)
+            u = _uint8_image(img, device)
+            t = to_float_image(u if u is not None else img)
         if device is not None:
             t = t.to(device, non_blocking=True)
         out.append(t)
+    return out
+
+
+def images_for_resize(images: ImagesLike, device: Optional[torch.device] = None) -> List[Tensor]:
+    """Like :func:`prepare_images`, but uint8 images bound for the CPU stay Tensor[3, H, W] uint8.
+
+    For pipelines that resize before detecting (:class:`AltitudeAwareDetector`, the two-stage detector):
+    :func:`maritime_sod.tiling.scaling.resize_image` is several times faster on uint8 than on float32 on CPU,
+    and the float copy is then made of the smaller image (convert the resized image with
+    :func:`maritime_sod.data.image.to_float_image`). On other devices every image is float32 (uint8 resizing is
+    CPU-only), converted after the move.
+    """
+    out = []
+    for img in _image_sequence(images):
+        u = _uint8_image(img, device)
+        if u is not None and u.device.type != "cpu":
+            u = to_float_image(u)
+        out.append(u if u is not None else prepare_images([img], device)[0])
     return out
 
 
@@ -98,7 +132,8 @@ class SlicedDetector(nn.Module):
 
     Args:
         model: a torchvision-style detector (see module docstring); it is put in eval mode.
-        tile_size: tile side in pixels (int or (h, w)); images smaller than a tile are padded.
+        tile_size: tile side in pixels (int or (h, w)); an image smaller than a tile along an axis is passed
+            whole along that axis (the model pads its inputs to its stride itself).
         overlap: overlap ratio in [0, 1) (or int pixels), as :func:`maritime_sod.tiling.grid.tile_grid`.
         batch_size: tiles per model call.
         merge: ``"greedy_nmm"``, ``"nmm"``, ``"nms"`` or ``"none"``
@@ -187,17 +222,18 @@ class SlicedDetector(nn.Module):
         imgs = prepare_images(images, device)
         sizes = torch.tensor([[im.shape[-1], im.shape[-2]] for im in imgs], device=device, dtype=torch.float32)
         all_boxes, all_scores, all_labels, all_index = [], [], [], []
-        for batch in iter_tile_batches(imgs, tile_size=self.tile_size, overlap=self.overlap,
-                                       batch_size=self.batch_size):
-            tiles = batch.tiles.to(device, non_blocking=True)
-            boxes, scores, labels, tile_idx = self._run_model(list(tiles.unbind(0)))
-            windows = batch.windows.to(device)[tile_idx]
-            offsets = batch.offsets.to(device=device, dtype=boxes.dtype)[tile_idx]
+        # Tiles are zero-copy views (the model normalises and batches its inputs anyway: a gather into a
+        # tile tensor first would only add a copy of every pixel).
+        for batch in iter_tile_views(imgs, tile_size=self.tile_size, overlap=self.overlap,
+                                     batch_size=self.batch_size):
+            boxes, scores, labels, tile_idx = self._run_model(batch.tiles)
+            windows = batch.windows[tile_idx]
+            offsets = batch.offsets.to(dtype=boxes.dtype)[tile_idx]
             boxes = _clip_to_windows(boxes + offsets.repeat(1, 2), windows)
             all_boxes.append(boxes)
             all_scores.append(scores)
             all_labels.append(labels)
-            all_index.append(batch.image_index.to(device)[tile_idx])
+            all_index.append(batch.image_index[tile_idx])
         if self.full_image_pass:
             boxes, scores, labels, idx = self._run_model(imgs)
             wins = torch.cat([torch.zeros_like(sizes), sizes], dim=1)[idx]
@@ -235,7 +271,8 @@ class AltitudeAwareDetector(nn.Module):
             the meta's ``camera`` name, else :func:`maritime_sod.tiling.camera.camera_for_image` from the
             image size and meta ``source``.
 
-    ``forward(images, altitudes=None, metas=None)``: ``altitudes`` is a list of metres (or ``None`` per image);
+    ``forward(images, altitudes=None, metas=None)``: ``images`` as :func:`prepare_images` takes them (uint8
+    images are resized before their conversion to float, which is cheaper on CPU); ``altitudes`` is a list of metres (or ``None`` per image);
     without it the altitude is read from ``metas[i]["altitude_m"]`` (dataset meta dicts of
     :class:`maritime_sod.data.coco.CocoDetection`). Returns the sliced detector's dicts with boxes mapped back
     to the input resolution with the exact scale factors of the resize
@@ -296,17 +333,18 @@ class AltitudeAwareDetector(nn.Module):
                 metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None) -> List[Dict[str, Tensor]]:
         model = getattr(self.sliced, "model", self.sliced)
         device = model_device(model) if isinstance(model, nn.Module) else None
-        imgs = prepare_images(images, device)
+        # uint8 input stays uint8 through the resize on CPU (torch's uint8 kernels are several times faster than
+        # float32 ones, and the float copy is then made of the smaller image); everything else as prepare_images.
+        imgs = images_for_resize(images, device)
         sizes = self.target_sizes(imgs, altitudes, metas)
         scaled, scales = [], []
         for img, (nh, nw) in zip(imgs, sizes):
             if (nh, nw) == tuple(img.shape[-2:]):
-                scaled.append(img)
-                scales.append(None)
+                out, scale = img, None
             else:
                 out, scale = resize_image(img, (nh, nw))
-                scaled.append(out)
-                scales.append(scale)
+            scaled.append(to_float_image(out) if out.dtype == torch.uint8 else out)
+            scales.append(scale)
         results = self.sliced(scaled)
         mapped = []
         for img, res, scale in zip(imgs, results, scales):

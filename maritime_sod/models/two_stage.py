@@ -63,12 +63,13 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import torch
 from torch import Tensor, nn
 
+from ..data.image import to_float_image
 from ..tiling.boxes import check_boxes, clip_boxes
 from ..tiling.camera import Camera, get_camera
 from ..tiling.grid import _padded, _window_view, count_tiles, tile_grid
 from ..tiling.merge import MERGE_METHODS, merge_predictions, nmm
 from ..tiling.scaling import resize_image, scale_boxes, unscale_boxes
-from .sliced import AltitudeAwareDetector, SlicedDetector, _clip_to_windows, model_device, prepare_images
+from .sliced import AltitudeAwareDetector, SlicedDetector, _clip_to_windows, images_for_resize, model_device
 
 __all__ = ["TwoStageDetector", "merge_rois", "plan_crops", "PROPOSERS", "get_proposer", "register_proposer"]
 
@@ -550,7 +551,15 @@ class TwoStageDetector(nn.Module):
                 metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None) -> List[Dict[str, Tensor]]:
         device = model_device(self.sliced.model)
         sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-        imgs = prepare_images(images, device)
+        imgs = images_for_resize(images, device)  # uint8 on CPU stays uint8 until resized (cheaper)
+        floats: Dict[int, Tensor] = {}
+
+        def full_res(i: int) -> Tensor:
+            """The original frame as float (converted once, only when a step needs it)."""
+            if i not in floats:
+                floats[i] = imgs[i] if imgs[i].is_floating_point() else to_float_image(imgs[i])
+            return floats[i]
+
         sizes = self._target_sizes(imgs, altitudes, cameras, metas)
         c = self.crop_size
         roi_align_mode = self._use_roi_align(device)
@@ -558,8 +567,11 @@ class TwoStageDetector(nn.Module):
                   for im, (nh, nw) in zip(imgs, sizes)]
 
         def rescaled(i: int) -> Tensor:
+            out = resize_image(imgs[i], sizes[i])[0]
+            if out.dtype == torch.uint8:
+                return to_float_image(out)
             # clamp: the antialiased resize can overshoot 1 by a rounding error, which prepare_images refuses
-            return resize_image(imgs[i], sizes[i])[0].clamp(0.0, 1.0)
+            return out.clamp(0.0, 1.0)
 
         # Images whose full pass is at most ``direct_max_tiles`` tiles skip the first stage: no crop plan can be
         # cheaper than that pass.
@@ -571,7 +583,7 @@ class TwoStageDetector(nn.Module):
         if self.proposer_input == "scaled":
             for i in staged:
                 scaled[i] = rescaled(i)
-        props = dict(zip(staged, self._proposals([scaled[i] if self.proposer_input == "scaled" else imgs[i]
+        props = dict(zip(staged, self._proposals([scaled[i] if self.proposer_input == "scaled" else full_res(i)
                                                   for i in staged]))) if staged else {}
         sync()
         t1 = time.perf_counter()
@@ -612,14 +624,15 @@ class TwoStageDetector(nn.Module):
         channels = imgs[0].shape[0]
         for g0 in range(0, len(crop_img), bs):
             g1 = min(g0 + bs, len(crop_img))
-            batch = imgs[0].new_empty((g1 - g0, channels, c, c))
+            batch = torch.empty((g1 - g0, channels, c, c), dtype=torch.float32, device=device)
             k = g0
             while k < g1:  # one gather per image segment of the batch
                 i = crop_img[k]
                 e = k
                 while e < g1 and crop_img[e] == i:
                     e += 1
-                self._gather(imgs[i], scaled[i], sizes[i], scales[i], all_windows[k:e], batch[k - g0:e - g0])
+                self._gather(full_res(i) if scaled[i] is None else imgs[i], scaled[i], sizes[i], scales[i],
+                             all_windows[k:e], batch[k - g0:e - g0])
                 k = e
             sync()
             tm = time.perf_counter()

@@ -33,6 +33,8 @@ __all__ = [
     "count_tiles",
     "overlap_pixels",
     "iter_tile_batches",
+    "TileViews",
+    "iter_tile_views",
     "shift_boxes",
 ]
 
@@ -403,6 +405,83 @@ def _generate_batches(
             windows=windows[g0:g1],
         )
         g0 = g1
+
+
+@dataclass
+class TileViews:
+    """A chunk of tiles as zero-copy views of their images (see :func:`iter_tile_views`).
+
+    Attributes:
+        tiles (list of Tensor[C, h, w]): views ``image[:, y1:y2, x1:x2]`` (no pixels copied); ``h <= tile_h`` and
+            ``w <= tile_w``, smaller only where the image itself is smaller than a tile.
+        offsets (Tensor[n, 2]): float32 ``(x, y)`` of each tile's top-left corner in its image.
+        image_index (LongTensor[n]): which input image each tile comes from.
+        windows (LongTensor[n, 4]): x1, y1, x2, y2 of each view in its image (:func:`tile_grid` clipped to the
+            image, so exactly the pixels of the view).
+    """
+
+    tiles: List[Tensor]
+    offsets: Tensor
+    image_index: Tensor
+    windows: Tensor
+
+    def __len__(self) -> int:
+        return len(self.tiles)
+
+
+def iter_tile_views(
+    images: Union[Tensor, Sequence[Tensor]],
+    tile_size: SizeArg = 640,
+    overlap: OverlapArg = 0.2,
+    batch_size: int = 8,
+) -> Iterator[TileViews]:
+    """The tiles of :func:`iter_tile_batches` as lists of zero-copy views, in the same order and batches.
+
+    For models that take a list of images (torchvision's detection interface) and copy their inputs anyway
+    (normalisation, batching), gathering the tiles into a new tensor first is pure overhead: on a 3840 x 2160
+    float image the gather costs tens to hundreds of milliseconds on a CPU, the views nothing. Tiles of an image
+    smaller than a tile are not padded: the view is the whole image along that axis.
+
+    Args:
+        images: a Tensor[C, H, W], a Tensor[B, C, H, W] or a list of Tensor[C, H, W] (sizes may differ;
+            channels, dtype and device must agree).
+        tile_size: tile side, or ``(tile_h, tile_w)``.
+        overlap: ratio in ``[0, 1)``, int pixels, or an ``(overlap_y, overlap_x)`` pair (see :func:`tile_grid`).
+        batch_size: maximum number of tiles per batch (> 0).
+
+    Raises:
+        ValueError: at the call for a bad argument.
+
+    Yields:
+        :class:`TileViews`; ``offsets``, ``image_index`` and ``windows`` are on the images' device (computed from
+        the host-side image sizes: no device synchronisation).
+    """
+    imgs = _as_image_list(images)
+    th, tw = _tile_hw(tile_size)
+    oy, ox = overlap_pixels((th, tw), overlap)
+    if not _is_int(batch_size) or batch_size <= 0:
+        raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+    plan: List[Tuple[int, int, int, int, int]] = []  # (image, x1, y1, x2, y2), windows clipped to the image
+    for i, img in enumerate(imgs):
+        h, w = int(img.shape[1]), int(img.shape[2])
+        for y in _axis_starts(h, th, oy):
+            for x in _axis_starts(w, tw, ox):
+                plan.append((i, x, y, min(x + tw, w), min(y + th, h)))
+    if not plan:
+        return iter(())
+    device = imgs[0].device
+    table = torch.tensor(plan, dtype=torch.int64, device=device)
+    return _generate_views(imgs, plan, table, batch_size)
+
+
+def _generate_views(imgs: List[Tensor], plan: List[Tuple[int, int, int, int, int]], table: Tensor,
+                    batch_size: int) -> Iterator[TileViews]:
+    """The generator behind :func:`iter_tile_views` (inputs validated, plan computed)."""
+    offsets = table[:, 1:3].to(torch.float32)
+    for g0 in range(0, len(plan), batch_size):
+        g1 = min(g0 + batch_size, len(plan))
+        views = [imgs[i][:, y1:y2, x1:x2] for i, x1, y1, x2, y2 in plan[g0:g1]]
+        yield TileViews(tiles=views, offsets=offsets[g0:g1], image_index=table[g0:g1, 0], windows=table[g0:g1, 1:])
 
 
 def shift_boxes(boxes: Tensor, offsets: Tensor) -> Tensor:

@@ -532,8 +532,11 @@ def resize_image(image: Tensor, size: Sequence[int]) -> Tuple[Tensor, Tensor]:
     absolute pixels maps exactly by multiplying by the returned scale.
 
     Args:
-        image (Tensor[C, H, W] or Tensor[B, C, H, W]): floating-point image(s), e.g. in [0, 1]. Integer images
-            are refused (convert with ``maritime_sod.data.image.to_float_image``).
+        image (Tensor[C, H, W] or Tensor[B, C, H, W]): floating-point image(s), e.g. in [0, 1], or uint8
+            image(s). uint8 is resized by torch's uint8 kernels on CPU (several times faster than float32 there,
+            so downscale before converting) and through float32 elsewhere; the result is uint8, within 1 of
+            the rounded float result. Other integer dtypes are refused (convert with
+            ``maritime_sod.data.image.to_float_image``).
         size (tuple of int): ``(new_h, new_w)``, positive.
 
     Returns:
@@ -542,9 +545,10 @@ def resize_image(image: Tensor, size: Sequence[int]) -> Tuple[Tensor, Tensor]:
     """
     if not isinstance(image, Tensor) or image.ndim not in (3, 4):
         raise ValueError(f"image: expected a Tensor[C, H, W] or [B, C, H, W], got {_describe(image)}")
-    if not image.is_floating_point():
+    if not image.is_floating_point() and image.dtype != torch.uint8:
         raise ValueError(
-            f"image: expected a floating-point tensor (see maritime_sod.data.image.to_float_image), got {image.dtype}"
+            "image: expected a floating-point or uint8 tensor (see maritime_sod.data.image.to_float_image), "
+            f"got {image.dtype}"
         )
     if isinstance(size, (str, bytes)) or not isinstance(size, Sequence) or len(size) != 2:
         raise ValueError(f"size: expected (new_h, new_w), got {size!r}")
@@ -560,7 +564,11 @@ def resize_image(image: Tensor, size: Sequence[int]) -> Tuple[Tensor, Tensor]:
         return image.new_zeros(*image.shape[:-2], new_h, new_w), scale
     batch = image if image.ndim == 4 else image.unsqueeze(0)
     shrink = new_h < old_h or new_w < old_w
-    out = F.interpolate(batch, size=(new_h, new_w), mode="bilinear", align_corners=False, antialias=shrink)
+    if image.dtype == torch.uint8 and image.device.type != "cpu":  # uint8 bilinear kernels are CPU-only
+        out = F.interpolate(batch.float(), size=(new_h, new_w), mode="bilinear", align_corners=False,
+                            antialias=shrink).round_().clamp_(0, 255).to(torch.uint8)
+    else:
+        out = F.interpolate(batch, size=(new_h, new_w), mode="bilinear", align_corners=False, antialias=shrink)
     return (out if image.ndim == 4 else out.squeeze(0)), scale
 
 

@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from maritime_sod.data.image import image_size, image_to_uint8_hwc, load_image, save_image, to_float_image
+from maritime_sod.data.image import (
+    image_size,
+    image_to_uint8_hwc,
+    load_image,
+    save_image,
+    to_float_image,
+    to_uint8_image,
+)
 
 
 def _rgb(h=5, w=7, seed=0):
@@ -144,6 +151,36 @@ def test_load_16bit_grayscale_and_bgra_files(tmp_path):
     bgra[..., 3] = 128
     cv2.imwrite(str(tmp_path / "a.png"), bgra)
     assert load_image(tmp_path / "a.png")[:, 0, 0].tolist() == [0.0, 0.0, 1.0]
+
+
+def test_load_as_uint8_keeps_the_decoded_pixels(tmp_path):
+    a = _rgb(6, 9, seed=2)
+    path = save_image(tmp_path / "x.png", a)
+    u8 = load_image(path, dtype=torch.uint8)
+    assert u8.dtype == torch.uint8 and u8.shape == (3, 6, 9) and u8.is_contiguous()
+    assert np.array_equal(u8.permute(1, 2, 0).numpy(), a)
+    assert torch.equal(u8.float() / 255, load_image(path))
+    gray16 = (np.arange(12, dtype=np.uint16).reshape(3, 4) * 5000)
+    cv2.imwrite(str(tmp_path / "g16.png"), gray16)
+    g = load_image(tmp_path / "g16.png", dtype=torch.uint8)
+    assert g.shape == (3, 3, 4) and int(g[1, 2, 3]) == round(11 * 5000 / 65535 * 255)
+    with pytest.raises(ValueError, match=r"dtype: expected torch.float32 or torch.uint8, got torch.float16"):
+        load_image(path, dtype=torch.float16)
+
+
+def test_to_uint8_image_conversions_and_errors():
+    a = _rgb(4, 5, seed=3)
+    t = torch.from_numpy(a).permute(2, 0, 1)
+    assert torch.equal(to_uint8_image(a), t) and torch.equal(to_uint8_image(t), t)
+    assert to_uint8_image(a[:, :, 0]).shape == (3, 4, 5)  # gray -> 3 channels
+    rgba = np.concatenate([a, np.full((4, 5, 1), 7, np.uint8)], axis=2)
+    assert torch.equal(to_uint8_image(rgba), t)  # alpha dropped
+    f = torch.tensor([[[0.0, 0.5, 1.0, 0.2 / 255]]]).expand(3, 1, 4)
+    assert to_uint8_image(f)[0, 0].tolist() == [0, 128, 255, 0]
+    with pytest.raises(ValueError, match=r"range \[0, 2\]"):
+        to_uint8_image(torch.full((3, 2, 2), 2.0).index_fill_(1, torch.tensor([0]), 0.0))
+    with pytest.raises(ValueError, match="dtype uint8, uint16 or float"):
+        to_uint8_image(torch.zeros(3, 2, 2, dtype=torch.int32))
 
 
 def test_missing_file_names_the_path(tmp_path):

@@ -161,6 +161,28 @@ def test_altitude_aware_maps_boxes_back_exactly():
     assert seen == [70.0]
 
 
+def test_altitude_aware_resizes_uint8_before_converting_to_float():
+    img = (_image_with_rect(200, 300, 40, 60, 100, 120) * 255).round().to(torch.uint8)
+    seen_tiles = []
+
+    class Spy(BrightBoxModel):
+        def forward(self, images):
+            seen_tiles.extend(images)
+            return super().forward(images)
+
+    det = AltitudeAwareDetector(SlicedDetector(Spy(), tile_size=64, overlap=0.25), policy=_AltitudePolicy([]))
+    out_u8 = det([img], altitudes=[80.0])[0]
+    assert seen_tiles and all(t.dtype == torch.float32 for t in seen_tiles)
+    # resized as uint8: every value the model sees is a multiple of 1/255 (a float resize would give others)
+    values = torch.cat([t.reshape(-1) for t in seen_tiles]) * 255
+    assert torch.allclose(values, values.round(), atol=1e-3)
+    out_f = det([img.float() / 255], altitudes=[80.0])[0]
+    torch.testing.assert_close(out_u8["boxes"], out_f["boxes"])
+    torch.testing.assert_close(out_u8["boxes"], torch.tensor([[40.0, 60.0, 100.0, 120.0]]))
+    hwc = img.permute(1, 2, 0).numpy().copy()  # a decoded numpy image takes the same path
+    torch.testing.assert_close(det([hwc], altitudes=[80.0])[0]["boxes"], out_u8["boxes"])
+
+
 def test_altitude_aware_with_named_policies():
     img = _image_with_rect(200, 300, 40, 60, 100, 120)
     det = AltitudeAwareDetector(SlicedDetector(BrightBoxModel(), tile_size=256), policy="longest_side")

@@ -192,6 +192,24 @@ def test_detections_land_on_the_object_in_original_pixels(extract):
                                rtol=0)
 
 
+@pytest.mark.parametrize("extract", ["resize", "roi_align"])
+def test_uint8_frames_give_the_float_frames_detections(extract):
+    img = _rect_image(2160, 3840, (1900, 1000, 2000, 1100))
+    u8 = (img * 255).to(torch.uint8)
+    seen = []
+
+    def proposer(images):
+        seen.extend(im.dtype for im in images)
+        return [{"boxes": torch.tensor([[1890.0, 990.0, 2010.0, 1110.0]]), "scores": torch.ones(1)}]
+
+    det = TwoStageDetector(proposer, BrightBoxModel(), extract=extract, proposer_input="original")
+    out_u8 = det([u8], altitudes=[45.0])[0]
+    out_f = det([img], altitudes=[45.0])[0]
+    assert seen == [torch.float32, torch.float32]  # the proposer always gets floats
+    torch.testing.assert_close(out_u8["boxes"], out_f["boxes"], atol=1 / 0.3, rtol=0)
+    assert det.last_stats["crops"] == 1
+
+
 def test_proposer_on_the_scaled_frame():
     seen = []
 

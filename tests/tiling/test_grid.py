@@ -7,9 +7,11 @@ import torch
 
 from maritime_sod.tiling.grid import (
     TileBatch,
+    TileViews,
     count_tiles,
     grid_shape,
     iter_tile_batches,
+    iter_tile_views,
     overlap_pixels,
     shift_boxes,
     tile_grid,
@@ -233,6 +235,40 @@ def test_errors_are_raised_at_the_call():
 def test_empty_inputs_yield_nothing():
     assert _all_batches([]) == []
     assert _all_batches(torch.zeros(0, 3, 50, 50)) == []
+
+
+# ------------------------------------------------------------------------------------------ zero-copy views
+@pytest.mark.parametrize("batch_size", [1, 3, 8])
+def test_views_match_batches_and_share_memory(batch_size):
+    g = torch.Generator().manual_seed(5)
+    images = [torch.rand(3, 45, 60, generator=g), torch.rand(3, 64, 40, generator=g)]
+    views = list(iter_tile_views(images, tile_size=24, overlap=0.25, batch_size=batch_size))
+    batches = _all_batches(images, tile_size=24, overlap=0.25, batch_size=batch_size)
+    assert [len(v) for v in views] == [len(b) for b in batches]
+    for v, b in zip(views, batches):
+        assert isinstance(v, TileViews)
+        assert torch.equal(v.windows, b.windows) and torch.equal(v.offsets, b.offsets)
+        assert torch.equal(v.image_index, b.image_index) and v.offsets.dtype == torch.float32
+        for view, tile, i in zip(v.tiles, b.tiles, v.image_index.tolist()):
+            assert torch.equal(view, tile)
+            assert view.untyped_storage().data_ptr() == images[i].untyped_storage().data_ptr()  # no copy
+
+
+def test_views_of_an_image_smaller_than_a_tile_are_not_padded():
+    image = torch.rand(3, 10, 70, generator=torch.Generator().manual_seed(6))
+    (v,) = list(iter_tile_views(image, tile_size=32, overlap=0.25, batch_size=16))
+    assert v.windows.tolist() == [[0, 0, 32, 10], [24, 0, 56, 10], [38, 0, 70, 10]]
+    for view, (x1, y1, x2, y2) in zip(v.tiles, v.windows.tolist()):
+        assert view.shape == (3, y2 - y1, x2 - x1) and torch.equal(view, image[:, y1:y2, x1:x2])
+
+
+def test_views_errors_and_empty_inputs():
+    with pytest.raises(ValueError, match="batch_size: expected a positive int, got 0"):
+        iter_tile_views(torch.zeros(3, 8, 8), batch_size=0)
+    with pytest.raises(ValueError, match=r"images\[1\]: expected a Tensor\[C, H, W\]"):
+        iter_tile_views([torch.zeros(3, 8, 8), torch.zeros(8, 8)])
+    assert list(iter_tile_views([])) == []
+    assert list(iter_tile_views(torch.zeros(0, 3, 50, 50))) == []
 
 
 def test_memory_is_bounded_by_batch_size():

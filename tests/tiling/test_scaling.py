@@ -343,6 +343,10 @@ def test_resize_device_parity_cuda():
         assert torch.allclose(out_gpu.cpu(), out_cpu, atol=1e-5)
         assert torch.equal(s_gpu.cpu(), s_cpu)
         assert torch.equal(scale_boxes(boxes.cuda(), s_gpu).cpu(), scale_boxes(boxes, s_cpu))
+        u8 = (img * 255).round().to(torch.uint8)
+        u_cpu, _ = resize_image(u8, size)
+        u_gpu, _ = resize_image(u8.cuda(), size)  # through float32 on the GPU
+        assert u_gpu.dtype == torch.uint8 and int((u_gpu.cpu().int() - u_cpu.int()).abs().max()) <= 1
 
 
 # --------------------------------------------------------------------------------------------------- bad input
@@ -415,10 +419,23 @@ def test_bad_bins():
         register_dss_table("x_table", {"dji_mavic_4k": {"edges": ()}})
 
 
+@pytest.mark.parametrize("size", [(37, 61), (120, 90)])  # shrink (antialiased) and grow
+def test_resize_uint8_matches_float_within_one_level(size):
+    g = torch.Generator().manual_seed(7)
+    img = (torch.rand(3, 60, 80, generator=g) * 255).round().to(torch.uint8)
+    out, scale = resize_image(img, size)
+    ref, ref_scale = resize_image(img.float() / 255.0, size)
+    assert out.dtype == torch.uint8 and out.shape == (3, *size)
+    assert torch.equal(scale, ref_scale)
+    assert int((out.float() - (ref * 255.0).round()).abs().max()) <= 1
+    same, _ = resize_image(img, (60, 80))
+    assert same is img
+
+
 def test_bad_resize_and_boxes():
     img = torch.rand(3, 10, 10)
-    with pytest.raises(ValueError, match=r"image: expected a floating-point tensor .*uint8"):
-        resize_image(torch.zeros(3, 10, 10, dtype=torch.uint8), (5, 5))
+    with pytest.raises(ValueError, match=r"image: expected a floating-point or uint8 tensor .*int16"):
+        resize_image(torch.zeros(3, 10, 10, dtype=torch.int16), (5, 5))
     with pytest.raises(ValueError, match=r"image: expected a Tensor\[C, H, W\] or \[B, C, H, W\], got .*\(10, 10\)"):
         resize_image(torch.rand(10, 10), (5, 5))
     with pytest.raises(ValueError, match=r"size\[1\]: expected a positive int, got 0"):
