@@ -7,6 +7,8 @@ over repeats) for
 
 * ``float32``: float image, a fresh tensor per tile batch (the library default);
 * ``float32+buffer``: float image, ``iter_tile_batches(..., buffer=buf)`` with one buffer kept across images;
+* ``float32 views``: float image, ``iter_tile_views`` (zero-copy views, what ``SlicedDetector`` passes to a
+  torchvision-style model, whose own transform then normalises and batches them);
 * ``uint8`` / ``uint8+buffer``: the decoded 8-bit frame is tiled (the detector converts each batch to float
   itself, as torchvision detectors normalise their input anyway);
 * ``naive``: a per-tile loop with per-box Python objects and a keeper-by-keeper merge, as common tools do.
@@ -30,7 +32,7 @@ from typing import Dict, List
 import torch
 
 from benchmarks._common import machine_info
-from maritime_sod.tiling import greedy_nmm, iter_tile_batches, shift_boxes, tile_grid
+from maritime_sod.tiling import greedy_nmm, iter_tile_batches, iter_tile_views, shift_boxes, tile_grid
 
 HEIGHT, WIDTH, TILE, OVERLAP = 2160, 3840, 640, 0.2
 RESULTS = Path(__file__).parent / "results" / "bench_overhead.json"
@@ -60,8 +62,8 @@ class StandIn:
         self.predictions = predictions
         self.next = 0
 
-    def __call__(self, tiles: torch.Tensor) -> List[Dict[str, torch.Tensor]]:
-        n = tiles.shape[0]
+    def __call__(self, tiles) -> List[Dict[str, torch.Tensor]]:
+        n = len(tiles)  # a Tensor[n, C, h, w] or a list of n views
         out = self.predictions[self.next : self.next + n]
         self.next = (self.next + n) % len(self.predictions)
         return out
@@ -73,14 +75,19 @@ def sync(device: torch.device) -> None:
 
 
 def fast_pipeline(
-    image: torch.Tensor, detector: StandIn, batch_size: int, buffer: torch.Tensor | None
+    image: torch.Tensor, detector: StandIn, batch_size: int, buffer: torch.Tensor | str | None
 ) -> Dict[str, float]:
-    """The library path; returns stage times in ms (extraction, shift, merge) and box counts."""
+    """The library path; returns stage times in ms (extraction, shift, merge) and box counts.
+
+    ``buffer``: None (fresh tile tensors), a reused Tensor, or ``"views"`` (:func:`iter_tile_views`)."""
     device = image.device
     t_extract = t_shift = 0.0
     boxes, scores, labels = [], [], []
     t0 = time.perf_counter()
-    it = iter_tile_batches(image, TILE, OVERLAP, batch_size=batch_size, buffer=buffer)
+    if isinstance(buffer, str):
+        it = iter_tile_views(image, TILE, OVERLAP, batch_size=batch_size)
+    else:
+        it = iter_tile_batches(image, TILE, OVERLAP, batch_size=batch_size, buffer=buffer)
     while True:
         try:
             batch = next(it)
@@ -223,6 +230,7 @@ def run(ks: List[int], device: torch.device, repeat: int, naive_repeat: int, bat
     variants = {
         "float32": (image_f, None),
         "float32+buffer": (image_f, buf_f),
+        "float32 views": (image_f, "views"),
         "uint8": (image_u8, None),
         "uint8+buffer": (image_u8, buf_u8),
     }

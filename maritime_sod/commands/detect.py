@@ -59,6 +59,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--match-metric", default=None, choices=["iou", "ios"],
                    help="merge metric (default iou for nms, ios for the merging methods)")
     p.add_argument("--match-threshold", type=float, default=0.5)
+    p.add_argument("--class-agnostic", action="store_true",
+                   help="merge boxes across classes (one box per object when the detector hesitates between "
+                        "classes; the kept box has the best score's class)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--no-draw", action="store_true", help="only write detections.json")
     p.add_argument("--no-progress", action="store_true")
@@ -101,6 +104,7 @@ def build_pipeline(args: argparse.Namespace) -> Callable[..., List[Dict[str, Any
     metric = args.match_metric or ("iou" if args.merge == "nms" else "ios")
     sliced = SlicedDetector(model, tile_size=args.tile_size, overlap=args.overlap, batch_size=args.batch_size,
                             merge=args.merge, match_metric=metric, match_threshold=args.match_threshold,
+                            class_agnostic=getattr(args, "class_agnostic", False),
                             score_threshold=args.score_threshold)
     aware = AltitudeAwareDetector(sliced, policy=args.policy, camera=args.camera)
     if getattr(args, "two_stage", False):

@@ -113,6 +113,8 @@ def to_float_image(image: ImageLike) -> Tensor:
             :data:`FLOAT_TOLERANCE` outside [0, 1] (float rounding of a resize) are clamped instead.
     """
     tensor = _as_chw_tensor(image)
+    if not tensor.dtype.is_floating_point and not tensor.is_contiguous():
+        tensor = tensor.contiguous()  # e.g. HWC numpy: reorder the small integer pixels, not their float copy
 
     if tensor.dtype.is_floating_point:
         out = tensor.to(torch.float32)

@@ -53,3 +53,26 @@ def test_detect_errors(tiny_ckpt, tmp_path, capsys):
     assert "expected image files" in capsys.readouterr().err
     assert main(["train-detector", "--out", str(tmp_path / "x.pt")]) == 2
     assert "--train: expected a COCO annotation file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag,expected", [([], 2), (["--class-agnostic"], 1)])
+def test_detect_class_agnostic_merges_across_classes(monkeypatch, tmp_path, flag, expected):
+    import numpy as np
+
+    import maritime_sod.models as models
+    from maritime_sod.data.image import save_image
+
+    from .stubs import FixedBoxModel
+
+    # one object, seen as a swimmer (0.9) and as a boat (0.6) by a hesitating detector
+    stub = FixedBoxModel([[10.0, 10.0, 30.0, 30.0], [11.0, 10.0, 31.0, 30.0]], scores=[0.9, 0.6], labels=[1, 2])
+    stub.score_thresh = 0.05
+    monkeypatch.setattr(models, "load_detector", lambda *a, **k: stub)
+    save_image(tmp_path / "a.png", np.zeros((64, 64, 3), np.uint8))
+    out = tmp_path / "out"
+    rc = main(["detect", str(tmp_path / "a.png"), "--policy", "none", "--tile-size", "64", "--out", str(out),
+               "--no-progress", "--no-draw", *flag])
+    assert rc == 0
+    results = json.loads((out / "detections.json").read_text())
+    assert len(results) == expected
+    assert results[0]["category_id"] == 1 and results[0]["score"] == pytest.approx(0.9)
