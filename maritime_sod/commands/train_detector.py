@@ -15,6 +15,7 @@ import argparse
 import json
 import shlex
 import sys
+import time
 from pathlib import Path
 
 __all__ = ["register", "run"]
@@ -60,10 +61,11 @@ def run(args: argparse.Namespace) -> int:
     from ..models import AugmentConfig, SlicedDetector, TrainConfig, evaluate_detector, load_checkpoint, train
     from ..models.training import prepare_synthetic_data
 
+    started = time.perf_counter()
     command = "maritime-sod " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     train_json, val_json, test_json = args.train, args.val, args.test
     if args.synthetic:
-        sets = prepare_synthetic_data(args.synthetic, seed=args.seed)
+        sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress)
         train_json, val_json = str(sets["train"]), str(sets["val"])
         test_json = test_json or str(sets["test"])
     if not train_json:
@@ -100,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         t = report["test"]
         print(f"test: AP {t['AP']:.4f} AP50 {t['AP50']:.4f} AP50_small {t['AP50_small']:.4f} "
               f"AP50_medium {t['AP50_medium']:.4f} AP50_large {t['AP50_large']:.4f}", flush=True)
+    report["total_minutes"] = round((time.perf_counter() - started) / 60.0, 2)  # data + training + test
     if args.metrics_out:
         Path(args.metrics_out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.metrics_out).write_text(json.dumps(report, indent=1, default=str))

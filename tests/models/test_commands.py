@@ -22,6 +22,7 @@ def tiny_ckpt(toy_coco, tmp_path_factory):
     assert rc == 0
     report = json.loads(metrics.read_text())
     assert report["steps"] == 4 and "AP50" in report["val"] and "AP50" in report["test"]
+    assert report["total_minutes"] >= report["minutes"] >= 0  # data + training + test >= training
     return out
 
 
