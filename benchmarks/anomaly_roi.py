@@ -11,8 +11,8 @@ unchanged); both methods see that image, boxes and masks are scaled alike. The V
 side 512) is the same either way; the cap keeps a run to a few minutes on 2 CPU cores.
 
 Default test set: the synthetic "default" recipe (40 images, seed 0; generated once into
-``cache/anomaly_roi/default_s0/``, git-ignored). Per image, the VAE (:class:`RoiProposer`, shipped compact weights
-unless ``--weights``) and the baseline (:class:`OtsuProposer`: OpenCV Otsu on the grayscale image, Figure 4.6) give a
+``cache/anomaly_roi/default_s0_r<RENDERER_VERSION>/``, git-ignored). Per image, the VAE (:class:`RoiProposer`,
+shipped compact weights unless ``--weights``) and the baseline (:class:`OtsuProposer`: OpenCV Otsu on the grayscale image, Figure 4.6) give a
 heat map at the original size and ROI boxes. Measured, overall and per ``sea_condition``:
 
 * ``pixel_auroc``: rank-based (Mann-Whitney) AUROC of the heat map against the union of the objects' RLE masks
@@ -100,10 +100,11 @@ def boxes_touched(gt: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
 def ensure_test_set(data: Optional[str], seed: int) -> Path:
     if data:
         return Path(data)
-    out = CACHE / f"default_s{seed}"
+    from maritime_sod.data.synthetic import RENDERER_VERSION, generate_dataset
+
+    out = CACHE / f"default_s{seed}_r{RENDERER_VERSION}"  # keyed on the renderer version: no stale sets
     ann = out / "annotations.json"
     if not ann.is_file():
-        from maritime_sod.data.synthetic import generate_dataset
 
         print(f"generating the synthetic 'default' test set (seed {seed}) into {out} ...", file=sys.stderr)
         ann = Path(generate_dataset(out, recipe="default", seed=seed))

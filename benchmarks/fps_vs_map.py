@@ -120,10 +120,11 @@ class _PeakRss:
 
 def ensure_test_set(full: bool = False) -> tuple[Path, Path]:
     """Generate (once) and cache the synthetic test set; returns (annotations.json, image dir)."""
-    from maritime_sod.data.synthetic import generate_dataset
+    from maritime_sod.data.synthetic import RENDERER_VERSION, generate_dataset
 
     spec = FULL_SET if full else DEFAULT_SET
-    out = CACHE / f"fps_vs_map_{spec['recipe']}_{spec['seed']}_{spec['num_images'] or 'default'}"
+    # keyed on the renderer version: a set drawn by an older renderer is not reused
+    out = CACHE / f"fps_vs_map_{spec['recipe']}_{spec['seed']}_{spec['num_images'] or 'default'}_r{RENDERER_VERSION}"
     ann = out / "annotations.json"
     if not ann.exists():
         print(f"generating the synthetic test set in {out} (once; cached) ...", file=sys.stderr)
@@ -350,8 +351,9 @@ def markdown_table(result: dict) -> str:
 
 
 def _bin_key(name: str):
+    """Sort key of an altitude bin name ("0-50", "50-100", ">150", "unknown"): by lower edge, unknown last."""
     try:
-        return (0, float(name.split("-")[0].strip("(]")))
+        return (0, float(name.split("-")[0].strip("(]>=")))
     except ValueError:
         return (1, 0.0)
 

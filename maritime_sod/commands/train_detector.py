@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         model.score_thresh = 0.05
         tile = args.test_tile_size
         # NMS/IoU merging for COCO AP at score 0.05: greedy NMM/IoS unions of low-score boxes swallow the good
-        # ones (measured on the shipped weights: AP50 0.001 vs 0.139, see maritime_sod/weights/README.md).
+        # ones (shipped weights: AP50 0.053 vs 0.229, python -m benchmarks.detector_diagnostics).
         sliced = SlicedDetector(model, tile_size=tile, overlap=0.2, batch_size=8, merge="nms", match_metric="iou",
                                 match_threshold=0.5)
         print(f"evaluating {test_json} sliced at native resolution ({tile} px tiles, 20 % overlap)", flush=True)

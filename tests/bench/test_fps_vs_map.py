@@ -54,3 +54,35 @@ def test_bad_rows_and_limit(tiny_setup):
     with pytest.raises(ValueError, match="--limit"):
         fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--limit", "0",
                          "--out-dir", str(root / "r3")])
+
+
+def test_altitude_bins_sort_by_lower_edge_with_unknown_last():
+    names = ["unknown", ">150", "100-150", "0-50", "50-100"]
+    assert sorted(names, key=fps_vs_map._bin_key) == ["0-50", "50-100", "100-150", ">150", "unknown"]
+
+
+def test_cached_test_set_is_keyed_on_the_renderer_version(tmp_path, monkeypatch):
+    from maritime_sod.data import synthetic
+
+    calls = []
+    monkeypatch.setattr(fps_vs_map, "CACHE", tmp_path)
+    monkeypatch.setattr(synthetic, "generate_dataset", lambda out, **kw: calls.append(out) or (out / "annotations.json"))
+    ann, images = fps_vs_map.ensure_test_set()
+    assert ann.parent.name.endswith(f"_r{synthetic.RENDERER_VERSION}") and images == ann.parent / "images"
+    assert calls == [ann.parent]
+
+
+def test_detector_diagnostics_runs_and_replays_the_same_predictions(tiny_setup, tmp_path):
+    from benchmarks import detector_diagnostics
+
+    ann, images, ckpt, _ = tiny_setup
+    out = tmp_path / "diag.json"
+    assert detector_diagnostics.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt),
+                                      "--limit", "1", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["images"] == 1 and set(r["cap"]) == {"300", "100"} and len(r["merge"]) == 3
+    # the NMS merge at score 0.05 replays exactly what the cap-100 row scored
+    assert r["merge"]["nms_iou_score0.05"]["AP50"] == r["cap"]["100"]["AP50"]
+    assert set(r["ignore_larger_than"]) == {"128", "640"} and "AP50" in r["class_agnostic"]
+    with pytest.raises(SystemExit):
+        detector_diagnostics.main(["--limit", "0"])

@@ -8,7 +8,7 @@ a procedural sea whose look varies enough to defeat a fixed threshold (:mod:`.se
     from maritime_sod.data.synthetic import generate_dataset
     ann = generate_dataset("out/synth", recipe="quick")
 """
-from .dataset import JPEG_QUALITY, generate_annotations, generate_dataset, make_contact_sheet
+from .dataset import JPEG_QUALITY, RENDERER_VERSION, generate_annotations, generate_dataset, make_contact_sheet
 from .geometry import ViewGeometry
 from .objects import ObjectSpec, Part, build_distractor, build_object
 from .recipes import RECIPES, CameraSpec, ImagePlan, Recipe, get_recipe, plan_images
@@ -16,7 +16,7 @@ from .scene import SDS_VAL_CLASS_FREQ, SceneConfig, SceneResult, mask_to_rle, re
 from .sea import SEA_CONDITIONS, SeaCondition, get_sea_condition
 
 __all__ = [
-    "generate_dataset", "generate_annotations", "make_contact_sheet", "JPEG_QUALITY",
+    "generate_dataset", "generate_annotations", "make_contact_sheet", "JPEG_QUALITY", "RENDERER_VERSION",
     "ViewGeometry", "ObjectSpec", "Part", "build_object", "build_distractor",
     "RECIPES", "Recipe", "CameraSpec", "ImagePlan", "get_recipe", "plan_images",
     "SceneConfig", "SceneResult", "render_scene", "render", "mask_to_rle", "SDS_VAL_CLASS_FREQ",

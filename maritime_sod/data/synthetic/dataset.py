@@ -28,10 +28,13 @@ from ...tiling.boxes import xyxy_to_xywh
 from .recipes import ImagePlan, get_recipe, plan_images
 from .scene import render
 
-__all__ = ["generate_dataset", "generate_annotations", "make_contact_sheet", "JPEG_QUALITY"]
+__all__ = ["generate_dataset", "generate_annotations", "make_contact_sheet", "JPEG_QUALITY", "RENDERER_VERSION"]
 
 #: JPEG quality of the written images.
 JPEG_QUALITY = 90
+#: Version of what the renderer draws. Bump it whenever a change alters the images or annotations of a
+#: (recipe, seed): caches of generated sets (the benchmarks' test sets) are keyed on it, so stale ones are not reused.
+RENDERER_VERSION = "2"
 
 
 def _check_count(name: str, value, allow_none: bool = True) -> Optional[int]:
@@ -94,7 +97,7 @@ def _coco(entries: List[dict], per_image: List[List[dict]], recipe_name: str, se
                      "segmentation": a["segmentation"], "kind": a["kind"]})
     return {
         "info": {"description": f"maritime_sod synthetic scenes, recipe {recipe_name!r}, seed {seed}",
-                 "version": "1", "contributor": "maritime_sod.data.synthetic"},
+                 "version": RENDERER_VERSION, "contributor": "maritime_sod.data.synthetic"},
         "licenses": [],
         "images": entries,
         "annotations": anns,
