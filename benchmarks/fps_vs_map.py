@@ -371,9 +371,8 @@ def plot(result: dict, path: Path) -> Optional[Path]:
         return None
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, key, title in ((axes[0], "AP50", "all sizes"), (axes[1], "AP50_small", "small targets")):
-        for r in result["rows"]:
-            ax.scatter(r["fps"], r[key], s=60)
-            ax.annotate(r["setup"], (r["fps"], r[key]), textcoords="offset points", xytext=(5, 4), fontsize=9)
+        for i, r in enumerate(result["rows"]):  # a legend, not annotations: close points stay unambiguous
+            ax.scatter(r["fps"], r[key], s=60, marker="osD^vP*X"[i % 8], label=r["setup"])
         ax.set_xscale("log")
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
@@ -381,8 +380,10 @@ def plot(result: dict, path: Path) -> Optional[Path]:
         ax.set_ylabel(key)
         ax.set_title(f"FPS vs {key} ({title})")
         ax.grid(True, alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center right", fontsize=9, frameon=False)
     fig.suptitle(f"{result['annotations']}, {result['images']} images, {result['machine']}", fontsize=8)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.86, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
