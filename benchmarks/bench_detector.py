@@ -16,6 +16,7 @@ load average is recorded with the figures.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -104,6 +105,11 @@ def run(device_name: str, preset: str, weights: str, repeat: int) -> Dict[str, A
         batch = list(tiles[:bs].unbind(0))
         sec = _time(lambda: model(batch), device, repeat)
         res[f"ms_per_tile_batch{bs}"] = round(1000 * sec / bs, 2)
+    # the same weights in the default (NCHW) memory format, to show what channels_last buys
+    contiguous = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
+    sec = _time(lambda: contiguous([tiles[0]]), device, repeat)
+    res["ms_per_tile_batch1_contiguous_format"] = round(1000 * sec, 2)
+    del contiguous
     image, what = _test_image(device)
     timed = TimedModel(model)
     sliced = SlicedDetector(timed, tile_size=640, overlap=0.2, batch_size=8)
@@ -155,7 +161,8 @@ def main(argv=None) -> int:
     for r in report["results"]:
         s = r["sliced"]
         print(f"{r['device']}: {r['ms_per_tile_batch1']} ms/tile (batch 1), {r['ms_per_tile_batch8']} ms/tile "
-              f"(batch 8); sliced 3840x2160: {s['total_ms']} ms total, {s['model_forward_ms']} ms in forward, "
+              f"(batch 8), {r['ms_per_tile_batch1_contiguous_format']} ms/tile at batch 1 without channels_last; "
+              f"sliced 3840x2160: {s['total_ms']} ms total, {s['model_forward_ms']} ms in forward, "
               f"outside share {100 * s['outside_share']:.1f} %  [{r['model']}]")
     print(f"wrote {args.out}")
     return 0

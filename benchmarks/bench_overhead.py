@@ -13,6 +13,9 @@ over repeats) for
   itself, as torchvision detectors normalise their input anyway);
 * ``naive``: a per-tile loop with per-box Python objects and a keeper-by-keeper merge, as common tools do.
 
+Also timed (``conversions`` in the JSON): ``resize_image`` of the 3840x2160 frame to 2304x1296 (a DSS size) in
+float32 and in uint8, and ``to_float_image`` of the uint8 frame.
+
 Run: ``python -m benchmarks.bench_overhead [--k 20 100 300] [--device cpu] [--repeat 15] [--naive-repeat 3]
 [--threads N]``. Other CPU jobs on the machine inflate every figure: check the load averages stored in the JSON.
 Writes ``benchmarks/results/bench_overhead.json`` (machine info, command, figures) and prints a markdown table.
@@ -249,6 +252,31 @@ def run(ks: List[int], device: torch.device, repeat: int, naive_repeat: int, bat
     return {"rows": rows, "num_tiles": num_tiles}
 
 
+def time_conversions(device: torch.device, repeat: int) -> Dict[str, float]:
+    """Median ms of resizing the frame to a DSS size (float32 vs uint8) and of converting uint8 to float."""
+    from maritime_sod.data.image import to_float_image
+    from maritime_sod.tiling import resize_image
+
+    g = torch.Generator().manual_seed(1)
+    image_u8 = (torch.rand(3, HEIGHT, WIDTH, generator=g) * 255).to(torch.uint8).to(device)
+    image_f = to_float_image(image_u8)
+    jobs = {"resize_float32": lambda: resize_image(image_f, (1296, 2304)),
+            "resize_uint8": lambda: resize_image(image_u8, (1296, 2304)),
+            "to_float_image_uint8": lambda: to_float_image(image_u8)}
+    out = {}
+    for name, job in jobs.items():
+        job()
+        times = []
+        for _ in range(repeat):
+            sync(device)
+            t = time.perf_counter()
+            job()
+            sync(device)
+            times.append(1000 * (time.perf_counter() - t))
+        out[name] = round(statistics.median(times), 1)
+    return out
+
+
 def markdown(rows: List[Dict[str, object]]) -> str:
     def f(v):
         return "—" if v is None else f"{v:.1f}"
@@ -280,6 +308,8 @@ def main(argv: List[str] | None = None) -> int:
     device = torch.device(args.device)
     load_before = os.getloadavg()
     result = run(args.k, device, args.repeat, args.naive_repeat, args.batch_size)
+    conversions = time_conversions(device, args.repeat)
+    print("conversions (ms per 3840x2160 frame): " + ", ".join(f"{k} {v}" for k, v in conversions.items()))
     load_after = os.getloadavg()
     table = markdown(result["rows"])
     print(table)
@@ -298,6 +328,7 @@ def main(argv: List[str] | None = None) -> int:
         "machine": machine_info(),
         "load_average_1m": {"before": load_before[0], "after": load_after[0]},
         "results": result["rows"],
+        "conversions_ms": conversions,
         "markdown": table,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

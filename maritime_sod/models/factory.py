@@ -62,12 +62,12 @@ class DetectorConfig:
         nms_thresh: IoU threshold of the per-tile NMS.
         detections_per_img: detections kept per input image, i.e. per tile in sliced inference (100, as
             torchvision and the COCO metric's maxDets; a sliced 4K frame still keeps up to 100 per tile before
-            merging). 300 made merging 5x slower for no AP: tiles of trained models fill it with low scores.
+            merging). 300 gave the same AP and 5x slower merging (``python -m benchmarks.detector_diagnostics``).
         topk_candidates: candidates kept per level before NMS.
         image_mean, image_std: normalisation applied inside the model (inputs stay in [0, 1]).
         channels_last: store the weights in ``torch.channels_last`` memory format, so convolutions run in NHWC
-            (about 20 % faster for these thin layers on CPU, for inference and training alike; outputs are
-            the same up to float rounding).
+            (faster for these thin layers on CPU, for inference and training alike, see
+            ``python -m benchmarks.bench_detector``; outputs are the same up to float rounding).
     """
 
     backbone: str = "tiny"

@@ -79,10 +79,8 @@ def prepare_images(images: ImagesLike, device: Optional[torch.device] = None) ->
     """
     out = []
     for img in _image_sequence(images):
-        t = _fast_float_image(img)
-        if t is None:
-            u = _uint8_image(img, device)
-            t = to_float_image(u if u is not None else img)
+        u = _uint8_image(img, device)
+        t = to_float_image(u if u is not None else img)  # float32 [3, H, W] in [0, 1]: one check, no copy
         if device is not None:
             t = t.to(device, non_blocking=True)
         out.append(t)
@@ -105,18 +103,6 @@ def images_for_resize(images: ImagesLike, device: Optional[torch.device] = None)
             u = to_float_image(u)
         out.append(u if u is not None else prepare_images([img], device)[0])
     return out
-
-
-def _fast_float_image(img: Any) -> Optional[Tensor]:
-    """``img`` itself when it already is a float32 Tensor[3, H, W] in [0, 1] (one ``aminmax`` pass instead of
-    separate finite/min/max passes); ``None`` otherwise, so that :func:`to_float_image` converts it or raises
-    its error (NaN and inf fail the range test too)."""
-    if not (isinstance(img, Tensor) and img.dtype == torch.float32 and img.dim() == 3 and img.shape[0] == 3
-            and img.numel() > 0):
-        return None
-    lo, hi = torch.aminmax(img)
-    ok = bool((lo >= 0) & (hi <= 1))
-    return img if ok else None
 
 
 def _clip_to_windows(boxes: Tensor, windows: Tensor) -> Tensor:
@@ -272,8 +258,8 @@ class AltitudeAwareDetector(nn.Module):
             image size and meta ``source``.
 
     ``forward(images, altitudes=None, metas=None)``: ``images`` as :func:`prepare_images` takes them (uint8
-    images are resized before their conversion to float, which is cheaper on CPU); ``altitudes`` is a list of metres (or ``None`` per image);
-    without it the altitude is read from ``metas[i]["altitude_m"]`` (dataset meta dicts of
+    images are resized before their conversion to float, which is cheaper on CPU); ``altitudes`` is a list of
+    metres (or ``None`` per image); without it the altitude is read from ``metas[i]["altitude_m"]`` (dataset meta dicts of
     :class:`maritime_sod.data.coco.CocoDetection`). Returns the sliced detector's dicts with boxes mapped back
     to the input resolution with the exact scale factors of the resize
     (:func:`maritime_sod.tiling.scaling.unscale_boxes`).

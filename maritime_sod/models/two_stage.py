@@ -567,11 +567,8 @@ class TwoStageDetector(nn.Module):
                   for im, (nh, nw) in zip(imgs, sizes)]
 
         def rescaled(i: int) -> Tensor:
-            out = resize_image(imgs[i], sizes[i])[0]
-            if out.dtype == torch.uint8:
-                return to_float_image(out)
-            # clamp: the antialiased resize can overshoot 1 by a rounding error, which prepare_images refuses
-            return out.clamp(0.0, 1.0)
+            # uint8 -> float; float: the antialiased resize's rounding overshoot is clamped
+            return to_float_image(resize_image(imgs[i], sizes[i])[0])
 
         # Images whose full pass is at most ``direct_max_tiles`` tiles skip the first stage: no crop plan can be
         # cheaper than that pass.
