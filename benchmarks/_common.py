@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import os
 import platform
-from typing import Dict
+import statistics
+import time
+from typing import Callable, Dict
 
 import torch
 
@@ -37,3 +39,20 @@ def machine_summary(device: torch.device) -> str:
     if device.type == "cuda":
         text += f", GPU {torch.cuda.get_device_name(device)}"
     return text
+
+
+def median_seconds(fn: Callable[[], object], device: torch.device, repeat: int, warmup: int = 2) -> float:
+    """Median wall time of ``fn()`` over ``repeat`` calls after ``warmup`` ones, under ``torch.inference_mode``
+    (CUDA synchronised around each call)."""
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    with torch.inference_mode():
+        for _ in range(warmup):
+            fn()
+        times = []
+        for _ in range(repeat):
+            sync()
+            t = time.perf_counter()
+            fn()
+            sync()
+            times.append(time.perf_counter() - t)
+    return statistics.median(times)

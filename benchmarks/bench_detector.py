@@ -28,6 +28,7 @@ from typing import Any, Dict, List
 import torch
 from torch import nn
 
+from benchmarks._common import median_seconds
 from maritime_sod.models import SlicedDetector, build_detector, default_weights_path, load_detector
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_detector.json"
@@ -56,20 +57,6 @@ class TimedModel(nn.Module):
         self.seconds += time.perf_counter() - t
         self.calls += 1
         return out
-
-
-def _time(fn, device: torch.device, repeat: int, warmup: int = 2) -> float:
-    with torch.inference_mode():
-        for _ in range(warmup):
-            fn()
-        times = []
-        for _ in range(repeat):
-            _sync(device)
-            t = time.perf_counter()
-            fn()
-            _sync(device)
-            times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def _test_image(device: torch.device) -> tuple:
@@ -103,11 +90,11 @@ def run(device_name: str, preset: str, weights: str, repeat: int) -> Dict[str, A
     tiles = torch.rand(8, 3, 640, 640, device=device)
     for bs in (1, 8):
         batch = list(tiles[:bs].unbind(0))
-        sec = _time(lambda: model(batch), device, repeat)
+        sec = median_seconds(lambda: model(batch), device, repeat)
         res[f"ms_per_tile_batch{bs}"] = round(1000 * sec / bs, 2)
     # the same weights in the default (NCHW) memory format, to show what channels_last buys
     contiguous = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
-    sec = _time(lambda: contiguous([tiles[0]]), device, repeat)
+    sec = median_seconds(lambda: contiguous([tiles[0]]), device, repeat)
     res["ms_per_tile_batch1_contiguous_format"] = round(1000 * sec, 2)
     del contiguous
     image, what = _test_image(device)

@@ -34,7 +34,7 @@ from typing import Dict, List
 
 import torch
 
-from benchmarks._common import machine_info
+from benchmarks._common import machine_info, median_seconds
 from maritime_sod.tiling import greedy_nmm, iter_tile_batches, iter_tile_views, shift_boxes, tile_grid
 
 HEIGHT, WIDTH, TILE, OVERLAP = 2160, 3840, 640, 0.2
@@ -263,18 +263,7 @@ def time_conversions(device: torch.device, repeat: int) -> Dict[str, float]:
     jobs = {"resize_float32": lambda: resize_image(image_f, (1296, 2304)),
             "resize_uint8": lambda: resize_image(image_u8, (1296, 2304)),
             "to_float_image_uint8": lambda: to_float_image(image_u8)}
-    out = {}
-    for name, job in jobs.items():
-        job()
-        times = []
-        for _ in range(repeat):
-            sync(device)
-            t = time.perf_counter()
-            job()
-            sync(device)
-            times.append(1000 * (time.perf_counter() - t))
-        out[name] = round(statistics.median(times), 1)
-    return out
+    return {name: round(1000 * median_seconds(job, device, repeat, warmup=1), 1) for name, job in jobs.items()}
 
 
 def markdown(rows: List[Dict[str, object]]) -> str:
