@@ -34,6 +34,14 @@ def register(subparsers) -> argparse.ArgumentParser:
     data.add_argument("--test-tile-size", type=int, default=640, help="tile side of the sliced test (640)")
     data.add_argument("--synthetic", metavar="DIR",
                       help="generate synthetic train/val/test sets under DIR (reused if present) and use them")
+    data.add_argument("--synthetic-images", type=int, default=None, metavar="N",
+                      help="with --synthetic: frames rendered for train + val (default: the 'train' recipe's 400)")
+    data.add_argument("--synthetic-scales", nargs="+", default=["none"], metavar="POLICY",
+                      help="with --synthetic: tile every frame at each of these scale policies (e.g. none dss_v2: "
+                           "native and DSS-scaled tiles; default none)")
+    data.add_argument("--empty-share", type=float, default=None, metavar="F",
+                      help="with --synthetic: empty tiles up to this share of the set, hard negatives first "
+                           "(default: 15 %% of the empty tiles)")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint to write")
     p.add_argument("--preset", default="fcos_tiny", help="model preset (default fcos_tiny)")
     p.add_argument("--epochs", type=int, default=30)
@@ -65,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
     command = "maritime-sod " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     train_json, val_json, test_json = args.train, args.val, args.test
     if args.synthetic:
-        sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress)
+        sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress,
+                                      num_train=args.synthetic_images, scales=args.synthetic_scales,
+                                      empty_share=args.empty_share)
         train_json, val_json = str(sets["train"]), str(sets["val"])
         test_json = test_json or str(sets["test"])
     if not train_json:

@@ -129,6 +129,8 @@ def tile_coco_dataset(
     seed: int = 0,
     image_ext: Optional[str] = None,
     show_progress: bool = False,
+    scale_policy: Any = None,
+    empty_share: Optional[float] = None,
 ) -> Path:
     """Write a tiled copy of a COCO dataset: ``out_dir/images/...`` and ``out_dir/annotations.json``.
 
@@ -144,6 +146,17 @@ def tile_coco_dataset(
             random with ``seed`` over the whole dataset; 0 keeps only tiles with objects.
         image_ext: tile file extension (e.g. ".png"); default the parent's. Tiles are 8-bit RGB.
         show_progress: progress bar on stderr.
+        scale_policy: a scale policy (name of maritime_sod.tiling.scaling's registry, e.g. "dss_v2", or a
+            ScalePolicy), or a list of them: every image is resized to `policy.target_size(H, W, altitude,
+            camera)` (altitude from its meta, camera from its `source` or size), boxes scaled with it, then tiled:
+            tiles at the scale the altitude-aware inference feeds the detector (scale-matched training). A list
+            tiles every image once per policy (e.g. ["none", "dss_v2"]: native and DSS tiles in one set; tiles of
+            the k-th policy but the first are named `<stem>_s<k>_x.._y..`). None: native size only. Tiles of a
+            resized image record `scale` [sy, sx] (scaled / original); their `window`/`offset` are in the scaled
+            frame's pixels.
+        empty_share: instead of `empty_fraction`, keep empty tiles up to this share of all kept tiles (e.g. 0.2:
+            at most 20 % empty tiles, as in the thesis), **hard negatives first**: empty tiles that show one of
+            the parent's `distractors` (the synthetic renderer records them) are drawn before plain sea.
 
     Returns:
         Path of the written ``annotations.json``; its ``info["tiling"]`` holds the settings and counts
@@ -159,45 +172,98 @@ def tile_coco_dataset(
         raise ValueError(f"image_ext: expected an extension such as '.png', got {image_ext!r}")
     if grid is not None and crop_size is not None:
         raise ValueError(f"grid, crop_size: expected one of them, got grid={grid!r} and crop_size={crop_size!r}")
+    if empty_share is not None:
+        empty_share = _check_fraction("empty_share", empty_share)
+        if empty_share >= 1.0:
+            raise ValueError(f"empty_share: expected a share in [0, 1), got {empty_share!r}")
+    from maritime_sod.tiling.scaling import ScalePolicy, dss_policy
+
+    raw_policies = [None] if scale_policy is None else (
+        list(scale_policy) if isinstance(scale_policy, (list, tuple)) else [scale_policy])
+    policies: List[Optional[ScalePolicy]] = []
+    for pol in raw_policies:
+        pol = dss_policy(pol) if isinstance(pol, str) else pol
+        if pol is not None and not isinstance(pol, ScalePolicy):
+            raise ValueError(f"scale_policy: expected policy names or ScalePolicy objects, got {scale_policy!r}")
+        policies.append(pol)
+    if not policies:
+        raise ValueError("scale_policy: expected at least one policy, got an empty list")
     ds = CocoDetection(ann_file, image_dir=image_dir, load_images=True, include_ignored=True)
     out_dir = Path(out_dir)
+
+    def scaled_size(i: int, policy: Optional[ScalePolicy]) -> Tuple[int, int]:
+        meta = ds.get_meta(i)
+        if policy is None:
+            return meta["height"], meta["width"]
+        return policy.target_size(meta["height"], meta["width"], meta["altitude_m"], meta["camera"])
 
     # Plan every tile first (no pixels needed), so the empty tiles can be drawn over the whole set.
     plans: List[Tuple[int, Tensor, Tensor, Tensor, Tensor]] = []  # (image index, windows, local, keep, has_obj)
     counts = dict(parent_images=len(ds), tiles=0, tiles_with_objects=0, empty_tiles=0, empty_tiles_kept=0,
                   boxes_in=ds.stats["boxes"], boxes_out=0, fragments_dropped=0)
     empty_refs: List[Tuple[int, int]] = []
-    for i in range(len(ds)):
+    hard_refs: set = set()
+    sizes: List[Tuple[int, int]] = []
+    suffixes: List[str] = []
+    for i, pk in ((i, pk) for i in range(len(ds)) for pk in range(len(policies))):
         meta, target = ds.get_meta(i), ds.get_target(i)
-        windows = tile_windows(meta["height"], meta["width"], grid, crop_size, overlap)
-        local, keep, visibility = crop_boxes(target["boxes"], windows, min_visibility)
+        h, w = scaled_size(i, policies[pk])
+        if pk and (h, w) == sizes[-1]:
+            continue  # this policy leaves the image as the previous one did: no duplicate tiles
+        sizes.append((h, w))
+        suffixes.append(f"_s{pk}" if pk else "")
+        factors = target["boxes"].new_tensor([w / meta["width"], h / meta["height"]] * 2)
+        windows = tile_windows(h, w, grid, crop_size, overlap)
+        local, keep, visibility = crop_boxes(target["boxes"] * factors, windows, min_visibility)
         has_obj = (keep & (target["labels"] != 0)[None, :]).any(dim=1)
         counts["fragments_dropped"] += int(((visibility > 0) & ~keep).sum())
         plans.append((i, windows, local, keep, has_obj))
         counts["tiles"] += windows.shape[0]
         counts["tiles_with_objects"] += int(has_obj.sum())
-        empty_refs.extend((len(plans) - 1, int(t)) for t in (~has_obj).nonzero().flatten())
+        empty = (~has_obj).nonzero().flatten()
+        empty_refs.extend((len(plans) - 1, int(t)) for t in empty)
+        distractors = ds.image_entry(i).get("distractors") or []
+        if distractors and empty.numel():
+            d = torch.tensor([x["bbox"] for x in distractors], dtype=torch.float32).reshape(-1, 4)
+            d = torch.cat([d[:, :2], d[:, :2] + d[:, 2:]], dim=1) * factors.float()
+            _, shown, _ = crop_boxes(d, windows[empty], 0.5)
+            hard_refs.update((len(plans) - 1, int(t)) for t in empty[shown.any(dim=1)])
     counts["empty_tiles"] = len(empty_refs)
-    n_keep = int(round(empty_fraction * len(empty_refs)))
+    counts["hard_negative_tiles"] = len(hard_refs)
     g = torch.Generator().manual_seed(seed)
-    chosen = {empty_refs[j] for j in torch.randperm(len(empty_refs), generator=g)[:n_keep].tolist()}
+    order = [empty_refs[j] for j in torch.randperm(len(empty_refs), generator=g).tolist()]
+    if empty_share is None:
+        n_keep = int(round(empty_fraction * len(empty_refs)))
+    else:  # hard negatives first, then plain sea, up to empty_share of the kept tiles
+        n_keep = min(len(empty_refs), int(empty_share / (1.0 - empty_share) * counts["tiles_with_objects"]))
+        order = [r for r in order if r in hard_refs] + [r for r in order if r not in hard_refs]
+    chosen = set(order[:n_keep])
     counts["empty_tiles_kept"] = len(chosen)
+    counts["hard_negative_tiles_kept"] = len(chosen & hard_refs)
 
     images: List[Dict[str, Any]] = []
     annotations: List[Dict[str, Any]] = []
     planned = progress(plans, desc="tiling", force=True) if show_progress else plans
+    loaded: Tuple[int, Any] = (-1, None)
     for p, (i, windows, local, keep, has_obj) in enumerate(planned):
         selected = [t for t in range(windows.shape[0]) if bool(has_obj[t]) or (p, t) in chosen]
         if not selected:
             continue
-        pixels, target, _ = ds[i]
+        if loaded[0] != i:
+            loaded = (i, ds[i])
+        pixels, target, _ = loaded[1]
         parent = ds.image_entry(i)
+        scale = None
+        if tuple(pixels.shape[-2:]) != sizes[p]:
+            from maritime_sod.tiling.scaling import resize_image
+
+            pixels, scale = resize_image(pixels, sizes[p])
         ann_ids = ds.annotation_ids(i)
         name = Path(parent["file_name"])
         ext = image_ext or name.suffix or ".png"
         for t in selected:
             x1, y1, x2, y2 = (int(v) for v in windows[t].tolist())
-            file_name = f"{name.with_suffix('').as_posix()}_x{x1}_y{y1}{ext}"
+            file_name = f"{name.with_suffix('').as_posix()}{suffixes[p]}_x{x1}_y{y1}{ext}"
             save_image(out_dir / "images" / file_name, pixels[:, y1:y2, x1:x2])
             entry = {k: v for k, v in parent.items() if k not in ("id", "file_name", "width", "height")}
             entry.update(id=len(images) + 1, file_name=file_name, width=x2 - x1, height=y2 - y1,
@@ -205,6 +271,9 @@ def tile_coco_dataset(
                          parent_width=int(parent.get("parent_width", parent["width"])),
                          parent_height=int(parent.get("parent_height", parent["height"])),
                          window=[x1, y1, x2, y2], offset=[x1, y1])
+            if scale is not None:
+                entry["scale"] = [float(v) for v in scale.tolist()]
+            entry.pop("distractors", None)
             images.append(entry)
             k = keep[t].nonzero().flatten()
             xywh = xyxy_to_xywh(local[t, k]).tolist()
@@ -217,7 +286,8 @@ def tile_coco_dataset(
     settings = dict(grid=list(grid or (2, 2)) if crop_size is None else None,
                     crop_size=crop_size if crop_size is None or isinstance(crop_size, int) else list(crop_size),
                     overlap=overlap if crop_size is not None else 0, min_visibility=min_visibility,
-                    empty_fraction=empty_fraction, seed=seed)
+                    empty_fraction=empty_fraction, empty_share=empty_share, seed=seed,
+                    scale_policy=None if scale_policy is None else [str(x) for x in raw_policies])
     info = dict(ds.coco.get("info") or {})
     info["tiling"] = {**settings, **counts, "clipped": ds.stats["clipped"],
                       "dropped_zero_area": ds.stats["dropped_zero_area"], "source": str(ann_file)}

@@ -408,14 +408,19 @@ def _summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
 def prepare_synthetic_data(root: PathLike, seed: int = 0, num_train: Optional[int] = None,
                            num_test: Optional[int] = None, tile_size: int = 640, val_fraction: float = 0.1,
                            empty_fraction: float = 0.15, workers: int = 2, test_seed: int = 2023,
-                           show_progress: bool = True) -> Dict[str, Path]:
+                           show_progress: bool = True, scales: Sequence[str] = ("none",),
+                           empty_share: Optional[float] = None) -> Dict[str, Path]:
     """Generate (once) the synthetic sets used for the shipped weights under ``root``.
 
-    * ``root/train_full``: :func:`maritime_sod.data.synthetic.generate_dataset` recipe ``"train"`` (``seed``);
+    * ``root/train_full``: :func:`maritime_sod.data.synthetic.generate_dataset` recipe ``"train"`` (``seed``,
+      ``num_train`` images, default the recipe's 400);
     * ``root/splits/{train,val}.json``: a split by image (``val_fraction`` held out,
       :func:`maritime_sod.data.tiled.split_dataset`);
-    * ``root/tiles_{train,val}``: ``tile_size`` crops at native resolution, 20 % overlap, tiles with objects
-      plus ``empty_fraction`` of the empty ones (:func:`maritime_sod.data.tiled.tile_coco_dataset`);
+    * ``root/tiles_{train,val}``: ``tile_size`` crops, 20 % overlap, of every frame at each scale of ``scales``
+      (scale policy names: ``"none"`` native, ``"dss_v2"`` the size altitude-aware inference gives the frame:
+      scale-matched training), tiles with objects plus ``empty_fraction`` of the empty ones, or with
+      ``empty_share`` empty tiles up to that share of the set, hard negatives (tiles showing a distractor)
+      first (:func:`maritime_sod.data.tiled.tile_coco_dataset`);
     * ``root/test``: recipe ``"default"`` with ``test_seed`` (full frames, for sliced evaluation; 2023 is the
       project's benchmark test set, as in ``benchmarks/fps_vs_map.py``).
 
@@ -441,7 +446,7 @@ def prepare_synthetic_data(root: PathLike, seed: int = 0, num_train: Optional[in
             _log(f"tiling the {name} split into {tile_size} px crops under {tiles.parent}")
             tile_coco_dataset(split_dir / f"{name}.json", full.parent / "images", tiles.parent,
                               crop_size=tile_size, overlap=0.2, empty_fraction=empty_fraction, seed=seed,
-                              show_progress=show_progress)
+                              show_progress=show_progress, scale_policy=list(scales), empty_share=empty_share)
         out[name] = tiles
     test = root / "test" / "annotations.json"
     if not test.is_file():

@@ -38,6 +38,7 @@ from .grid import overlap_pixels
 from .camera import (
     DEFAULT_OBJECT_AREA_M2,
     DEFAULT_REC_PX2,
+    CAMERAS,
     Camera,
     _check_positive,
     _check_size,
@@ -403,25 +404,38 @@ class DSSPolicy(ScalePolicy):
     - Portrait images: a table size whose orientation differs from the image's is swapped.
     - The camera is the one given, adapted to the image's size/orientation, else guessed from the size with
       :func:`~maritime_sod.tiling.camera.camera_for_image` (so every 3840x2160 frame is the Mavic 4K, as the
-      thesis binned them). A camera with no table entry (e.g. ``dji_m210_1080p``, absent from Table 3.2) or no
-      camera at all: ``fallback`` — ``"unchanged"`` (default) or ``"formula"`` (the :attr:`formula` policy; still
-      unchanged when no camera is known).
+      thesis binned them). A camera with no table entry (e.g. ``dji_m210_1080p`` or ``dji_m210_4k``, absent
+      from Table 3.2, or any camera a user registers) follows ``fallback``:
+
+      * ``"gsd"`` (default): the table of the ``reference`` camera (the Mavic 4K) is read as a target ground
+        sample distance per altitude bin: its bin width ``W_ref`` at altitude ``h`` means a GSD of
+        ``2 h tan(fov_ref / 2) / W_ref``; the image is scaled to the width that gives the same GSD with its own
+        camera, ``W_ref * tan(fov / 2) / tan(fov_ref / 2)`` (the altitude cancels), snapped up to the tile ladder
+        (:func:`tile_ladder_width`) and never above the native width. An ``"unchanged"`` reference bin means the
+        reference camera's native GSD. So an M210 4K frame (57.12°) at 45 m gets 1152 px (1152 * 0.8541 = 984,
+        snapped up), an M210 1080p frame at 20 m 640 px; no altitude: unchanged.
+      * ``"unchanged"``: native size; ``"formula"``: the :attr:`formula` policy (unchanged when no camera is known).
 
     Attributes:
         table (str): key of :data:`DSS_TABLES`.
-        fallback (str): ``"unchanged"`` or ``"formula"``, for cameras without bins.
+        fallback (str): ``"gsd"``, ``"unchanged"`` or ``"formula"``, for cameras without bins.
+        reference (str): camera whose bins define the target GSD for ``fallback="gsd"`` (default the Mavic 4K; a
+            table without bins for it leaves such images unchanged).
         formula (FormulaScalePolicy or mapping of its options): used by ``"formula"`` entries and the fallback.
     """
 
     table: str = "dss_v1"
-    fallback: str = "unchanged"
+    fallback: str = "gsd"
+    reference: str = "dji_mavic_4k"
     formula: FormulaScalePolicy = field(default_factory=FormulaScalePolicy)
 
     def __post_init__(self) -> None:
         if self.table not in DSS_TABLES:
             raise ValueError(f"table: expected one of {sorted(DSS_TABLES)}, got {self.table!r}")
-        if self.fallback not in ("unchanged", "formula"):
-            raise ValueError(f"fallback: expected 'unchanged' or 'formula', got {self.fallback!r}")
+        if self.fallback not in ("gsd", "unchanged", "formula"):
+            raise ValueError(f"fallback: expected 'gsd', 'unchanged' or 'formula', got {self.fallback!r}")
+        if not isinstance(self.reference, str) or self.reference not in CAMERAS:
+            raise ValueError(f"reference: expected a camera preset name, got {self.reference!r}")
         formula = self.formula
         if isinstance(formula, Mapping):
             formula = FormulaScalePolicy(**formula)
@@ -434,6 +448,8 @@ class DSSPolicy(ScalePolicy):
         cam = _resolve_camera(camera, height, width)
         bins = None if cam is None else DSS_TABLES[self.table].get(cam.name)
         if bins is None:
+            if self.fallback == "gsd":
+                return self._gsd_matched(height, width, altitude_m, cam)
             spec: SizeSpec = self.fallback
         else:
             spec = bins.lookup(altitude_m)
@@ -445,6 +461,24 @@ class DSSPolicy(ScalePolicy):
         if (tw < th) != (width < height) and tw != th and width != height:
             tw, th = th, tw
         return th, tw
+
+
+    def _gsd_matched(self, height: int, width: int, altitude_m: Optional[float],
+                     cam: Optional[Camera]) -> Tuple[int, int]:
+        """``fallback="gsd"``: the reference camera's bin read as a target GSD (see the class docstring)."""
+        if cam is None or altitude_m is None or self.reference not in DSS_TABLES[self.table]:
+            return height, width
+        ref = get_camera(self.reference)
+        spec = DSS_TABLES[self.table][self.reference].lookup(altitude_m)
+        if spec == "formula":
+            return self.formula._target(height, width, altitude_m, cam)
+        ref_width = max(ref.width, ref.height) if spec == "unchanged" else max(spec)
+        ref_fov = ref.hfov_deg if ref.width >= ref.height else ref.rotated().hfov_deg
+        needed = ref_width * math.tan(math.radians(cam.hfov_deg) / 2) / math.tan(math.radians(ref_fov) / 2)
+        new_width = tile_ladder_width(int(math.ceil(needed - 1e-9)), self.formula.tile_size, self.formula.overlap)
+        if new_width >= width:
+            return height, width
+        return _height_for_width(new_width, height, width), new_width
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -188,7 +188,7 @@ def test_oblique_objects_shrink_towards_the_top():
 
 
 def test_rendered_buoys_have_their_physical_diameter():
-    """Buoys are discs of 0.4-1.0 m: whatever their orientation, the mask gives back the diameter."""
+    """Buoys are discs of 1.45-1.95 m: whatever their orientation, the mask gives back the diameter."""
     cfg = SceneConfig(class_weights={5: 1.0}, distractors_per_image=(0, 0))
     altitude = 25.0
     gsd = get_camera("dji_m210_1080p").gsd(altitude)
@@ -196,9 +196,9 @@ def test_rendered_buoys_have_their_physical_diameter():
     assert len(anns) >= 5
     for a in anns:
         diameter = 2 * math.sqrt(a["area"] / math.pi) * gsd
-        assert 0.38 <= diameter <= 1.03, diameter
+        assert 1.42 <= diameter <= 1.98, diameter
         x1, y1, x2, y2 = a["bbox"]
-        assert 0.38 <= (x2 - x1) * gsd <= 1.05
+        assert 1.42 <= (x2 - x1) * gsd <= 2.0
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -281,3 +281,44 @@ def test_cli_synth_quick(tmp_path, capsys):
     assert "wrote 2 images" in capsys.readouterr().out
     assert main(["synth", "--out", str(tmp_path / "bad"), "--recipe", "quick", "--seed", "-3"]) == 2
     assert "seed: expected a non-negative int, got -3" in capsys.readouterr().err
+
+
+def test_distractors_are_recorded_per_image_never_as_annotations():
+    coco = generate_annotations("default", seed=0, num_images=12)
+    boxes = [(im, d) for im in coco["images"] for d in im["distractors"]]
+    assert len(boxes) >= 12  # 0-6 per image by default
+    for im, d in boxes:
+        x, y, w, h = d["bbox"]
+        assert w > 0 and h > 0 and x >= 0 and y >= 0 and x + w <= im["width"] + 1e-6 and y + h <= im["height"] + 1e-6
+        assert isinstance(d["kind"], str) and d["kind"]
+    assert all(a["category_id"] != 0 for a in coco["annotations"])
+
+
+def test_realism_long_side_in_metres_all_five_classes(fixtures_dir, default_layout):
+    """Long side x nadir GSD (4K frames, |pitch| >= 60 deg; jet-skis >= 45 deg): synthetic medians within 1.35x of
+    the real SeaDronesSee val medians for every class (real: swimmer 1.34, boat 6.27, jet-ski 2.05, LSA 0.83,
+    buoy 1.66 m)."""
+    def medians(coco):
+        images = {i["id"]: i for i in coco["images"]}
+        vals: dict = {}
+        for a in coco["annotations"]:
+            img = images[a["image_id"]]
+            meta = img.get("meta")
+            if (img["width"], img["height"]) != (3840, 2160) or not meta:
+                continue
+            alt = meta.get("height_above_takeoff(meter)", meta.get("altitude"))
+            pitch = meta.get("gimbal_pitch(degrees)", meta.get("gimbal_pitch"))
+            min_pitch = 45.0 if a["category_id"] == 3 else 60.0
+            if alt is None or pitch is None or abs(pitch) < min_pitch:
+                continue
+            gsd = 2 * alt * math.tan(math.radians(65.0 / 2)) / 3840
+            vals.setdefault(a["category_id"], []).append(max(a["bbox"][2], a["bbox"][3]) * gsd)
+        return {c: float(np.median(v)) for c, v in vals.items()}
+
+    real = medians(json.loads((fixtures_dir / "seadronessee" / "instances_val.json").read_text()))
+    for cid, value in {1: 1.34, 2: 6.27, 3: 2.05, 4: 0.83, 5: 1.66}.items():
+        assert real[cid] == pytest.approx(value, abs=0.01), (cid, real[cid])
+    synth = medians(default_layout)
+    for cid in (1, 2, 3, 4, 5):
+        ratio = synth[cid] / real[cid]
+        assert 1 / 1.35 <= ratio <= 1.35, (cid, synth[cid], real[cid])

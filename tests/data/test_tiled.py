@@ -226,3 +226,64 @@ def test_cli_tile_dataset_with_split(tmp_path, capsys):
     assert rc == 0 and len(load_coco(tmp_path / "o2" / "annotations.json")["images"]) == 10
     assert main(["tile-dataset", str(ann), "--out", str(tmp_path / "o3"), "--crop", "abc"]) == 2
     assert "--crop: expected" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------- scale-matched tiles
+def _m210_frame(tmp_path, distractors=()):
+    """One 1920x1080 M210 frame at 20 m with one 30 x 30 px object at (960, 540); optional distractor boxes."""
+    img = torch.zeros(3, 1080, 1920)
+    img[0, 540:570, 960:990] = 1.0
+    save_image(tmp_path / "src" / "images" / "f.png", img)
+    entry = {"id": 1, "file_name": "f.png", "width": 1920, "height": 1080, "source": "dji_m210_1080p",
+             "meta": {"height_above_takeoff(meter)": 20.0}, "distractors": [{"bbox": list(b), "kind": "plank"}
+                                                                             for b in distractors]}
+    return write_coco(tmp_path / "src" / "annotations.json", [entry],
+                      [{"image_id": 1, "category_id": 1, "bbox": [960, 540, 30, 30]}])
+
+
+def test_tile_coco_dataset_native_and_dss_scales(tmp_path):
+    ann = _m210_frame(tmp_path)
+    out = tile_coco_dataset(ann, None, tmp_path / "t", crop_size=640, overlap=0.2, scale_policy=["none", "dss_v2"])
+    coco = load_coco(out)
+    native = [im for im in coco["images"] if "scale" not in im]
+    dss = [im for im in coco["images"] if "scale" in im]
+    # native: the object lies in the tiles whose window contains x 960-990, y 540-570 (cols 512 and 1024 ... )
+    assert all("_s1_" not in im["file_name"] for im in native) and len(native) >= 1
+    # dss_v2 for the M210 1080p at 20 m: the Mavic's 640 px bin read as a GSD -> 640x360, one tile, scale 1/3
+    assert len(dss) == 1 and dss[0]["file_name"] == "f_s1_x0_y0.png"
+    assert (dss[0]["width"], dss[0]["height"]) == (640, 360)
+    assert dss[0]["scale"] == pytest.approx([1 / 3, 1 / 3])
+    (a,) = [a for a in coco["annotations"] if a["image_id"] == dss[0]["id"]]
+    assert a["bbox"] == pytest.approx([320.0, 180.0, 10.0, 10.0])
+    tile = load_image(tmp_path / "t" / "images" / dss[0]["file_name"])
+    assert tile.shape == (3, 360, 640) and tile[0, 182:188, 322:328].min() > 0.9
+    assert coco["info"]["tiling"]["scale_policy"] == ["none", "dss_v2"]
+    with pytest.raises(ValueError, match="scale_policy: expected policy names"):
+        tile_coco_dataset(ann, None, tmp_path / "bad", crop_size=640, scale_policy=[3])
+
+
+def test_tile_coco_dataset_same_size_policies_are_not_duplicated(tmp_path):
+    ann = _m210_frame(tmp_path)
+    a = load_coco(tile_coco_dataset(ann, None, tmp_path / "a", crop_size=640, scale_policy=["none"]))
+    b = load_coco(tile_coco_dataset(ann, None, tmp_path / "b", crop_size=640, scale_policy=["none", "none"]))
+    assert len(a["images"]) == len(b["images"])
+
+
+def test_tile_coco_dataset_empty_share_takes_hard_negatives_first(tmp_path):
+    # native 640/0.2 grid of 1920x1080: x 0, 512, 1024, 1280; y 0, 440 -> 8 tiles. The object (960-990, 540-570)
+    # is in tiles (512, 0) and (512, 440); a distractor at (100, 100)-(140, 120) only in tile (0, 0).
+    ann = _m210_frame(tmp_path, distractors=[(100, 100, 40, 20)])
+    out = tile_coco_dataset(ann, None, tmp_path / "t", crop_size=640, overlap=0.2, empty_share=0.5)
+    coco = load_coco(out)
+    info = coco["info"]["tiling"]
+    assert info["tiles"] == 8 and info["tiles_with_objects"] == 2 and info["hard_negative_tiles"] == 1
+    # empty tiles up to half the set: 0.5 / (1 - 0.5) * 2 = 2, the hard negative among them
+    assert info["empty_tiles_kept"] == 2 and info["hard_negative_tiles_kept"] == 1
+    names = {im["file_name"] for im in coco["images"]}
+    assert {"f_x0_y0.png", "f_x512_y0.png", "f_x512_y440.png"} <= names and len(names) == 4
+    assert all("distractors" not in im for im in coco["images"])
+    # 20 %: int(0.25 * 2) = 0 empty tiles
+    info = load_coco(tile_coco_dataset(ann, None, tmp_path / "u", crop_size=640, empty_share=0.2))["info"]["tiling"]
+    assert info["empty_tiles_kept"] == 0
+    with pytest.raises(ValueError, match="empty_share"):
+        tile_coco_dataset(ann, None, tmp_path / "bad", crop_size=640, empty_share=1.0)

@@ -118,12 +118,41 @@ def test_dss_missing_altitude_mavic_and_multispectral_unchanged():
         assert dss_policy(name).target_size(*MULTI, None) == MULTI
 
 
-def test_dss_cameras_without_bins():
-    v1 = dss_policy("dss_v1")
+def test_dss_cameras_without_bins_unchanged_fallback():
+    v1 = dss_policy("dss_v1", fallback="unchanged")
     assert v1.target_size(1080, 1920, 20.0) == (1080, 1920)  # dji_m210_1080p: no bins in Table 3.2
     assert v1.target_size(1000, 1000, 20.0) == (1000, 1000)  # no camera at all
     # an M210 4K frame named explicitly is not the Mavic: no bins either
     assert v1.target_size(*MAVIC, 20.0, camera="dji_m210_4k") == MAVIC
+
+
+def test_dss_cameras_without_bins_match_the_mavic_gsd():
+    """Default fallback "gsd": the Mavic bin's GSD, reached with the other camera's FOV, snapped up the ladder."""
+    ratio = math.tan(math.radians(57.12 / 2)) / math.tan(math.radians(65.0 / 2))  # M210 vs Mavic: 0.8544
+    v2 = dss_policy("dss_v2")
+    # M210 4K at 45 m: Mavic bin [30, 60) is 1152 px -> 1152 * 0.8544 = 984.3 -> ladder 1152 (640 + 512)
+    assert 1152 * ratio == pytest.approx(984.3, abs=0.1)
+    assert v2.target_size(*MAVIC, 45.0, camera="dji_m210_4k") == (648, 1152)
+    # M210 4K at 100 m: bin [90, 120) is 2176 -> 1859.2 -> 2176; at 140 m: 2688 -> 2296.6 -> 2688
+    assert v2.target_size(*MAVIC, 100.0, camera="dji_m210_4k") == (1224, 2176)
+    assert v2.target_size(*MAVIC, 140.0, camera="dji_m210_4k") == (1512, 2688)
+    # >= 150 m: the Mavic's native GSD, 3840 * 0.8544 = 3280.9 -> 3712 = 640 + 6 * 512
+    assert v2.target_size(*MAVIC, 200.0, camera="dji_m210_4k") == (2088, 3712)
+    # M210 1080p at 20 m: 640 * 0.8544 = 546.8 -> 640; guessed from the 1920x1080 size
+    assert v2.target_size(1080, 1920, 20.0) == (360, 640)
+    # M210 1080p at 100 m: 1859.2 -> 2176 > 1920 native: unchanged (never upscaled)
+    assert v2.target_size(1080, 1920, 100.0) == (1080, 1920)
+    # no altitude, or no camera: unchanged; the Mavic keeps the thesis's exact bins
+    assert v2.target_size(*MAVIC, None, camera="dji_m210_4k") == MAVIC
+    assert v2.target_size(1000, 1000, 20.0) == (1000, 1000)
+    assert v2.target_size(*MAVIC, 45.0) == (648, 1152)
+    with pytest.raises(ValueError, match="reference: expected a camera preset name, got 'nope'"):
+        dss_policy("dss_v2", reference="nope")
+    # a reference camera without bins in the table: nothing to match, unchanged
+    assert dss_policy("dss_v2", reference="dji_m210_4k").target_size(1080, 1920, 20.0) == (1080, 1920)
+
+
+def test_dss_cameras_without_bins_formula_fallback():
     f = dss_policy("dss_v1", fallback="formula")
     # M210 at 20 m, 57.12°: p = floor(2 * 20 * tan(28.56°) * sqrt(80 / 0.48)) = 281 -> 640 x 360
     assert f.target_size(1080, 1920, 20.0) == (360, 640)
@@ -147,7 +176,7 @@ def test_register_dss_table(clean_registries):
     assert p.target_size(*MAVIC, 39.0) == (648, 1152)
     assert p.target_size(*MAVIC, 40.0) == MAVIC
     assert p.target_size(*MAVIC) == (360, 640)
-    assert p.target_size(1080, 1920, 10.0) == (1080, 1920)
+    assert p.target_size(1080, 1920, 10.0) == (648, 1152)  # M210 1080p: the 1152 bin's GSD, 1152 * 0.8544 -> 1152
     with pytest.raises(ValueError, match="already exists|exists"):
         register_dss_table("dss_v1", {})
 

@@ -3,7 +3,8 @@
 ``annotations.json`` layout:
 
 - ``images``: ``id``, ``file_name``, ``width``, ``height``, ``source`` (the camera preset name), ``sea_condition``
-  (always; also inside ``meta``), ``meta``: SeaDronesSee's video schema ``{"height_above_takeoff(meter)",
+  (always; also inside ``meta``), ``distractors`` (the non-target items drawn: COCO ``bbox`` x, y, w, h and
+  ``kind``; hard negatives for training, causes for error analysis), ``meta``: SeaDronesSee's video schema ``{"height_above_takeoff(meter)",
   "gimbal_pitch(degrees)", "sea_condition"}``, its multispectral schema ``{"altitude", "gimbal_pitch",
   "sea_condition"}`` for ``trinity_multispectral``, or ``null`` (no altitude, like 454 real val images).
 - ``annotations``: ``id``, ``image_id``, ``category_id``, ``bbox`` (COCO x, y, w, h: the tight box of the mask),
@@ -34,7 +35,7 @@ __all__ = ["generate_dataset", "generate_annotations", "make_contact_sheet", "JP
 JPEG_QUALITY = 90
 #: Version of what the renderer draws. Bump it whenever a change alters the images or annotations of a
 #: (recipe, seed): caches of generated sets (the benchmarks' test sets) are keyed on it, so stale ones are not reused.
-RENDERER_VERSION = "2"
+RENDERER_VERSION = "3"
 
 
 def _check_count(name: str, value, allow_none: bool = True) -> Optional[int]:
@@ -74,6 +75,8 @@ def _one(args: Tuple[ImagePlan, str, Optional[str], bool]) -> Tuple[dict, List[d
 
     cam = get_camera(plan.camera)
     entry = _image_entry(plan, plan.index + 1, cam.width, cam.height)
+    entry["distractors"] = [{"bbox": [d["bbox"][0], d["bbox"][1], d["bbox"][2] - d["bbox"][0],
+                                      d["bbox"][3] - d["bbox"][1]], "kind": d["kind"]} for d in res.distractors]
     if image_dir is not None and res.image is not None:
         ok, buf = cv2.imencode(".jpg", cv2.cvtColor(res.image, cv2.COLOR_RGB2BGR),
                                [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])

@@ -16,10 +16,11 @@ Sizes (metres; SeaDronesSee classes):
   skin, hair or cap, dark or bright clothing, some with orange life jackets; submerged parts tinted by the water.
 - boat (2): ``motorboat`` 3.5-10 m, ``rib`` 3-7 m, ``sailboat`` 6-10 m, ``kayak`` 2.5-5 m, ``rowboat`` 2-4.5 m;
   white or coloured hulls, deck, cabin, engine; wake when moving, shadow.
-- jetski (3): 2.8-3.4 x 1.0-1.25 m, usually with a rider and a wake.
+- jetski (3): 2.2-3.2 x 0.9-1.2 m (stand-up to three-seat personal watercraft), usually with a rider and a wake.
 - life_saving_appliances (4): ``ring`` (0.6-0.85 m ring buoy, orange with white bands), ``raft`` (1.2-2.2 m),
   ``jacket`` (a life jacket on its own).
-- buoy (5): 0.4-1.0 m, red, green, yellow or orange.
+- buoy (5): 1.45-1.95 m, red, green, yellow or orange (the large marker buoys of SeaDronesSee: their long side
+  is 1.56-1.92 m, 5th-95th percentile, in the real val annotations at gimbal pitch >= 60 deg).
 - distractors (category 0, never annotated): planks, seaweed, foam blobs, plastic.
 """
 from __future__ import annotations
@@ -349,7 +350,7 @@ def _boat(rng: np.random.Generator) -> ObjectSpec:
 
 
 def _jetski(rng: np.random.Generator) -> ObjectSpec:
-    length, beam = float(rng.uniform(2.8, 3.4)), float(rng.uniform(1.0, 1.25))
+    length, beam = float(rng.uniform(2.2, 3.2)), float(rng.uniform(0.9, 1.2))
     hull_col = _jit(rng, _pick(rng, [(0.93, 0.93, 0.93), (0.08, 0.08, 0.09), (0.95, 0.8, 0.1), (0.85, 0.15, 0.1),
                                       (0.15, 0.35, 0.85)]))
     accent = _jit(rng, _pick(rng, [(0.95, 0.8, 0.1), (0.1, 0.1, 0.1), (0.85, 0.15, 0.1), (0.15, 0.55, 0.9)]))
@@ -408,7 +409,7 @@ def _lsa(rng: np.random.Generator) -> ObjectSpec:
 
 
 def _buoy(rng: np.random.Generator) -> ObjectSpec:
-    d = float(rng.uniform(0.4, 1.0))
+    d = float(rng.uniform(1.45, 1.95))
     col = _jit(rng, _pick(rng, [(0.85, 0.1, 0.08), (0.05, 0.5, 0.15), (0.96, 0.82, 0.05), (1.0, 0.45, 0.05)]), 0.06)
     r = d / 2
     parts = [Part([_ellipse(0, 0, r, r, 24)], col)]

@@ -90,6 +90,9 @@ class SceneResult:
         sea_condition (str): the condition name.
         gimbal_pitch_deg (float), altitude_m (float), camera (str).
         num_distractors (int): non-target items drawn.
+        distractors (list of dict): the drawn non-target items, ``bbox`` (x1, y1, x2, y2 float) and ``kind``
+            (never annotated as objects; recorded so that training can pick hard negatives and error analysis can
+            name the cause of a false positive).
     """
 
     image: Optional[np.ndarray]
@@ -99,6 +102,7 @@ class SceneResult:
     gimbal_pitch_deg: float
     camera: str
     num_distractors: int = 0
+    distractors: List[dict] = field(default_factory=list)
 
 
 def mask_to_rle(raster: Raster, height: int, width: int) -> dict:
@@ -302,8 +306,13 @@ def render(camera: Union[str, Camera], altitude_m: float, gimbal_pitch_deg: floa
         r = rasters[i]
         annotations.append({"bbox": list(r.bbox()), "category_id": int(o.category_id),
                             "segmentation": mask_to_rle(r, h, w), "area": r.area, "kind": o.kind})
+    drawn = []
+    for o in distractors:
+        r = rasterize(o, h, w)
+        if r is not None and r.area > 0:
+            drawn.append({"bbox": [float(v) for v in r.bbox()], "kind": o.kind})
     result = SceneResult(None, annotations, cond.name, float(altitude_m), float(gimbal_pitch_deg), cam.name,
-                         len(distractors))
+                         len(distractors), drawn)
     if layout_only:
         return result
 
