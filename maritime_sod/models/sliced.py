@@ -128,8 +128,11 @@ class SlicedDetector(nn.Module):
         match_metric: ``"ios"`` or ``"iou"`` for merging.
         match_threshold: overlap above which two predictions are merged / suppressed.
         class_agnostic: merge across classes.
-        full_image_pass: also run the model once on each whole image and merge its boxes with the tiles'
-            (helps objects larger than a tile).
+        full_image_pass: also run the model once on each whole image *resized to the tile size* (longest side
+            = the tile's longest side, aspect ratio kept; the common tools' "standard prediction") and merge its
+            boxes, mapped back to the image's pixels, with the tiles'. It finds objects larger than a tile that
+            the tiles only see in fragments. Images that fit in one tile are skipped (their one tile is the whole
+            image already).
         score_threshold: drop predictions below this score before merging (``None``: keep what the model
             returns).
 
@@ -221,12 +224,24 @@ class SlicedDetector(nn.Module):
             all_labels.append(labels)
             all_index.append(batch.image_index[tile_idx])
         if self.full_image_pass:
-            boxes, scores, labels, idx = self._run_model(imgs)
-            wins = torch.cat([torch.zeros_like(sizes), sizes], dim=1)[idx]
-            all_boxes.append(_clip_to_windows(boxes, wins))
-            all_scores.append(scores)
-            all_labels.append(labels)
-            all_index.append(idx)
+            tile = self.tile_size if isinstance(self.tile_size, int) else max(self.tile_size)
+            big = [i for i, im in enumerate(imgs) if max(im.shape[-2:]) > tile]
+            small, factors = [], []
+            for i in big:
+                h, w = imgs[i].shape[-2:]
+                f = tile / max(h, w)
+                resized, scale = resize_image(imgs[i], (max(1, round(h * f)), max(1, round(w * f))))
+                small.append(resized)
+                factors.append(scale.flip(0).repeat(2))  # (sy, sx) -> (sx, sy, sx, sy)
+            for start in range(0, len(small), self.batch_size):
+                chunk = small[start:start + self.batch_size]
+                boxes, scores, labels, idx = self._run_model(chunk)
+                boxes = boxes / torch.stack(factors[start:start + self.batch_size])[idx]
+                image_idx = torch.tensor(big[start:start + self.batch_size], device=device)[idx]
+                all_boxes.append(boxes)
+                all_scores.append(scores)
+                all_labels.append(labels)
+                all_index.append(image_idx)
         boxes = torch.cat(all_boxes)
         scores = torch.cat(all_scores)
         labels = torch.cat(all_labels)

@@ -72,16 +72,29 @@ def test_boxes_empty_after_clipping_are_dropped_and_no_detections_work():
     assert [o["boxes"].shape[0] for o in out] == [0, 0]
 
 
+def tiles_only_count(model, img):
+    return SlicedDetector(model, tile_size=128, overlap=0.25, merge="none")([img])[0]["boxes"].shape[0]
+
+
 def test_full_image_pass_is_merged_with_tiles():
     img = _image_with_rect(200, 300, 20, 30, 250, 180)  # larger than a 128 tile
     model = BrightBoxModel(score_by_area=True)
     tiles_only = SlicedDetector(model, tile_size=128, overlap=0.25)([img])[0]
     assert [20.0, 30.0, 250.0, 180.0] not in tiles_only["boxes"].tolist()  # only fragments
     model.calls.clear()
-    out = SlicedDetector(model, tile_size=128, overlap=0.25, full_image_pass=True)([img])[0]
-    assert [(3, 200, 300)] in model.calls
-    # the full-image box ranks first and absorbs every fragment (IoS = 1)
-    assert out["boxes"].tolist() == [[20.0, 30.0, 250.0, 180.0]]
+    out = SlicedDetector(model, tile_size=128, overlap=0.25, full_image_pass=True, merge="none")([img])[0]
+    # the whole image at model size: longest side 300 -> 128, 200 * 128 / 300 = 85.3 -> 85 rows
+    assert [(3, 85, 128)] in model.calls
+    # its box comes back mapped by 300 / 128 and 200 / 85; one resized pixel is 2.35 px of the original, so the
+    # whole object is found within 3 px (the tiles alone only give fragments)
+    err = (out["boxes"] - torch.tensor([20.0, 30.0, 250.0, 180.0])).abs().amax(dim=1)
+    assert int((err <= 3.0).sum()) == 1 and out["boxes"].shape[0] == tiles_only_count(model, img) + 1
+
+
+def test_full_image_pass_skips_images_that_fit_one_tile():
+    model = BrightBoxModel()
+    SlicedDetector(model, tile_size=128, full_image_pass=True)([_image_with_rect(100, 120, 10, 10, 20, 20)])
+    assert model.calls == [[(3, 100, 120)]]  # the single tile only, no second pass
 
 
 def test_score_threshold_and_batched_tensor_input():
