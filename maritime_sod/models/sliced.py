@@ -271,6 +271,10 @@ class AltitudeAwareDetector(nn.Module):
         camera: a :class:`maritime_sod.tiling.camera.Camera` or preset name used for every image; ``None``:
             the meta's ``camera`` name, else :func:`maritime_sod.tiling.camera.camera_for_image` from the
             image size and meta ``source``.
+        size_prior: a `maritime_sod.models.SizePrior` applied to every image whose altitude and camera are known
+            (boxes whose long side in metres, at the GSD of the box's position — oblique geometry when the meta
+            has a `gimbal_pitch` — no object of their class has are dropped or down-weighted); "default" (the
+            default): `SizePrior()`; None: off.
 
     ``forward(images, altitudes=None, metas=None)``: ``images`` as :func:`prepare_images` takes them (uint8
     images are resized before their conversion to float, which is cheaper on CPU); ``altitudes`` is a list of
@@ -280,8 +284,16 @@ class AltitudeAwareDetector(nn.Module):
     (:func:`maritime_sod.tiling.scaling.unscale_boxes`).
     """
 
-    def __init__(self, sliced: nn.Module, policy: Any = None, camera: Any = None) -> None:
+    def __init__(self, sliced: nn.Module, policy: Any = None, camera: Any = None,
+                 size_prior: Any = "default") -> None:
         super().__init__()
+        from .size_prior import SizePrior
+
+        if isinstance(size_prior, str) and size_prior == "default":
+            size_prior = SizePrior()
+        elif size_prior is not None and not isinstance(size_prior, SizePrior):
+            raise ValueError(f"size_prior: expected 'default', None or a SizePrior, got {size_prior!r}")
+        self.size_prior = size_prior
         if policy is None:
             policy = dss_policy("dss_v2")
         elif isinstance(policy, str):
@@ -315,7 +327,20 @@ class AltitudeAwareDetector(nn.Module):
             raise ValueError(f"altitudes: expected {n} values (one per image), got {len(altitudes)}")
         if metas is not None and len(metas) != n:
             raise ValueError(f"metas: expected {n} dicts (one per image), got {len(metas)}")
-        sizes = []
+        return [self.policy.target_size(int(img.shape[-2]), int(img.shape[-1]), altitude_m=alt, camera=cam)
+                for img, (alt, cam, _) in zip(images, self.frame_geometry(images, altitudes, metas))]
+
+    def frame_geometry(self, images: List[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
+                       metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None
+                       ) -> List[Tuple[Optional[float], Optional[Camera], Optional[float]]]:
+        """(altitude_m, camera, gimbal_pitch) per image: the altitude from `altitudes[i]`, else the meta's
+        `altitude_m`; the camera as documented in the class; the gimbal pitch from the meta's `gimbal_pitch`."""
+        n = len(images)
+        if altitudes is not None and len(altitudes) != n:
+            raise ValueError(f"altitudes: expected {n} values (one per image), got {len(altitudes)}")
+        if metas is not None and len(metas) != n:
+            raise ValueError(f"metas: expected {n} dicts (one per image), got {len(metas)}")
+        out = []
         for i, img in enumerate(images):
             h, w = int(img.shape[-2]), int(img.shape[-1])
             meta = metas[i] if metas is not None else None
@@ -324,10 +349,10 @@ class AltitudeAwareDetector(nn.Module):
                 alt = meta.get("altitude_m")
             if alt is not None and not (float(alt) > 0.0):
                 raise ValueError(f"altitudes[{i}]: expected a positive altitude in metres or None, got {alt!r}")
-            cam = self._camera_for(h, w, meta)
-            nh, nw = self.policy.target_size(h, w, altitude_m=None if alt is None else float(alt), camera=cam)
-            sizes.append((int(nh), int(nw)))
-        return sizes
+            pitch = meta.get("gimbal_pitch") if meta else None
+            out.append((None if alt is None else float(alt), self._camera_for(h, w, meta),
+                        None if pitch is None else float(pitch)))
+        return out
 
     @torch.inference_mode()
     def forward(self, images: ImagesLike, altitudes: Optional[Sequence[Optional[float]]] = None,
@@ -337,7 +362,9 @@ class AltitudeAwareDetector(nn.Module):
         # uint8 input stays uint8 through the resize on CPU (torch's uint8 kernels are several times faster than
         # float32 ones, and the float copy is then made of the smaller image); everything else as prepare_images.
         imgs = images_for_resize(images, device)
-        sizes = self.target_sizes(imgs, altitudes, metas)
+        geometry = self.frame_geometry(imgs, altitudes, metas)
+        sizes = [self.policy.target_size(int(img.shape[-2]), int(img.shape[-1]), altitude_m=alt, camera=cam)
+                 for img, (alt, cam, _) in zip(imgs, geometry)]
         scaled, scales = [], []
         for img, (nh, nw) in zip(imgs, sizes):
             if (nh, nw) == tuple(img.shape[-2:]):
@@ -348,9 +375,15 @@ class AltitudeAwareDetector(nn.Module):
             scales.append(scale)
         results = self.sliced(scaled)
         mapped = []
-        for img, res, scale in zip(imgs, results, scales):
+        for img, res, scale, (alt, cam, pitch) in zip(imgs, results, scales, geometry):
             boxes = res["boxes"]
             if scale is not None:
                 boxes = clip_boxes(unscale_boxes(boxes, scale), int(img.shape[-2]), int(img.shape[-1]))
-            mapped.append({**res, "boxes": boxes})
+            out = {**res, "boxes": boxes}
+            if self.size_prior is not None and alt is not None and cam is not None:
+                from .size_prior import frame_box_gsd
+
+                gsd = frame_box_gsd(boxes, int(img.shape[-2]), int(img.shape[-1]), cam, alt, pitch)
+                out = self.size_prior.apply(out, gsd)
+            mapped.append(out)
         return mapped

@@ -69,6 +69,7 @@ from ..tiling.camera import Camera, get_camera
 from ..tiling.grid import _padded, _window_view, count_tiles, tile_grid
 from ..tiling.merge import MERGE_METHODS, merge_predictions, nmm
 from ..tiling.scaling import resize_image, scale_boxes, unscale_boxes
+from .size_prior import frame_box_gsd
 from .sliced import AltitudeAwareDetector, SlicedDetector, _clip_to_windows, images_for_resize, model_device
 
 __all__ = ["TwoStageDetector", "merge_rois", "plan_crops", "PROPOSERS", "get_proposer", "register_proposer"]
@@ -324,6 +325,8 @@ class TwoStageDetector(nn.Module):
         direct_max_tiles: an image whose full sliced pass has at most this many tiles skips the proposer and gets
             that pass (default 1: a frame the DSS policy scales to one tile, e.g. a 4K frame below 30 m, cannot
             get cheaper than one detector input); 0: every image goes through the proposer.
+        size_prior: as in AltitudeAwareDetector ("default": `SizePrior()` whenever the altitude and camera are
+            known; None: off).
 
     ``forward(images, altitudes=None, cameras=None, metas=None) -> list[dict(boxes Tensor[K, 4], scores Tensor[K],
     labels LongTensor[K])]``, boxes in original pixels on the detector's device. ``images``: a list of
@@ -358,6 +361,7 @@ class TwoStageDetector(nn.Module):
         cap_crops: bool = True,
         proposer_input: str = "original",
         direct_max_tiles: int = 1,
+        size_prior: Any = "default",
     ) -> None:
         super().__init__()
         if not callable(proposer):
@@ -403,7 +407,8 @@ class TwoStageDetector(nn.Module):
             score_threshold=base.score_threshold if base is not None else None,
         )
         # Policy / camera validation and per-image target sizes are AltitudeAwareDetector's (it only plans here).
-        self._scaler = AltitudeAwareDetector(nn.Identity(), policy=policy, camera=camera)
+        self._scaler = AltitudeAwareDetector(nn.Identity(), policy=policy, camera=camera, size_prior=size_prior)
+        self.size_prior = self._scaler.size_prior
         self.proposer = proposer
         self.crop_size = crop_size
         self.context_px = float(context_px)
@@ -463,30 +468,32 @@ class TwoStageDetector(nn.Module):
 
     # -- helpers ------------------------------------------------------------------------------------------------
 
-    def _target_sizes(self, imgs: List[Tensor], altitudes, cameras, metas) -> List[Tuple[int, int]]:
+    def _geometry(self, imgs: List[Tensor], altitudes, cameras, metas) -> List[Tuple[Any, Any, Any]]:
+        """(altitude_m, camera, gimbal_pitch) per image: AltitudeAwareDetector.frame_geometry, with a per-image
+        `cameras[i]` taking the place of the meta's camera (unless the module has a fixed camera)."""
         n = len(imgs)
+        base = self._scaler.frame_geometry(imgs, altitudes, metas)  # validates altitudes / metas
         if cameras is None:
-            return self._scaler.target_sizes(imgs, altitudes, metas)
+            return base
         if isinstance(cameras, (str, Camera)) or not isinstance(cameras, Sequence) or len(cameras) != n:
             what = len(cameras) if isinstance(cameras, Sequence) and not isinstance(cameras, str) else cameras
             raise ValueError(f"cameras: expected a list of {n} cameras (Camera, preset name or None), got {what!r}")
-        base = self._scaler.target_sizes(imgs, altitudes, metas)  # validates altitudes / metas
-        sizes = []
-        for i, (img, cam) in enumerate(zip(imgs, cameras)):
+        out = []
+        for i, ((alt, cam0, pitch), cam) in enumerate(zip(base, cameras)):
             if cam is None or self.camera is not None:
-                sizes.append(base[i])
+                out.append((alt, cam0, pitch))
                 continue
             if isinstance(cam, str):
                 cam = get_camera(cam)
             elif not isinstance(cam, Camera):
                 raise ValueError(f"cameras[{i}]: expected a Camera, a preset name or None, got {type(cam).__name__}")
-            alt = altitudes[i] if altitudes is not None else None
-            if alt is None and metas is not None and metas[i] is not None:
-                alt = metas[i].get("altitude_m")
-            h, w = int(img.shape[-2]), int(img.shape[-1])
-            nh, nw = self.policy.target_size(h, w, altitude_m=None if alt is None else float(alt), camera=cam)
-            sizes.append((int(nh), int(nw)))
-        return sizes
+            out.append((alt, cam, pitch))
+        return out
+
+    def _target_sizes(self, imgs: List[Tensor], altitudes, cameras, metas) -> List[Tuple[int, int]]:
+        return [tuple(int(v) for v in self.policy.target_size(int(img.shape[-2]), int(img.shape[-1]),
+                                                              altitude_m=alt, camera=cam))
+                for img, (alt, cam, _) in zip(imgs, self._geometry(imgs, altitudes, cameras, metas))]
 
     def _proposals(self, imgs: List[Tensor]) -> List[Tuple[Tensor, Tensor]]:
         """Proposer call -> validated (boxes Tensor[K, 4], scores Tensor[K]) per image, on the CPU (for planning)."""
@@ -560,7 +567,10 @@ class TwoStageDetector(nn.Module):
                 floats[i] = imgs[i] if imgs[i].is_floating_point() else to_float_image(imgs[i])
             return floats[i]
 
-        sizes = self._target_sizes(imgs, altitudes, cameras, metas)
+        geometry = self._geometry(imgs, altitudes, cameras, metas)
+        sizes = [tuple(int(v) for v in self.policy.target_size(int(im.shape[-2]), int(im.shape[-1]), altitude_m=alt,
+                                                               camera=cam))
+                 for im, (alt, cam, _) in zip(imgs, geometry)]
         c = self.crop_size
         roi_align_mode = self._use_roi_align(device)
         scales = [torch.tensor([nh / im.shape[-2], nw / im.shape[-1]], dtype=torch.float32, device=device)
@@ -682,6 +692,11 @@ class TwoStageDetector(nn.Module):
                                         metric=self.sliced.match_metric, threshold=self.sliced.match_threshold,
                                         class_agnostic=self.sliced.class_agnostic)
             results.append({"boxes": b, "scores": s, "labels": l})
+        if self.size_prior is not None:
+            for i, (img, (alt, cam, pitch)) in enumerate(zip(imgs, geometry)):
+                if alt is not None and cam is not None:
+                    gsd = frame_box_gsd(results[i]["boxes"], int(img.shape[-2]), int(img.shape[-1]), cam, alt, pitch)
+                    results[i] = self.size_prior.apply(results[i], gsd)
         sync()
         t2 = time.perf_counter()
 

@@ -216,3 +216,24 @@ def test_altitude_aware_bad_arguments():
         det([torch.zeros(3, 10, 10)], altitudes=[-3.0])
     with pytest.raises(ValueError, match="camera: expected None, a preset name or a Camera"):
         AltitudeAwareDetector(det.sliced, camera=3)
+
+
+def test_altitude_aware_applies_the_size_prior_when_altitude_is_known():
+    # Mavic 4K at 50 m: GSD = 2 * 50 * tan(32.5 deg) / 3840 = 0.01659 m/px. A 1300 px "swimmer" (21.6 m; its
+    # tile fragments 540, 640 and 376 px: 9.0, 10.6, 6.2 m) is longer than the default swimmer range 0.28-4.2 m:
+    # dropped; a 60 px one (1.0 m) is kept.
+    gsd = 2 * 50 * np.tan(np.radians(32.5)) / 3840
+    assert 376 * gsd == pytest.approx(6.24, abs=0.01)
+    big = _image_with_rect(2160, 3840, 100, 100, 1400, 300)
+    small = _image_with_rect(2160, 3840, 100, 100, 160, 120)
+    sliced = SlicedDetector(BrightBoxModel(), tile_size=640, overlap=0.2, merge="nms", match_metric="iou")
+    det = AltitudeAwareDetector(sliced, policy="none", camera="dji_mavic_4k")
+    out_big, out_small = det([big, small], altitudes=[50.0, 50.0])
+    assert out_big["boxes"].shape[0] == 0
+    assert out_small["boxes"].tolist() == [[100.0, 100.0, 160.0, 120.0]]
+    # no altitude: nothing to judge sizes by, kept; size_prior=None: off
+    assert det([big])[0]["boxes"].shape[0] >= 1
+    off = AltitudeAwareDetector(sliced, policy="none", camera="dji_mavic_4k", size_prior=None)
+    assert off([big], altitudes=[50.0])[0]["boxes"].shape[0] >= 1
+    with pytest.raises(ValueError, match="size_prior: expected 'default', None or a SizePrior"):
+        AltitudeAwareDetector(sliced, size_prior="yes")
