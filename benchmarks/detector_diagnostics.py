@@ -1,4 +1,5 @@
-"""What limits the detector's AP: merging method, per-tile detection cap, class confusion, large objects.
+"""What limits the detector's AP: error analysis (thesis Figure 4.1), false positives by cause, merging method,
+per-tile detection cap, class confusion, large objects.
 
 The detector (shipped weights unless ``--weights``) runs once per test frame, sliced at native resolution
 (640 px tiles, 20 % overlap, score >= 0.05, up to 300 detections per tile); its raw tile outputs are recorded and
@@ -9,17 +10,29 @@ predictions:
 * ``merge``: NMS/IoU 0.5 vs greedy NMM/IoS 0.5 at score >= 0.05 and >= 0.4 (100 per tile);
 * ``class_agnostic``: AP50 with every box and object relabelled as one class (is class confusion the loss?);
 * ``ignore_larger_than``: AP50 with objects whose longer side exceeds 128 / 640 px set to COCO "ignore" (are
-  objects larger than the tile overlap / the tile the loss?).
+  objects larger than the tile overlap / the tile the loss?);
+* ``error_analysis``: the COCO analysis tool's PR curves C75, C50, Loc, Sim, Oth, BG, FN for all classes, per
+  size and per class (`maritime_sod.eval.analyze_errors`; the thesis's Figure 4.1). All our classes share
+  one supercategory, so Sim equals Oth, as in the thesis;
+* ``false_positive_causes``: the confident false positives (score >= 0.3, and at the checkpoint's
+  ``meta["operating_threshold"]`` when it has one) by cause from the synthetic renderer's metadata: which
+  distractor, part of an object, duplicate, wrong class, poor localisation, background (glitter / whitecap sea
+  apart) (`maritime_sod.eval.false_positive_causes`);
+* ``rescue``: swimmer recall at <= 1 false alarm per image (`maritime_sod.eval.recall_at_fppi`).
+
+The last three score the NMS-merged predictions at score >= 0.05, 100 per tile (the ``cap`` 100 row).
 
 Run: ``python -m benchmarks.detector_diagnostics [--weights CKPT] [--coco ANN.json --images DIR] [--limit N]
 [--threads N]``; default data: the synthetic benchmark test set of ``benchmarks.fps_vs_map``. Writes
-``benchmarks/results/detector_diagnostics.json`` and prints a summary.
+``benchmarks/results/detector_diagnostics.json``, ``detector_diagnostics.png`` (when matplotlib is installed: PR
+curves for all sizes and small objects, AP per curve and size, false positives by cause) and prints a summary.
 """
 from __future__ import annotations
 
 import argparse
 import copy
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -30,11 +43,14 @@ from torch import nn
 
 from benchmarks._common import machine_info
 from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco_results
-from maritime_sod.eval import evaluate_coco
-from maritime_sod.models import SlicedDetector, load_detector
+from maritime_sod.eval import ERROR_TYPES, analyze_errors, evaluate_coco, false_positive_causes, recall_at_fppi
+from maritime_sod.models import SlicedDetector
+from maritime_sod.models.checkpoint import default_weights_path, load_checkpoint
 
 RESULTS = Path(__file__).resolve().parent / "results" / "detector_diagnostics.json"
 KEYS = ("AP", "AP50", "AP50_small", "AP50_medium", "AP50_large")
+#: "Confident" false positives: score at least this (and, when the checkpoint has one, its operating threshold).
+CONFIDENT_SCORE = 0.3
 
 
 class Replay(nn.Module):
@@ -67,14 +83,17 @@ def _scores(gt, preds) -> Dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> dict:
+    t_start = time.perf_counter()
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
     if args.coco:
         ann, image_dir = Path(args.coco), Path(args.images) if args.images else None
     else:
         from benchmarks.fps_vs_map import ensure_test_set
 
         ann, image_dir = ensure_test_set()
-    model = load_detector(args.weights)
+    model, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
     model.score_thresh, model.detections_per_img = 0.05, 300
+    operating = (ckpt.get("meta") or {}).get("operating_threshold")
     dataset = CocoDetection(ann, image_dir=image_dir)
     n = len(dataset) if args.limit is None else min(args.limit, len(dataset))
     images, replays = [], []
@@ -131,9 +150,94 @@ def run(args: argparse.Namespace) -> dict:
         m = evaluate_coco(g, results)
         report["ignore_larger_than"][str(limit)] = {"objects_ignored": ignored,
                                                     **{k: round(float(m[k]), 4) for k in KEYS}}
+    report["error_analysis"] = analyze_errors(gt, results).to_dict()
+    causes = {f"score>={CONFIDENT_SCORE:g}": false_positive_causes(gt, results, score_threshold=CONFIDENT_SCORE)}
+    if operating is not None:
+        try:
+            causes["operating_threshold"] = false_positive_causes(gt, results, score_threshold=operating)
+        except ValueError as exc:
+            causes["operating_threshold"] = {"skipped": f"checkpoint meta operating_threshold: {exc}"}
+    report["false_positive_causes"] = causes
+    report["rescue"] = recall_at_fppi(gt, results)
     return {"images": n, "annotations": str(ann) if args.coco else "synthetic default test set (fps_vs_map)",
-            "weights": args.weights or "shipped", **report, "machine": machine_info(),
+            "weights": args.weights or "shipped", "operating_threshold": operating,
+            "predictions": "sliced 640 px / 20 % overlap, NMS IoU 0.5 merge, score >= 0.05, 100 per tile",
+            **report, "machine": machine_info(),
+            "load_average_at_start": None if load is None else [round(v, 2) for v in load],
+            "seconds": round(time.perf_counter() - t_start, 1),
             "command": "python -m benchmarks.detector_diagnostics " + " ".join(sys.argv[1:])}
+
+
+def plot(result: dict, path: Path) -> Optional[Path]:
+    """PR curves (all sizes, small) as the COCO analysis tool draws them, AP per curve and size, and the false
+    positives by cause. Needs matplotlib (None and a message without it)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed: no plot (pip install 'maritime_sod[plots]')", file=sys.stderr)
+        return None
+    analysis = result["error_analysis"]
+    rs = analysis["recall_thresholds"]
+    colours = [(1, 1, 1), (0.31, 0.51, 0.74), (0.75, 0.31, 0.30), (0.36, 0.90, 0.38), (0.50, 0.39, 0.64),
+               (1, 0.6, 0), (0.8, 0.8, 0.8)]  # the tool's palette; C75 filled white, as there
+    fig, axes = plt.subplots(2, 2, figsize=(13, 9.5))
+    for ax, area in ((axes[0, 0], "all"), (axes[0, 1], "small")):
+        curves = analysis["curves"][area]
+        previous = [0.0] * len(rs)
+        for t, colour in zip(ERROR_TYPES, colours):
+            ax.plot(rs, curves[t], color="black", linewidth=0.5)
+            ax.fill_between(rs, previous, curves[t], color=colour, label=f"[{analysis['ap'][area][t]:.3f}] {t}")
+            previous = curves[t]
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.02)
+        ax.set_xlabel("recall")
+        ax.set_ylabel("precision")
+        ax.set_title(f"all classes, {area} objects" if area == "small" else "all classes, all sizes")
+        ax.legend(loc="lower left", fontsize=8)
+    ax = axes[1, 0]
+    areas = [a for a in analysis["areas"] if analysis["ap"][a]["FN"] >= 0]
+    width = 0.8 / len(ERROR_TYPES)
+    for i, (t, colour) in enumerate(zip(ERROR_TYPES, colours)):
+        ax.bar([j + i * width for j in range(len(areas))], [max(analysis["ap"][a][t], 0) for a in areas], width,
+               color=colour, edgecolor="black", linewidth=0.4, label=t)
+    ax.set_xticks([j + 0.4 - width / 2 for j in range(len(areas))], areas)
+    ax.set_ylabel("area under the curve (AP)")
+    ax.set_ylim(0, 1.22)
+    ax.set_yticks([0, 0.2, 0.4, 0.6, 0.8, 1.0])
+    ax.set_title("AP per curve and object size")
+    ax.legend(ncol=7, fontsize=8, loc="upper center", handlelength=1.2, columnspacing=0.8)
+    ax = axes[1, 1]
+    groups = {k: v for k, v in result["false_positive_causes"].items() if "causes" in v}
+    names = sorted({c for v in groups.values() for c in v["causes"]},
+                   key=lambda c: -max(v["causes"].get(c, 0) for v in groups.values()))
+    height = 0.8 / max(len(groups), 1)
+    for i, (label, v) in enumerate(groups.items()):
+        thr = v["score_threshold"]
+        desc = f"score >= {thr:g}" if isinstance(thr, (int, float)) else "operating threshold (per class)"
+        ax.barh([j + i * height for j in range(len(names))], [v["causes"].get(c, 0) for c in names], height,
+                label=f"{desc}: {v['num_false_positives']} false positives of {v['num_detections']}")
+    ax.set_yticks([j + 0.4 - height / 2 for j in range(len(names))], names, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("false positives")
+    ax.set_title("confident false positives by cause (renderer metadata)")
+    ax.legend(fontsize=8)
+    fig.suptitle(f"error analysis (COCO analysis tool, thesis Figure 4.1): {result['annotations']}, "
+                 f"{result['images']} images, weights {result['weights']}\n"
+                 f"predictions: {result.get('predictions', '')}\n"
+                 f"{analysis['note']}", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def redraw(json_path: Path = RESULTS) -> Optional[Path]:
+    """Redraw the PNG beside ``json_path`` from a written result (no detector run)."""
+    json_path = Path(json_path)
+    return plot(json.loads(json_path.read_text()), json_path.with_suffix(".png"))
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -154,11 +258,22 @@ def main(argv: Optional[List[str]] = None) -> int:
     result = run(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
+    png = plot(result, args.out.with_suffix(".png"))
     for section in ("cap", "merge", "ignore_larger_than"):
         for name, row in result[section].items():
             print(f"{section} {name}: {row}")
     print(f"class_agnostic: {result['class_agnostic']}")
-    print(f"wrote {args.out}")
+    analysis = result["error_analysis"]
+    for area in ("all", "small"):
+        print(f"error analysis ({area}): " + ", ".join(f"{t} {analysis['ap'][area][t]:.3f}" for t in ERROR_TYPES))
+    print(f"  {analysis['note']}")
+    for label, v in result["false_positive_causes"].items():
+        if "causes" in v:
+            print(f"false positives ({label}): {v['num_false_positives']} of {v['num_detections']}: {v['causes']}")
+    r = result["rescue"]
+    print(f"swimmer recall at <= 1 false alarm / image: {r['recall']:.3f} (threshold {r['threshold']}, "
+          f"FPPI {r['fppi']:.2f}, {r['num_gt']} swimmers)")
+    print(f"wrote {args.out}" + (f" and {png}" if png else "") + f" in {result['seconds']:.0f} s")
     return 0
 
 

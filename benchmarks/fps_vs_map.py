@@ -21,6 +21,12 @@ Rows (``--rows`` picks a subset):
 * ``two_stage_vae``, ``two_stage_otsu``: ROI proposals, then the detector on crops (when
   :class:`maritime_sod.models.TwoStageDetector` is available).
 
+Besides AP, each row reports the rescue metric (swimmer recall at <= 1 false alarm per image, "swimmer R@1FA":
+`maritime_sod.eval.recall_at_fppi`) and, against ``sliced``, a paired bootstrap 95 % interval over images of
+the AP50 and AP50_small differences (``--bootstrap B`` resamples, default 200, 0 disables;
+`maritime_sod.eval.paired_bootstrap` with its exact match-table fast path, the same resamples for every row).
+The thesis's Table 4.1 figures follow as reference rows (copied from the thesis, not measured here).
+
 Outputs: a markdown table on stdout, ``benchmarks/results/fps_vs_map.json`` and, when matplotlib is installed,
 ``benchmarks/results/fps_vs_map.png``.
 """
@@ -41,7 +47,7 @@ import torch
 from benchmarks._common import machine_summary
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
-from maritime_sod.eval import evaluate_coco
+from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,6 +66,28 @@ OVERLAP = 0.2
 #: the common tools' greedy NMM + IoS: with a from-scratch detector that also emits large low-score boxes, the
 #: union of an IoS group swallows the small true boxes (measured in the README's benchmark notes).
 DEFAULT_MERGE = {"merge": "nms", "match_metric": "iou", "match_threshold": 0.5}
+#: Paired bootstrap against ``sliced``: resamples (``--bootstrap``) and the seed of the draws.
+DEFAULT_BOOTSTRAP = 200
+BOOTSTRAP_SEED = 0
+BOOTSTRAP_KEYS = ("AP50", "AP50_small")
+#: The row the bootstrap compares every other row with.
+BASELINE_ROW = "sliced"
+#: The thesis's Table 4.1 (S. Ahmed, NTNU master's thesis, June 2023, section 4.1: YOLOv5s on its 1075-image
+#: SeaDronesSee test split, SAHI-style slicing at 640 px / 20 % overlap): reference rows printed beside ours, not
+#: measured here.
+#: ``setup`` names our matching row; ``thesis_setup`` is the thesis's own row name.
+THESIS_TABLE_4_1 = (
+    {"setup": "full_res", "thesis_setup": "Original image (full res)", "AP": 0.29, "AP50": 0.52, "AP50_small": 0.21,
+     "AP50_medium": 0.71, "AP50_large": 0.91, "fps": 0.64},
+    {"setup": "resized_640", "thesis_setup": "Original image (640px)", "AP": 0.16, "AP50": 0.35, "AP50_small": 0.34,
+     "AP50_medium": 0.88, "AP50_large": 1.00, "fps": 7.00},
+    {"setup": "sliced", "thesis_setup": "Original image (SAHI)", "AP": 0.34, "AP50": 0.62, "AP50_small": 0.42,
+     "AP50_medium": 0.75, "AP50_large": 0.91, "fps": 0.60},
+    {"setup": "dss_v1", "thesis_setup": "ScaledV1 (DSS+SAHI)", "AP": 0.25, "AP50": 0.48, "AP50_small": 0.45,
+     "AP50_medium": 0.68, "AP50_large": 0.97, "fps": 2.60},
+    {"setup": "dss_v2", "thesis_setup": "ScaledV2 (DSS+SAHI)", "AP": 0.27, "AP50": 0.52, "AP50_small": 0.47,
+     "AP50_medium": 0.73, "AP50_large": 0.97, "fps": 1.87},
+)
 
 
 @dataclass
@@ -280,8 +308,9 @@ def run_benchmark(args: argparse.Namespace) -> dict:
 
     gt = _subset_gt(ann, image_ids)
     rows = []
+    results = {s.name: _to_results(preds[s.name]) for s in setups}
     for s in setups:
-        metrics = evaluate_coco(gt, _to_results(preds[s.name]), by_altitude=True)
+        metrics = evaluate_coco(gt, results[s.name], by_altitude=True)
         total = sum(times[s.name])
         row = {
             "setup": s.name,
@@ -296,12 +325,21 @@ def run_benchmark(args: argparse.Namespace) -> dict:
             "peak_memory_mb": peak[s.name],
             # Bins without ground truth (pycocotools' -1) are left out.
             "AP50_by_altitude": {k: v["AP50"] for k, v in metrics.get("by_altitude", {}).items() if v["AP50"] >= 0},
+            # the rescue metric (-1: no swimmer ground truth); its operating point in "swimmer_rescue"
+            "swimmer_recall_at_1fppi": metrics.get("swimmer_recall_at_1fppi", -1.0),
+            "swimmer_rescue": {k: v for k, v in metrics.get("rescue", {}).items()
+                               if k in ("threshold", "fppi", "num_gt", "num_true_positives", "num_false_alarms")},
         }
         for key in extra[s.name][0] if extra[s.name] else ():  # per-image means of Setup.stats()
             row[key] = sum(d[key] for d in extra[s.name]) / len(extra[s.name])
         rows.append(row)
+    t0 = time.perf_counter()
+    bootstrap = bootstrap_vs_baseline(gt, results, rows, getattr(args, "bootstrap", DEFAULT_BOOTSTRAP))
+    bootstrap_s = time.perf_counter() - t0
     return {
         "rows": rows,
+        "reference_rows": reference_rows(),
+        "bootstrap": {**bootstrap, "seconds": round(bootstrap_s, 2)},
         "images": n,
         "annotations": str(ann) if args.coco else f"synthetic {'full' if args.full else 'default'} test set",
         "device": str(device),
@@ -310,6 +348,46 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "peak_memory": "CUDA max_memory_allocated" if device.type == "cuda" else "process RSS growth during the call",
         "command": "python -m benchmarks.fps_vs_map " + " ".join(sys.argv[1:]),
     }
+
+
+def bootstrap_vs_baseline(gt: dict, results: Dict[str, list], rows: List[dict], num_samples: int,
+                          seed: int = BOOTSTRAP_SEED, baseline: str = BASELINE_ROW) -> dict:
+    """Paired bootstrap over images of each row's AP50 and AP50_small minus the baseline row's.
+
+    Adds ``row["vs_sliced"] = {key: {delta, mean, low, high}}`` (95 % percentile interval; NaN as None) to every
+    row but the baseline, in place. Every row uses the same resamples (same seed and image count), the exact fast
+    path of `maritime_sod.eval.CocoAP` (per-image match tables, no COCOeval per resample).
+
+    Returns:
+        what the JSON records: ``{"num_samples", "seed", "baseline", "level", "keys", "method"}``, or
+        ``{"num_samples": 0, ...}`` when disabled or the baseline row is missing (reason in ``"skipped"``).
+    """
+    info = {"num_samples": int(num_samples), "seed": int(seed), "baseline": baseline, "level": 0.95,
+            "keys": list(BOOTSTRAP_KEYS),
+            "method": "paired bootstrap over images (resampled with replacement, duplicates counted), 95 % "
+                      "percentile interval; exact per-image COCO match tables (maritime_sod.eval.stats)"}
+    if num_samples <= 0:
+        return {**info, "num_samples": 0, "skipped": "--bootstrap 0"}
+    if baseline not in results:
+        return {**info, "num_samples": 0, "skipped": f"no {baseline!r} row"}
+    metric = CocoAP(*BOOTSTRAP_KEYS)
+    for row in rows:
+        if row["setup"] == baseline:
+            continue
+        out = paired_bootstrap(gt, results[row["setup"]], results[baseline], metric, num_samples=num_samples,
+                               seed=seed)
+        row[f"vs_{baseline}"] = {key: {k: _finite_or_none(out[key][k]) for k in ("delta", "mean", "low", "high")}
+                                 for key in BOOTSTRAP_KEYS}
+    return info
+
+
+def _finite_or_none(value: float) -> Optional[float]:
+    return float(value) if value == value and abs(value) != float("inf") else None
+
+
+def reference_rows() -> List[dict]:
+    """The thesis's Table 4.1 rows (THESIS_TABLE_4_1), each marked ``"reference": "thesis Table 4.1"``."""
+    return [{**r, "reference": "thesis Table 4.1 (not measured here)"} for r in THESIS_TABLE_4_1]
 
 
 def merge_desc(args: argparse.Namespace) -> str:
@@ -331,16 +409,42 @@ def _to_results(preds: list) -> list:
     return predictions_to_coco_results(preds)
 
 
+def _ci_cell(diff: Optional[dict]) -> str:
+    """"+0.055 [+0.012, +0.101]" from a ``vs_sliced`` entry; "" when there is none."""
+    if not diff or diff.get("delta") is None:
+        return ""
+    low, high = diff.get("low"), diff.get("high")
+    ci = "[n/a]" if low is None or high is None else f"[{low:+.3f}, {high:+.3f}]"
+    return f"{diff['delta']:+.3f} {ci}"
+
+
 def markdown_table(result: dict) -> str:
+    """The rows as a markdown table (measured rows, then the thesis's reference rows), and AP50 by altitude."""
     cols = ["setup", "AP", "AP50", "AP50_small", "AP50_medium", "AP50_large", "fps", "ms_per_image",
             "tiles_per_image", "peak_memory_mb"]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    baseline = result.get("bootstrap", {}).get("baseline", BASELINE_ROW)
+    extra = ["swimmer R@1FA", f"dAP50 vs {baseline} [95 % CI]", f"dAP50_small vs {baseline} [95 % CI]"]
+    lines = ["| " + " | ".join(cols + extra) + " |", "|" + "---|" * (len(cols) + len(extra))]
     for r in result["rows"]:
         cells = []
         for c in cols:
             v = r[c]
             cells.append(v if isinstance(v, str) else (f"{v:.1f}" if c in ("ms_per_image", "peak_memory_mb", "tiles_per_image") else f"{v:.3f}"))
+        recall = r.get("swimmer_recall_at_1fppi")
+        cells.append("" if recall is None else ("-" if recall < 0 else f"{recall:.3f}"))
+        vs = r.get(f"vs_{baseline}", {})
+        cells += [_ci_cell(vs.get("AP50")), _ci_cell(vs.get("AP50_small"))]
         lines.append("| " + " | ".join(cells) + " |")
+    for r in result.get("reference_rows", []):
+        cells = [f"{r['setup']} (thesis Table 4.1, reference)"]
+        cells += [f"{r[c]:.2f}" if c in r else "" for c in cols[1:]]
+        lines.append("| " + " | ".join(cells + [""] * len(extra)) + " |")
+    boot = result.get("bootstrap", {})
+    if boot.get("num_samples"):
+        lines += ["", f"d = row minus {baseline}; 95 % percentile interval of a paired bootstrap over images "
+                      f"({boot['num_samples']} resamples, seed {boot['seed']}). swimmer R@1FA: swimmer recall at "
+                      "<= 1 false alarm per image (IoU 0.5). Reference rows: the thesis's own figures on its "
+                      "SeaDronesSee test split, not measured here."]
     bins = sorted({b for r in result["rows"] for b in r["AP50_by_altitude"]}, key=_bin_key)
     if bins:
         lines += ["", "AP50 by altitude (m):", "", "| setup | " + " | ".join(bins) + " |", "|" + "---|" * (len(bins) + 1)]
@@ -403,6 +507,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--match-metric", default=DEFAULT_MERGE["match_metric"], help="iou | ios (default iou)")
     p.add_argument("--match-threshold", type=float, default=DEFAULT_MERGE["match_threshold"])
     p.add_argument("--out-dir", default=str(RESULTS), help="where the JSON and PNG go")
+    p.add_argument("--bootstrap", type=int, default=DEFAULT_BOOTSTRAP, metavar="B",
+                   help=f"paired bootstrap resamples for the intervals against {BASELINE_ROW} "
+                        f"(default {DEFAULT_BOOTSTRAP}; 0 disables)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default torch's; 1 is much faster on a CPU shared with other jobs)")
     args = p.parse_args(argv)
@@ -410,6 +517,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.threads < 1:
             p.error(f"--threads: expected an int >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
+    if args.bootstrap < 0:
+        p.error(f"--bootstrap: expected an int >= 0 (0 disables), got {args.bootstrap}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device: CUDA was asked for but torch.cuda.is_available() is False")
     result = run_benchmark(args)

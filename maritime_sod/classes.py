@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from typing import Dict, List
 
-__all__ = ["CLASS_NAMES", "CLASS_IDS", "NUM_CLASSES", "TARGET_CLASS_IDS", "class_name", "coco_categories"]
+__all__ = ["CLASS_NAMES", "CLASS_IDS", "NUM_CLASSES", "TARGET_CLASS_IDS", "CLASS_COLORS", "class_name",
+           "coco_categories"]
 
 #: id -> name, as in SeaDronesSee ODv2.
 CLASS_NAMES: Dict[int, str] = {
@@ -23,6 +24,9 @@ CLASS_IDS: Dict[str, int] = {v: k for k, v in CLASS_NAMES.items()}
 NUM_CLASSES: int = len(CLASS_NAMES)
 #: The ids that are real targets (evaluated, predicted).
 TARGET_CLASS_IDS: List[int] = [1, 2, 3, 4, 5]
+#: id -> RGB drawing colour (annotated detections, contact sheets, track videos), distinct on blue-green sea.
+CLASS_COLORS: Dict[int, tuple] = {0: (128, 128, 128), 1: (255, 50, 50), 2: (40, 190, 255), 3: (255, 220, 40),
+                                  4: (255, 140, 0), 5: (80, 255, 80)}
 
 
 def class_name(class_id: int) -> str:

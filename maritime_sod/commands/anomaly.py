@@ -1,4 +1,4 @@
-"""``maritime-sod anomaly``: VAE anomaly heat maps and ROI boxes for images.
+"""`maritime-sod anomaly`: VAE anomaly heat maps and ROI boxes for images.
 
 Examples::
 
@@ -6,23 +6,46 @@ Examples::
     maritime-sod anomaly images/ --out runs/anomaly --threshold otsu --weights runs/vae.pt
     maritime-sod anomaly images/ --out runs/anomaly --baseline otsu      # the thesis's OpenCV baseline
 
-Writes ``OUT/<image stem>_anomaly.jpg`` (JET heat map blended over the image, ROI boxes in green) and
-``OUT/rois.json`` (per image: file, boxes x1, y1, x2, y2 in pixels, scores, threshold).
+Writes `OUT/<image stem>_anomaly.jpg` (JET heat map blended over the image, ROI boxes in green; stems shared
+by several inputs, `x.jpg` and `x.png`, give `x__jpg_anomaly.jpg` and `x__png_anomaly.jpg`),
+`OUT/rois.json` (per image: file, boxes x1, y1, x2, y2 in pixels, scores, threshold) and `OUT/run.json`
+(status, skipped inputs). Files are written atomically; `--out` may not be the input folder unless
+`--overwrite`; an image that cannot be read is reported and skipped (exit status 1, `--strict`: stop);
+Ctrl-C keeps the results of the images done so far (exit status 130).
 """
 from __future__ import annotations
 
 import argparse
-import json
+import math
 from pathlib import Path
+
+from ._common import finite_float, nonnegative_float, positive_int
 
 __all__ = ["register", "run"]
 
+#: Named thresholds of RoiProposer (maritime_sod.vae.proposers).
+THRESHOLD_NAMES = ("yen", "otsu", "triangle", "percentile", "background")
+
 
 def _threshold(value: str):
+    """--threshold: a method name, or a finite absolute score >= 0 (NaN would flag nothing without a word)."""
+    if value.lower() in THRESHOLD_NAMES:
+        return value.lower()
     try:
-        return float(value)
+        number = float(value)
     except ValueError:
-        return value
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(THRESHOLD_NAMES)} or a number, got {value!r}") \
+            from None
+    if not math.isfinite(number) or number < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite absolute score >= 0, got {value!r}")
+    return number
+
+
+def _quantile(value: str) -> float:
+    number = finite_float(value)
+    if not 0.0 < number < 100.0:
+        raise argparse.ArgumentTypeError(f"expected a percentile in (0, 100), got {value!r}")
+    return number
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -33,56 +56,86 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--weights", metavar="CKPT", help="VAE checkpoint (default: the shipped compact weights)")
     p.add_argument("--threshold", type=_threshold, default="yen",
                    help="yen (default) | otsu | triangle | percentile | background | a float (absolute score)")
-    p.add_argument("--min-score", type=float, default=None,
+    p.add_argument("--min-score", type=nonnegative_float, default=None,
                    help="absolute floor of the threshold (default: the checkpoint's calibrated value)")
-    p.add_argument("--pool", type=int, default=4, help="block max-pooling size (default 4; 1 = off)")
+    p.add_argument("--pool", type=positive_int, default=4, help="block max-pooling size (default 4; 1 = off)")
     p.add_argument("--smoothing", default="none", choices=["knn", "median", "none"],
                    help="smoothing of the pooled block map (default none: max pooling alone)")
-    p.add_argument("--min-peak", type=float, default=None, help="drop ROIs whose peak score is not above this")
-    p.add_argument("--background-quantile", type=float, default=97.5,
+    p.add_argument("--min-peak", type=nonnegative_float, default=None,
+                   help="drop ROIs whose peak score is not above this")
+    p.add_argument("--background-quantile", type=_quantile, default=97.5,
                    help="percentile for --threshold background (a key of the checkpoint's block_quantiles)")
-    p.add_argument("--samples", type=int, default=4, help="stochastic reconstructions per patch (default 4)")
+    p.add_argument("--samples", type=positive_int, default=4, help="stochastic reconstructions per patch (default 4)")
     p.add_argument("--baseline", choices=["otsu"], default=None, help="run the OpenCV Otsu baseline instead")
     p.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    p.add_argument("--strict", action="store_true",
+                   help="stop at the first image that cannot be read (default: report it, skip it, exit status 1)")
+    p.add_argument("--overwrite", action="store_true", help="allow --out to be a folder holding the inputs")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from ..data.image import load_image, save_image
+    from ..data.image import load_image
+    from ..outputs import OutputDir
     from ..utils.progress import progress
     from ..vae.proposers import OtsuProposer, RoiProposer
     from ..vae.train import load_vae
     from ..vae.visualize import overlay_heatmap
+    from ._common import BatchRun, names_for, one_line, resolve_device
     from .detect import find_images
 
     files = find_images(Path(args.input))
-    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    if args.baseline == "otsu":
-        proposer = OtsuProposer()
-    else:
-        vae = load_vae(args.weights, map_location=device)
-        proposer = RoiProposer(vae, threshold=args.threshold, pool=args.pool,
-                               smoothing=None if args.smoothing == "none" else args.smoothing,
-                               samples=args.samples, min_score=args.min_score, min_peak=args.min_peak,
-                               background_quantile=args.background_quantile)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    records = []
-    items = files if args.no_progress else progress(files, desc="anomaly")
-    for path in items:
-        image = load_image(path)
-        res = proposer([image.to(device)])[0]
-        vmax = None
-        if args.baseline is None:
-            vmax = max(float(res["heatmap"].max()), 2.0 * proposer.min_score) if res["heatmap"].numel() else None
-        save_image(out / f"{path.stem}_anomaly.jpg", overlay_heatmap(image, res["heatmap"].cpu(), res["boxes"].cpu(),
-                                                                     vmax=vmax))
-        records.append({"file": str(path), "boxes": res["boxes"].cpu().tolist(), "scores": res["scores"].cpu().tolist(),
-                        "threshold": float(res["threshold"])})
-    (out / "rois.json").write_text(json.dumps(records, indent=1))
-    print(f"{len(records)} image(s), {sum(len(r['boxes']) for r in records)} ROI(s) -> {out}")
-    return 0
+    device = resolve_device(args.device)
+    protected = files + ([Path(args.weights)] if args.weights else [])
+    with OutputDir(args.out, inputs=protected, input_dirs=sorted({f.parent for f in files}),
+                   allow_inputs=args.overwrite) as out:
+        if args.baseline == "otsu":
+            proposer = OtsuProposer()
+        else:
+            vae = load_vae(args.weights, map_location=device)
+            proposer = RoiProposer(vae, threshold=args.threshold, pool=args.pool,
+                                   smoothing=None if args.smoothing == "none" else args.smoothing,
+                                   samples=args.samples, min_score=args.min_score, min_peak=args.min_peak,
+                                   background_quantile=args.background_quantile)
+        names = names_for(files, ".jpg", "_anomaly")
+        batch = BatchRun("anomaly", strict=args.strict)
+        records = []
+        items = files if args.no_progress else progress(files, desc="anomaly")
+        try:
+            for path in items:
+                image = batch.read(path, lambda: load_image(path))
+                if image is None:
+                    continue
+                res = proposer([image.to(device)])[0]
+                vmax = None
+                if args.baseline is None:
+                    vmax = max(float(res["heatmap"].max()), 2.0 * proposer.min_score) if res["heatmap"].numel() \
+                        else None
+                overlay = overlay_heatmap(image, res["heatmap"].cpu(), res["boxes"].cpu(), vmax=vmax)
+                out.write_image(names[path], _to_bgr(overlay))
+                records.append({"file": str(path), "boxes": res["boxes"].cpu().tolist(),
+                                "scores": res["scores"].cpu().tolist(), "threshold": float(res["threshold"])})
+                batch.done += 1
+        except KeyboardInterrupt:
+            batch.interrupted = True
+        except BaseException as exc:
+            batch.failed = one_line(exc)
+            raise
+        finally:  # what is complete is written (atomically); run.json says how the run ended
+            if batch.done or batch.interrupted or batch.skipped:
+                out.write_json("rois.json", records, indent=1)
+            out.write_json("run.json", batch.record(len(files)), indent=1)
+    print(f"{len(records)} image(s), {sum(len(r['boxes']) for r in records)} ROI(s) -> {out.path}")
+    batch.report(len(files), out.path)
+    return batch.exit_code()
+
+
+def _to_bgr(image):
+    """An overlay (anything maritime_sod.data.image.save_image takes) as ndarray[H, W, 3] uint8 BGR."""
+    import cv2
+
+    from ..data.image import image_to_uint8_hwc
+
+    return cv2.cvtColor(image_to_uint8_hwc(image), cv2.COLOR_RGB2BGR)

@@ -1,4 +1,4 @@
-"""``maritime-sod detect``: run the detector (DSS rescaling + sliced inference) on images.
+"""`maritime-sod detect`: run the detector (DSS rescaling + sliced inference) on images.
 
 Examples::
 
@@ -6,12 +6,19 @@ Examples::
     maritime-sod detect images/ --meta instances_val.json --policy dss_v2 --out runs/detect
     maritime-sod detect images/ --policy none --weights my.pt --score-threshold 0.3 --out runs/detect
 
-Writes ``OUT/<image stem>.jpg`` (boxes with class name and score) and ``OUT/detections.json`` (COCO results;
-image ids from ``--meta`` when the file names match, else 1, 2, ... in the order processed, listed in
-``OUT/images.json``).
+Writes `OUT/<image stem>.jpg` (boxes with class name and score) and `OUT/detections.json` (COCO results;
+image ids from `--meta` when the file names match, else 1, 2, ... in the order processed (with `--meta`:
+numbered after the file's largest id, so they never collide with an id of the file), listed in
+`OUT/images.json`), and `OUT/run.json` (status, skipped inputs).
 
-Extensions (e.g. a later ``--two-stage`` option) plug in with :func:`register_extension`: they add arguments
-and wrap the detector callable built by :func:`build_pipeline`.
+Safety (see maritime_sod.outputs): every file is written atomically and every image write is checked; `--out`
+may not be the input folder (or the folder of `--meta`) unless `--overwrite`; two runs cannot share an
+`--out` (lock file); images whose stems collide (`x.jpg`, `x.png`) are drawn to `x__jpg.jpg` and
+`x__png.jpg`. An image that cannot be read is reported and skipped (exit status 1; `--strict`: stop, status
+2); Ctrl-C keeps the results of the images done so far (`run.json`: "interrupted", status 130).
+
+Extensions (e.g. a later `--two-stage` option) plug in with `register_extension`: they add arguments
+and wrap the detector callable built by `build_pipeline`.
 """
 from __future__ import annotations
 
@@ -19,6 +26,8 @@ import argparse
 import json
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+from ._common import finite_float, positive_int
 
 __all__ = ["register", "run", "build_pipeline", "register_extension", "draw_detections", "find_images"]
 
@@ -43,27 +52,32 @@ def register(subparsers) -> argparse.ArgumentParser:
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", metavar="IMAGE_OR_DIR", help="an image file or a folder of images")
     alt = p.add_mutually_exclusive_group()
-    alt.add_argument("--altitude", type=float, metavar="M", help="flight altitude in metres (all images)")
+    alt.add_argument("--altitude", type=finite_float, metavar="M", help="flight altitude in metres (all images)")
     alt.add_argument("--meta", metavar="COCO.json", help="COCO/SeaDronesSee file with per-image altitude meta")
     p.add_argument("--camera", metavar="PRESET", help="camera preset (default: guessed from the image size)")
     p.add_argument("--policy", default="dss_v2", choices=["dss_v2", "dss_v1", "formula", "none"],
                    help="rescaling policy before slicing (default dss_v2; none: native resolution)")
     p.add_argument("--weights", metavar="CKPT", help="detector checkpoint (default: the shipped weights)")
     p.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
-    p.add_argument("--score-threshold", type=float, default=0.3, help="minimal score kept (default 0.3)")
-    p.add_argument("--tile-size", type=int, default=640)
-    p.add_argument("--overlap", type=float, default=0.2)
-    p.add_argument("--batch-size", type=int, default=8, help="tiles per forward pass")
+    p.add_argument("--score-threshold", type=finite_float, default=0.3, help="minimal score kept (default 0.3)")
+    p.add_argument("--tile-size", type=positive_int, default=640, help="tile side in pixels (default 640)")
+    p.add_argument("--overlap", type=finite_float, default=0.2,
+                   help="tile overlap ratio in [0, 1) (default 0.2; at most 10,000 tiles per frame)")
+    p.add_argument("--batch-size", type=positive_int, default=8, help="tiles per forward pass")
     p.add_argument("--merge", default="nms", choices=["nms", "greedy_nmm", "nmm", "none"],
                    help="merging of tile predictions (default nms: best AP with the shipped weights)")
     p.add_argument("--match-metric", default=None, choices=["iou", "ios"],
                    help="merge metric (default iou for nms, ios for the merging methods)")
-    p.add_argument("--match-threshold", type=float, default=0.5)
+    p.add_argument("--match-threshold", type=finite_float, default=0.5, help="merge threshold in [0, 1] (0.5)")
     p.add_argument("--class-agnostic", action="store_true",
                    help="merge boxes across classes (one box per object when the detector hesitates between "
                         "classes; the kept box has the best score's class)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--no-draw", action="store_true", help="only write detections.json")
+    p.add_argument("--strict", action="store_true",
+                   help="stop at the first image that cannot be read (default: report it, skip it, exit status 1)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow --out to be a folder holding the inputs (drawings may then replace input images)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--two-stage", action="store_true",
                    help="two-stage detection: ROI proposals, then the detector only on crops around them")
@@ -90,15 +104,28 @@ def find_images(path: Path) -> List[Path]:
     return files
 
 
+def check_options(args: argparse.Namespace) -> None:
+    """Option checks whose errors name the option as typed (run before anything is loaded or written)."""
+    from ..meta import check_altitude
+    from ..tiling.camera import CAMERAS
+    from ._common import check_tile_options, check_unit_interval
+
+    check_altitude(getattr(args, "altitude", None), "--altitude")
+    check_unit_interval(args.score_threshold, "--score-threshold")
+    check_tile_options(args.tile_size, args.overlap)
+    if args.merge != "none":
+        check_unit_interval(args.match_threshold, "--match-threshold", open_low=args.merge != "nms")
+    if args.camera is not None and args.camera not in CAMERAS:
+        raise ValueError(f"--camera: expected one of {sorted(CAMERAS)}, got {args.camera!r}")
+
+
 def build_pipeline(args: argparse.Namespace) -> Callable[..., List[Dict[str, Any]]]:
     """The ``detect(images, altitudes, metas)`` callable of the command (detector + DSS + extensions)."""
-    import torch
-
     from ..models import AltitudeAwareDetector, SlicedDetector, load_detector
+    from ._common import resolve_device
 
-    if not 0.0 <= args.score_threshold <= 1.0:
-        raise ValueError(f"--score-threshold: expected a float in [0, 1], got {args.score_threshold}")
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    check_options(args)
+    device = resolve_device(args.device)
     model = load_detector(args.weights, device=device)
     model.score_thresh = min(float(model.score_thresh), args.score_threshold)
     metric = args.match_metric or ("iou" if args.merge == "nms" else "ios")
@@ -139,55 +166,119 @@ def draw_detections(image_rgb, boxes, scores, labels):
     return canvas
 
 
-def _meta_lookup(meta_path: Optional[str]) -> Dict[str, Tuple[int, Dict[str, Any]]]:
-    """file name (and base name) -> (image id, meta dict) from a COCO file."""
-    if not meta_path:
-        return {}
-    from ..data.coco import CocoDetection
+def _line_of(text: str, needle: str) -> Optional[int]:
+    """1-based line of the first occurrence of `needle` in `text` (None if absent)."""
+    at = text.find(needle)
+    return None if at < 0 else text.count("\n", 0, at) + 1
 
-    ds = CocoDetection(meta_path, load_images=False)
+
+def _meta_lookup(meta_path: Optional[str]) -> Tuple[Dict[str, Tuple[int, Dict[str, Any]]], int]:
+    """file name (and base name) -> (image id, meta dict) from a COCO file, and the file's largest image id.
+
+    Every image's altitude, gimbal pitch and camera are checked here (maritime_sod.meta), so a bad value is an
+    error naming the file, the image and its line, not an internal argument."""
+    if not meta_path:
+        return {}, 0
+    from ..data.coco import CocoDetection, load_coco
+    from ..meta import read_meta, resolve_camera
+
+    if not Path(meta_path).is_file():
+        raise FileNotFoundError(f"--meta: no such file {meta_path!r}")
+    data = load_coco(meta_path)  # validated; errors name the file
+    text = Path(meta_path).read_text(encoding="utf-8", errors="replace")
+    for entry in data["images"]:  # the values as the user wrote them, before anything is derived from them
+        name = str(entry["file_name"])
+        try:
+            raw = entry.get("meta")
+            read_meta(raw if isinstance(raw, dict) else None, "meta")
+            resolve_camera({k: v for k, v in entry.items() if k != "meta"}, "image")
+        except ValueError as exc:
+            line = _line_of(text, json.dumps(name))
+            where = f"{meta_path}" + (f", line {line}" if line else "")
+            raise ValueError(f"--meta {where}: image {name!r} (id {entry.get('id')}): {exc}") from None
+    ds = CocoDetection(data, load_images=False)
     table: Dict[str, Tuple[int, Dict[str, Any]]] = {}
     for i, image_id in enumerate(ds.image_ids):
+        entry = ds.image_entry(i)
+        name = str(entry["file_name"])
         meta = ds.get_meta(i)
-        table[str(meta["file_name"])] = (image_id, meta)
-        table.setdefault(Path(str(meta["file_name"])).name, (image_id, meta))
-    return table
+        written = read_meta(entry)["camera"]  # a camera the file names wins over the guess from the image size
+        if written is not None:
+            meta = {**meta, "camera": written.name}
+        table[name] = (image_id, meta)
+        table.setdefault(Path(name).name, (image_id, meta))
+    return table, max(ds.image_ids, default=0)
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
     import torch
 
     from ..data.coco import write_coco_results
     from ..data.image import image_to_uint8_hwc, load_image
+    from ..outputs import OutputDir
+    from ..tiling.grid import TileLimitError
     from ..utils.progress import progress
+    from ._common import BatchRun, names_for, one_line, tile_limit_message
 
-    if args.altitude is not None and not args.altitude > 0:
-        raise ValueError(f"--altitude: expected a positive number of metres, got {args.altitude}")
+    check_options(args)
     files = find_images(Path(args.input))
-    lookup = _meta_lookup(args.meta)
-    detect = build_pipeline(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    predictions, index = [], []
-    missing_meta = 0
-    for n, path in enumerate(progress(files, desc="detect", force=not args.no_progress) if not args.no_progress
-                             else files, start=1):
-        image = load_image(path, dtype=torch.uint8)  # decoded pixels; DSS downscales them before float conversion
-        image_id, meta = lookup.get(path.name, (n, None))
-        if args.meta and meta is None:
-            missing_meta += 1
-        pred = detect([image], [args.altitude], [meta])[0]
-        boxes, scores, labels = (pred["boxes"].cpu(), pred["scores"].cpu(), pred["labels"].cpu())
-        predictions.append({"image_id": image_id, "boxes": boxes, "scores": scores, "labels": labels})
-        index.append({"id": image_id, "file_name": str(path), "detections": int(boxes.shape[0])})
-        if not args.no_draw:
-            canvas = draw_detections(image_to_uint8_hwc(image), boxes.tolist(), scores.tolist(), labels.tolist())
-            cv2.imwrite(str(out / f"{path.stem}.jpg"), canvas)
-    write_coco_results(out / "detections.json", predictions)
-    (out / "images.json").write_text(json.dumps(index, indent=1))
+    lookup, max_meta_id = _meta_lookup(args.meta)
+    input_dirs = sorted({f.parent for f in files} | ({Path(args.meta).parent} if args.meta else set()))
+    protected = files + [Path(p) for p in (args.meta, args.weights) if p]
+    # the output folder is checked and locked before the model loads: a refused --out costs nothing
+    with OutputDir(args.out, inputs=protected, input_dirs=input_dirs, allow_inputs=args.overwrite) as out:
+        detect = build_pipeline(args)
+        drawings = names_for(files, ".jpg")
+        batch = BatchRun("detect", strict=args.strict)
+        predictions, index = [], []
+        missing_meta: List[str] = []
+        next_id = max_meta_id + 1 if args.meta else 1
+        items = progress(files, desc="detect", force=True) if not args.no_progress else files
+        try:
+            for path in items:
+                # decoded pixels (uint8: DSS downscales them before the float conversion); unreadable -> skipped
+                image = batch.read(path, lambda: load_image(path, dtype=torch.uint8))
+                if image is None:
+                    continue
+                found = lookup.get(path.name)
+                if found is None:
+                    image_id, meta = next_id, None
+                    next_id += 1
+                    if args.meta:
+                        missing_meta.append(path.name)
+                else:
+                    image_id, meta = found
+                try:
+                    pred = detect([image], [args.altitude], [meta])[0]
+                except TileLimitError as exc:  # the options' fault, not the image's: stop, naming them
+                    raise ValueError(tile_limit_message(exc, "--tile-size", args.tile_size, "--overlap",
+                                                        args.overlap)) from None
+                boxes, scores, labels = (pred["boxes"].cpu(), pred["scores"].cpu(), pred["labels"].cpu())
+                if not args.no_draw:
+                    canvas = draw_detections(image_to_uint8_hwc(image), boxes.tolist(), scores.tolist(),
+                                             labels.tolist())
+                    out.write_image(drawings[path], canvas)
+                predictions.append({"image_id": image_id, "boxes": boxes, "scores": scores, "labels": labels})
+                entry = {"id": image_id, "file_name": str(path), "detections": int(boxes.shape[0])}
+                if not args.no_draw:
+                    entry["drawing"] = drawings[path]
+                index.append(entry)
+                batch.done += 1
+        except KeyboardInterrupt:
+            batch.interrupted = True
+        except BaseException as exc:
+            batch.failed = one_line(exc)
+            raise
+        finally:  # also on an error: what is complete is written (atomically), run.json says how it ended
+            if batch.done or batch.interrupted or batch.skipped:
+                write_coco_results(out.target("detections.json"), predictions)
+                out.write_json("images.json", index, indent=1)
+            out.write_json("run.json", batch.record(len(files), images_without_meta=missing_meta), indent=1)
     total = sum(i["detections"] for i in index)
-    print(f"{len(files)} image(s), {total} detection(s) -> {out / 'detections.json'}")
+    print(f"{batch.done} image(s), {total} detection(s) -> {Path(args.out) / 'detections.json'}")
+    batch.report(len(files), Path(args.out))
     if missing_meta:
-        print(f"warning: {missing_meta} image(s) not found in {args.meta}: no altitude, ids numbered in order")
-    return 0
+        names = ", ".join(missing_meta[:5]) + (f" and {len(missing_meta) - 5} more" if len(missing_meta) > 5 else "")
+        print(f"warning: {len(missing_meta)} image(s) not found in {args.meta} ({names}): no altitude from it, "
+              f"ids numbered from {max_meta_id + 1}")
+    return batch.exit_code()

@@ -8,7 +8,8 @@ Examples::
 
 Prints a table (AP, AP50, AP75, the thesis's AP50 per object size, AR100; per class and per group), or with
 ``--json`` one JSON object (keys ``AP``, ``AP50``, ``AP75``, ``AP50_small``, ``AP50_medium``, ``AP50_large``,
-``per_class``, ``by_altitude`` ...; -1 marks undefined values). See :mod:`maritime_sod.eval.coco_eval`.
+``per_class``, ``by_altitude`` ..., and the rescue metric ``swimmer_recall_at_1fppi`` with its operating point
+in ``rescue``; -1 marks undefined values). See :mod:`maritime_sod.eval.coco_eval`.
 """
 from __future__ import annotations
 
@@ -45,6 +46,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--categories", metavar="IDS", help="comma-separated category ids (default: all but 0)")
     p.add_argument("--altitude-from-filename", action="store_true",
                    help="read MOBDrone-style altitudes ('_40m_') from file names when meta has none")
+    p.add_argument("--max-fppi", type=float, default=1.0, metavar="F",
+                   help="false alarms per image allowed by the rescue metric, swimmer recall at <= F false alarms "
+                        "per image (default 1; JSON key swimmer_recall_at_<F>fppi)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--verbose", action="store_true", help="show pycocotools' own output")
     p.set_defaults(func=run)
@@ -60,8 +64,11 @@ def run(args: argparse.Namespace) -> int:
             categories = [int(c) for c in args.categories.split(",") if c.strip()]
         except ValueError:
             raise ValueError(f"--categories: expected comma-separated ints, got {args.categories!r}") from None
+    if not 0 <= args.max_fppi < float("inf"):
+        raise ValueError(f"--max-fppi: expected a finite number >= 0 (false alarms per image), got {args.max_fppi!r}")
     result = evaluate_coco(args.gt, args.predictions, protocol=args.protocol, by_altitude=parse_edges(args.by_altitude),
                            by_source=args.by_source, categories=categories,
-                           altitude_from_filename=args.altitude_from_filename, verbose=args.verbose)
+                           altitude_from_filename=args.altitude_from_filename, verbose=args.verbose,
+                           max_fppi=args.max_fppi)
     print(json.dumps(result) if args.json else format_metrics(result))
     return 0

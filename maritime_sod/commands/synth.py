@@ -1,4 +1,4 @@
-"""``maritime-sod synth``: render a synthetic dataset of UAV sea images (JPEG + SeaDronesSee-style COCO JSON).
+"""`maritime-sod synth`: render a synthetic dataset of UAV sea images (JPEG + SeaDronesSee-style COCO JSON).
 
 Examples::
 
@@ -6,7 +6,12 @@ Examples::
     maritime-sod synth --out data/synth_train --recipe train --workers 2
     maritime-sod synth --out /tmp/q --recipe quick --contact-sheet /tmp/q/sheet.png
 
-Writes ``OUT/images/*.jpg`` and ``OUT/annotations.json``; recipes: default, train, quick, background.
+Writes `OUT/images/*.jpg` and `OUT/annotations.json`; recipes: default, train, quick, background.
+
+Safety: two runs cannot write into one `--out` at once (lock file); an `--out` that already holds a dataset
+(`annotations.json`) needs `--overwrite`, which removes the old annotation file first, so an interrupted run
+never leaves new images next to old labels (`annotations.json` is written last, atomically).
+`--contact-sheet` must name an image file (`.png`, `.jpg`, ...) and is checked before rendering.
 """
 from __future__ import annotations
 
@@ -29,22 +34,35 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--num-images", type=int, default=None, metavar="N", help="number of images (default: recipe's)")
     p.add_argument("--workers", type=int, default=1, help="rendering processes (default 1)")
     p.add_argument("--contact-sheet", metavar="PNG", default=None, help="also write a contact sheet PNG")
+    p.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..data.synthetic import generate_dataset, make_contact_sheet
+    from pathlib import Path
 
+    from ..data.synthetic import generate_dataset, make_contact_sheet
+    from ..outputs import OutputDir, OutputError
+    from ._common import image_file_option
+
+    sheet = image_file_option(args.contact_sheet, "--contact-sheet")  # checked before hours of rendering
+    out_path = Path(args.out)
+    if (out_path / "annotations.json").is_file() and not args.overwrite:
+        raise OutputError(f"--out {args.out!r}: already holds a dataset (annotations.json); choose another folder "
+                          "or pass --overwrite to replace it")
     t0 = time.perf_counter()
-    ann = generate_dataset(args.out, recipe=args.recipe, seed=args.seed, num_images=args.num_images,
-                           workers=args.workers, show_progress=not args.no_progress)
-    data = json.loads(ann.read_text())
-    dt = time.perf_counter() - t0
-    print(f"wrote {len(data['images'])} images, {len(data['annotations'])} objects to {ann.parent} "
-          f"in {dt:.1f} s ({dt / max(1, len(data['images'])):.2f} s/image)")
-    if args.contact_sheet:
-        png = make_contact_sheet(ann, ann.parent / "images", args.contact_sheet)
-        print(f"contact sheet: {png}")
+    with OutputDir(out_path) as out:
+        if (out.path / "annotations.json").is_file():  # --overwrite: the old labels go before new images come
+            (out.path / "annotations.json").unlink()
+        ann = generate_dataset(out.path, recipe=args.recipe, seed=args.seed, num_images=args.num_images,
+                               workers=args.workers, show_progress=not args.no_progress)
+        data = json.loads(ann.read_text())
+        dt = time.perf_counter() - t0
+        print(f"wrote {len(data['images'])} images, {len(data['annotations'])} objects to {ann.parent} "
+              f"in {dt:.1f} s ({dt / max(1, len(data['images'])):.2f} s/image)")
+        if sheet is not None:
+            png = make_contact_sheet(ann, ann.parent / "images", sheet)
+            print(f"contact sheet: {png}")
     return 0

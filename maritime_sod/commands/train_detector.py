@@ -1,13 +1,18 @@
-"""``maritime-sod train-detector``: train a detector on COCO sets (or on freshly generated synthetic data).
+"""`maritime-sod train-detector`: train a detector on COCO sets (or on freshly generated synthetic data).
 
 Examples::
 
     maritime-sod train-detector --train tiles/train.json --val tiles/val.json --out runs/det.pt --epochs 30
     maritime-sod train-detector --synthetic runs/synth --out maritime_sod/weights/detector.pt --max-minutes 45
 
-With ``--synthetic DIR`` the training, validation and test sets are generated (once) under DIR with
-:func:`maritime_sod.models.training.prepare_synthetic_data`; the test set is then evaluated sliced at native
-resolution and the metrics are written next to the checkpoint (``--metrics-out``).
+With `--synthetic DIR` the training, validation and test sets are generated (once) under DIR with
+`maritime_sod.models.training.prepare_synthetic_data`; the test set is then evaluated sliced at native
+resolution and the metrics are written next to the checkpoint (`--metrics-out`).
+
+Before any data is prepared or any step is trained, `--out` and `--metrics-out` are checked to be writable
+file names (not folders, not an input), `--device` to exist and `--resume` to be a detector checkpoint; the
+checkpoint is written atomically (a failed or interrupted save leaves the previous one), and a lock file next to
+it keeps a second run from writing the same checkpoint.
 """
 from __future__ import annotations
 
@@ -55,7 +60,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--val-every", type=int, default=5, help="validate every N epochs (and at the end)")
     p.add_argument("--val-max-images", type=int, default=None)
     p.add_argument("--resume", metavar="CKPT", help="continue from a checkpoint")
-    p.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    p.add_argument("--device", default=None, help="cpu | cuda | cuda:N (default: cuda when available)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default torch's; 1 is faster on a CPU shared with other jobs)")
@@ -66,11 +71,44 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..models import AugmentConfig, SlicedDetector, TrainConfig, evaluate_detector, load_checkpoint, train
-    from ..models.training import prepare_synthetic_data
+    from ..checkpoint_io import read_checkpoint
+    from ..models.checkpoint import CHECKPOINT_FORMAT
+    from ..outputs import RunLock, check_output_file
+    from ._common import resolve_device
 
     started = time.perf_counter()
     command = "maritime-sod " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    # pre-flight: every place the run will write, the device and the resumed checkpoint, before any work
+    inputs = [p for p in (args.train, args.val, args.test, args.resume) if p]
+    out = check_output_file(args.out, "--out", inputs=inputs)
+    if args.metrics_out:
+        check_output_file(args.metrics_out, "--metrics-out", inputs=inputs + [args.out])
+        if Path(args.metrics_out).absolute() == out.absolute():
+            raise ValueError(f"--metrics-out {args.metrics_out!r}: is the same file as --out")
+    for name, path in (("--train", args.train), ("--val", args.val), ("--test", args.test)):
+        if path and not Path(path).is_file():
+            raise FileNotFoundError(f"{name}: no such file {path!r}")
+    if not args.train and not args.synthetic:
+        raise ValueError("--train: expected a COCO annotation file (or --synthetic DIR), got none")
+    if args.device is not None:
+        resolve_device(args.device)
+    if args.resume:
+        read_checkpoint(args.resume, CHECKPOINT_FORMAT, f"--resume {args.resume!r}")
+    if args.max_minutes is not None and not (args.max_minutes > 0 and args.max_minutes < float("inf")):
+        raise ValueError(f"--max-minutes: expected a positive number of minutes, got {args.max_minutes!r}")
+    lock = RunLock(out.parent, name=f".{out.name}.lock", option="--out")
+    lock.acquire()
+    try:
+        return _run(args, started, command)
+    finally:
+        lock.release()
+
+
+def _run(args: argparse.Namespace, started: float, command: str) -> int:
+    from ..models import AugmentConfig, SlicedDetector, TrainConfig, evaluate_detector, load_checkpoint, train
+    from ..models.training import prepare_synthetic_data
+    from ..outputs import atomic_write_text
+
     train_json, val_json, test_json = args.train, args.val, args.test
     if args.synthetic:
         sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress,
@@ -114,7 +152,6 @@ def run(args: argparse.Namespace) -> int:
               f"AP50_medium {t['AP50_medium']:.4f} AP50_large {t['AP50_large']:.4f}", flush=True)
     report["total_minutes"] = round((time.perf_counter() - started) / 60.0, 2)  # data + training + test
     if args.metrics_out:
-        Path(args.metrics_out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.metrics_out).write_text(json.dumps(report, indent=1, default=str))
+        atomic_write_text(args.metrics_out, json.dumps(report, indent=1, default=str))
         print(f"wrote {args.metrics_out}")
     return 0

@@ -1,4 +1,4 @@
-"""``maritime-sod train-vae``: train the VAE anomaly detector on background patches of COCO images.
+"""`maritime-sod train-vae`: train the VAE anomaly detector on background patches of COCO images.
 
 Examples::
 
@@ -6,7 +6,9 @@ Examples::
         --preset compact --epochs 30 --max-minutes 40 --threads 1
 
 Inlier patches are the Table 3.3 patches touching no annotated box (all patches of images without annotations).
-Writes a checkpoint after every epoch and, at the end, the calibrated one (see :mod:`maritime_sod.vae.train`).
+Writes a checkpoint after every epoch and, at the end, the calibrated one (see `maritime_sod.vae.train`).
+`--out` is checked to be a writable file name (not a folder, not an input) before any patch is read; the
+checkpoint is written atomically and a lock file next to it keeps a second run from writing the same one.
 """
 from __future__ import annotations
 
@@ -41,6 +43,25 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..outputs import RunLock, check_output_file
+
+    inputs = list(args.data) + list(args.mixed_data or [])
+    for name, paths in (("--data", args.data), ("--mixed-data", args.mixed_data or [])):
+        for path in paths:
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"{name}: no such file {path!r}")
+    out = check_output_file(args.out, "--out", inputs=inputs)
+    if args.max_minutes is not None and not (0 < args.max_minutes < float("inf")):
+        raise ValueError(f"--max-minutes: expected a positive number of minutes, got {args.max_minutes!r}")
+    if not 0.0 <= args.val_fraction < 1.0:
+        raise ValueError(f"--val-fraction: expected a share in [0, 1), got {args.val_fraction!r}")
+    with RunLock(out.parent, name=f".{out.name}.lock", option="--out"):
+        return _train(args)
+
+
+def _train(args: argparse.Namespace) -> int:
     from ..vae.train import TrainConfig, train_vae
 
     cfg = TrainConfig(data=args.data, out=args.out, image_dir=args.images, preset=args.preset, epochs=args.epochs,

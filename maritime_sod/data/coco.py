@@ -28,6 +28,7 @@ from torch import Tensor
 
 from maritime_sod.classes import coco_categories
 from maritime_sod.data.image import load_image
+from maritime_sod.meta import GIMBAL_PITCH_KEYS as _META_PITCH_KEYS, RAW_ALTITUDE_KEYS, meta_number
 from maritime_sod.tiling.boxes import box_area, clip_boxes, xywh_to_xyxy, xyxy_to_xywh
 from maritime_sod.tiling.camera import camera_for_image
 
@@ -48,8 +49,9 @@ __all__ = [
 PathLike = Union[str, os.PathLike]
 CocoSource = Union[PathLike, Mapping[str, Any]]
 
-ALTITUDE_KEYS: Tuple[str, ...] = ("height_above_takeoff(meter)", "altitude")
-GIMBAL_PITCH_KEYS: Tuple[str, ...] = ("gimbal_pitch(degrees)", "gimbal_pitch")
+# The raw meta keys, from the one place that lists them (maritime_sod.meta).
+ALTITUDE_KEYS: Tuple[str, ...] = RAW_ALTITUDE_KEYS
+GIMBAL_PITCH_KEYS: Tuple[str, ...] = _META_PITCH_KEYS
 # MOBDrone-style names: "..._40m_..." or "..._12.5m.jpg"; the number must stand alone between separators.
 _ALTITUDE_IN_NAME = re.compile(r"(?:^|[_\-\s])(\d+(?:\.\d+)?)m(?=[_\-\s.]|$)")
 
@@ -219,18 +221,8 @@ def _meta_number(image_entry: Mapping[str, Any], keys: Sequence[str]) -> Optiona
     meta = image_entry.get("meta")
     if not isinstance(meta, Mapping):
         return None
-    for key in keys:
-        value = meta.get(key)
-        if value is None:
-            continue
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            number = float("nan")
-        if not math.isfinite(number):
-            raise ValueError(f"image {image_entry.get('id')!r}: meta[{key!r}]: expected a finite number, got {value!r}")
-        return number
-    return None
+    found = meta_number(meta, keys, f"image {image_entry.get('id')!r}: meta")  # maritime_sod.meta
+    return None if found is None else found[0]
 
 
 def read_altitude(image_entry: Mapping[str, Any], from_filename: bool = False) -> Optional[float]:
@@ -506,11 +498,10 @@ def predictions_to_coco_results(predictions: Sequence[Mapping[str, Any]]) -> Lis
 
 
 def _write_json(path: PathLike, data: Any) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    with open(p, "w", encoding="utf-8") as fh:
-        json.dump(data, fh, separators=(",", ":"))
-    return p
+    """Atomic (temporary file + fsync + rename, maritime_sod.outputs): a failed write leaves the old file."""
+    from maritime_sod.outputs import atomic_write_json
+
+    return atomic_write_json(path, data, separators=(",", ":"))
 
 
 def write_coco_results(path: PathLike, predictions: Sequence[Mapping[str, Any]]) -> Path:

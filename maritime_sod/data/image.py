@@ -23,6 +23,17 @@ Conventions
 
 EXIF orientation is not applied (``cv2.IMREAD_UNCHANGED``): pixels come as stored, which is what
 annotation tools that record ``width``/``height`` in COCO files see.
+
+Damaged files
+-------------
+A file is read whole and decoded with `cv2.imdecode`, which refuses what it cannot decode completely. Before
+that, two checks catch files cut short that a lenient decoder would fill with grey: a JPEG must have an
+end-of-image marker (FF D9) after its last start-of-scan marker (FF DA), so trailing data after a complete image
+(e.g. a second, embedded image) is fine but a file cut anywhere in its image data is not; a PNG must contain
+its IEND chunk. A 0-byte file is refused too. Every such error is a `ValueError` naming the file.
+
+Writing (`save_image`) goes through `maritime_sod.outputs`: encoded in memory, the encoder's success
+checked, written to a temporary file and renamed when complete.
 """
 from __future__ import annotations
 
@@ -35,7 +46,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "image_to_uint8_hwc", "save_image", "image_size", "IMAGE_EXTENSIONS"]
+__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "image_to_uint8_hwc", "save_image",
+           "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
 
 PathLike = Union[str, os.PathLike]
 ImageLike = Union[Tensor, np.ndarray]
@@ -49,16 +61,65 @@ _TORCH_INT_SCALE = {torch.uint8: 255.0, torch.uint16: 65535.0}
 FLOAT_TOLERANCE = 1e-4
 
 
-def _read_raw(path: PathLike) -> np.ndarray:
-    """``cv2.imread(path, IMREAD_UNCHANGED)`` with errors naming the path."""
+def _check_complete(p: Path, data: bytes) -> None:
+    """Refuse empty and truncated files (the rule of the module docstring, "Damaged files")."""
+    if not data:
+        raise ValueError(f"could not read image {p}: the file is empty (0 bytes)")
+    if data[:3] == b"\xff\xd8\xff":  # JPEG: the last scan (SOS, FF DA) must be followed by an EOI marker (FF D9)
+        sos = data.rfind(b"\xff\xda")
+        if sos < 0:
+            raise ValueError(f"could not read image {p}: truncated or corrupt JPEG (no image data: no start-of-scan "
+                             "marker)")
+        if data.find(b"\xff\xd9", sos + 2) < 0:
+            raise ValueError(f"could not read image {p}: truncated JPEG (no end-of-image marker after the image "
+                             f"data; {len(data)} bytes, the file was probably cut short)")
+    elif data[:8] == b"\x89PNG\r\n\x1a\n" and data.rfind(b"IEND") < 0:
+        raise ValueError(f"could not read image {p}: truncated PNG (no IEND chunk; {len(data)} bytes, the file was "
+                         "probably cut short)")
+
+
+def check_image_file(path: PathLike) -> Path:
+    """Check, without decoding, that `path` exists and is not an empty or truncated JPEG / PNG (the rule of
+    "Damaged files" in the module docstring); returns the path. Errors as `load_image`."""
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"image file not found: {p}")
     if p.is_dir():
         raise ValueError(f"path: expected an image file, got the folder {p}")
-    array = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"could not read image {p}: {exc.strerror or exc}") from None
+    _check_complete(p, data)
+    return p
+
+
+def _read_raw(path: PathLike) -> np.ndarray:
+    """The file's decoded pixels (`cv2.imdecode(..., IMREAD_UNCHANGED)`), with errors naming the path."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"image file not found: {p}")
+    if p.is_dir():
+        raise ValueError(f"path: expected an image file, got the folder {p}")
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"could not read image {p}: {exc.strerror or exc}") from None
+    _check_complete(p, data)
+    log = getattr(getattr(cv2, "utils", None), "logging", None)
+    previous = log.getLogLevel() if log is not None else None
+    if log is not None:  # the decoders' own log lines would only repeat the error below
+        log.setLogLevel(log.LOG_LEVEL_SILENT)
+    try:
+        array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        array = None
+    finally:
+        if log is not None:
+            log.setLogLevel(previous)
     if array is None or array.size == 0:
-        raise ValueError(f"could not read image {p}: OpenCV cannot decode it (corrupt or unsupported format)")
+        raise ValueError(f"could not read image {p}: OpenCV cannot decode it (corrupt, truncated or unsupported "
+                         "format)")
     return array
 
 
@@ -75,7 +136,8 @@ def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
 
     Raises:
         FileNotFoundError: the file does not exist (the path is in the message).
-        ValueError: the file cannot be decoded (the path is in the message), or ``dtype`` is not one of the two.
+        ValueError: the file is empty, truncated or cannot be decoded (the path is in the message; see "Damaged
+            files" in the module docstring), or `dtype` is not one of the two.
     """
     if dtype not in (torch.float32, torch.uint8):
         raise ValueError(f"dtype: expected torch.float32 or torch.uint8, got {dtype!r}")
@@ -215,17 +277,14 @@ def save_image(path: PathLike, image: ImageLike, quality: int = 95) -> Path:
     Raises:
         ValueError: bad image (see :func:`to_float_image`), bad quality, or OpenCV cannot write that
             format (the path is in the message).
+        OSError: the file could not be written (disk full, permissions); nothing is left under `path`.
     """
     if not isinstance(quality, int) or not 1 <= quality <= 100:
         raise ValueError(f"quality: expected an int in [1, 100], got {quality!r}")
+    from ..outputs import write_image
+
     p = Path(path)
     rgb = image_to_uint8_hwc(image)
-    p.parent.mkdir(parents=True, exist_ok=True)
     params = [cv2.IMWRITE_JPEG_QUALITY, quality] if p.suffix.lower() in (".jpg", ".jpeg") else []
-    try:
-        ok = cv2.imwrite(str(p), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
-    except cv2.error as exc:
-        raise ValueError(f"could not write image {p}: {exc}") from None
-    if not ok:
-        raise ValueError(f"could not write image {p}: OpenCV has no writer for {p.suffix!r}")
+    write_image(p, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)  # checked encode, atomic write
     return p

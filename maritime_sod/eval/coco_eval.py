@@ -36,6 +36,12 @@ Metric keys
 thesis's ``AP50_small`` / ``AP50_medium`` / ``AP50_large``: AP at IoU 0.5 per area range, the mean of
 ``eval["precision"][0, :, k, area, maxDets=100]`` over recall thresholds and categories. -1 means
 undefined (no ground truth of that kind).
+
+When swimmers (category 1) are evaluated, the rescue metric of maritime_sod.eval.rescue as well:
+``swimmer_recall_at_1fppi`` (swimmer recall at the lowest score threshold with <= 1 false alarm per image,
+class-aware, IoU 0.5; the key follows ``max_fppi``) and its operating point under ``rescue``.
+Related: maritime_sod.eval.analysis (the COCO analysis tool's error curves, false positives by cause) and
+maritime_sod.eval.stats (paired bootstrap intervals over images).
 """
 from __future__ import annotations
 
@@ -72,6 +78,7 @@ __all__ = [
     "evaluate_coco",
     "load_predictions",
     "format_metrics",
+    "format_rescue",
 ]
 
 PathLike = Union[str, os.PathLike]
@@ -169,6 +176,57 @@ def _coco(dataset: Dict[str, Any]):
         coco.dataset = dataset
         coco.createIndex()
     return coco
+
+
+def _load_inputs(gt: Union[PathLike, Mapping[str, Any]], predictions: Union[PathLike, Sequence[Mapping[str, Any]]]
+                 ) -> Tuple[Dict[str, Any], List[Dict[str, Any]], str]:
+    """Validated GT copy (see `_gt_copy`), COCO results list and the GT's name for messages.
+
+    Shared by every evaluation of this package (evaluate_coco, the rescue metric, the error analysis, the
+    bootstrap): one set of input checks.
+
+    Raises:
+        ValueError: invalid GT or predictions, or predictions for image ids that are not in the GT (a few named).
+    """
+    if isinstance(gt, Mapping):
+        gt_data, gt_name = validate_coco(gt), "ground truth"
+    else:
+        gt_data, gt_name = load_coco(gt), str(gt)
+    results = load_predictions(predictions)
+    data = _gt_copy(gt_data)
+    image_ids = {im["id"] for im in data["images"]}
+    unknown = sorted({d["image_id"] for d in results} - image_ids)
+    if unknown:
+        few = ", ".join(str(i) for i in unknown[:5]) + (f", ... ({len(unknown)} in all)" if len(unknown) > 5 else "")
+        raise ValueError(f"predictions: image id(s) {few} are not in {gt_name} "
+                         f"({len({d['image_id'] for d in results})} predicted image ids, {len(image_ids)} GT images)")
+    return data, results, gt_name
+
+
+def _category_ids(names: Dict[int, str], protocol: str, categories: Optional[Sequence[int]]) -> List[int]:
+    """The evaluated category ids (default: every GT category but 0 for "coco", 1..5 for "seadronessee");
+    adds a name to ``names`` for any id it lacks."""
+    if categories is None:
+        cat_ids = list(TARGET_CLASS_IDS) if protocol == "seadronessee" else sorted(c for c in names if c != 0)
+    else:
+        cat_ids = sorted({int(c) for c in categories})
+    if not cat_ids:
+        raise ValueError(f"categories: expected at least one category id to evaluate, got {list(categories or [])}")
+    for c in cat_ids:
+        names.setdefault(c, CLASS_NAMES.get(c, str(c)))
+    return cat_ids
+
+
+def _coco_pair(data: Dict[str, Any], results: Sequence[Mapping[str, Any]]):
+    """pycocotools COCO objects of a `_gt_copy` and a results list; detection ``k`` of ``results`` gets id k + 1."""
+    dets = []
+    for i, det in enumerate(results, start=1):
+        x, y, w, h = det["bbox"]
+        dets.append({"id": i, "image_id": det["image_id"], "category_id": det["category_id"],
+                     "bbox": [x, y, w, h], "score": det["score"], "area": w * h, "iscrowd": 0})
+    coco_gt = _coco(data)
+    coco_dt = _coco({"images": data["images"], "categories": data["categories"], "annotations": dets})
+    return coco_gt, coco_dt
 
 
 def _altitude_edges(by_altitude: Any) -> Optional[List[float]]:
@@ -292,6 +350,7 @@ def evaluate_coco(
     categories: Optional[Sequence[int]] = None,
     altitude_from_filename: bool = False,
     verbose: bool = False,
+    max_fppi: float = 1.0,
 ) -> Dict[str, Any]:
     """Evaluate bbox predictions against COCO ground truth (see the module docstring for definitions).
 
@@ -307,12 +366,16 @@ def evaluate_coco(
         categories: category ids to evaluate; default every GT category but 0 ("coco"), 1..5 ("seadronessee").
         altitude_from_filename: read MOBDrone-style altitudes from file names when meta has none.
         verbose: let pycocotools print its progress and summaries.
+        max_fppi: false alarms per image allowed by the rescue metric (default 1).
 
     Returns:
         dict with ``protocol``, ``categories``, ``num_images``, ``num_gt``, ``num_predictions``,
         ``num_predictions_evaluated`` (those of evaluated categories), the :data:`METRIC_KEYS`, ``per_class``
         (name -> AP, AP50, AP75, AR100, AP50_small, num_gt) and, when asked, ``by_altitude``, ``by_source``,
-        ``by_camera`` (label -> the same metrics plus ``num_images`` and ``num_gt``).
+        ``by_camera`` (label -> the same metrics plus ``num_images`` and ``num_gt``). When category 1 (swimmer)
+        is evaluated, the rescue metric (maritime_sod.eval.rescue): ``swimmer_recall_at_1fppi`` (the key names
+        ``max_fppi``, e.g. ``swimmer_recall_at_0.5fppi``; -1 without swimmer ground truth) and ``rescue``
+        (recall, threshold, fppi, num_gt, num_images, num_true_positives, num_false_alarms, max_fppi, iou).
 
     Raises:
         ValueError: unknown protocol, invalid GT or predictions, or predictions for image ids that are
@@ -320,39 +383,18 @@ def evaluate_coco(
     """
     from pycocotools.cocoeval import COCOeval
 
+    from .rescue import SWIMMER_ID, _check_max_fppi, _rescue_block, rescue_key
+
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {list(PROTOCOLS)}, got {protocol!r}")
+    max_fppi = _check_max_fppi(max_fppi)
     edges = _altitude_edges(by_altitude)
-    if isinstance(gt, Mapping):
-        gt_data, gt_name = validate_coco(gt), "ground truth"
-    else:
-        gt_data, gt_name = load_coco(gt), str(gt)
-    results = load_predictions(predictions)
-    data = _gt_copy(gt_data)
+    data, results, gt_name = _load_inputs(gt, predictions)
     image_ids = {im["id"] for im in data["images"]}
-    unknown = sorted({d["image_id"] for d in results} - image_ids)
-    if unknown:
-        few = ", ".join(str(i) for i in unknown[:5]) + (f", ... ({len(unknown)} in all)" if len(unknown) > 5 else "")
-        raise ValueError(f"predictions: image id(s) {few} are not in {gt_name} "
-                         f"({len({d['image_id'] for d in results})} predicted image ids, {len(image_ids)} GT images)")
-
     names = {c["id"]: str(c.get("name", c["id"])) for c in data["categories"]}
-    if categories is None:
-        cat_ids = list(TARGET_CLASS_IDS) if protocol == "seadronessee" else sorted(c for c in names if c != 0)
-    else:
-        cat_ids = sorted({int(c) for c in categories})
-    if not cat_ids:
-        raise ValueError(f"categories: expected at least one category id to evaluate, got {list(categories or [])}")
-    for c in cat_ids:
-        names.setdefault(c, CLASS_NAMES.get(c, str(c)))
+    cat_ids = _category_ids(names, protocol, categories)
 
-    dets = []
-    for i, det in enumerate(results, start=1):
-        x, y, w, h = det["bbox"]
-        dets.append({"id": i, "image_id": det["image_id"], "category_id": det["category_id"],
-                     "bbox": [x, y, w, h], "score": det["score"], "area": w * h, "iscrowd": 0})
-    coco_gt = _coco(data)
-    coco_dt = _coco({"images": data["images"], "categories": data["categories"], "annotations": dets})
+    coco_gt, coco_dt = _coco_pair(data, results)
     E = COCOeval(coco_gt, coco_dt, "bbox")
     E.params.catIds = cat_ids
     with _quiet(verbose):
@@ -384,6 +426,10 @@ def evaluate_coco(
         "num_predictions_evaluated": sum(1 for d in results if d["category_id"] in wanted),
     }
     result.update(overall)
+    if SWIMMER_ID in cat_ids:
+        rescue = _rescue_block(data, results, max_fppi)
+        result[rescue_key(max_fppi)] = rescue["recall"]
+        result["rescue"] = rescue
 
     images = data["images"]
     if edges is not None:
@@ -443,4 +489,20 @@ def format_metrics(result: Mapping[str, Any]) -> str:
             lines.append(f"{title}:")
             for label, metrics in result[key].items():
                 lines.append(row(f"  {label}", metrics, metrics["num_images"], metrics["num_gt"]))
+    if "rescue" in result:
+        lines.append(format_rescue(result["rescue"]))
     return "\n".join(lines)
+
+
+def format_rescue(rescue: Mapping[str, Any]) -> str:
+    """One line for the rescue metric (a `recall_at_fppi` dict), e.g.
+    "swimmer recall at <= 1 false alarm / image (IoU 0.5): 0.8000 (score >= 0.412, 0.95 false alarms / image,
+    40 of 50 swimmers, 38 images)"."""
+    name = CLASS_NAMES.get(int(rescue.get("category_id", 1)), str(rescue.get("category_id")))
+    head = f"{name} recall at <= {rescue['max_fppi']:g} false alarm / image (IoU {rescue['iou']:g}): "
+    if rescue["num_gt"] == 0:
+        return head + f"- (no {name} ground truth, {rescue['num_images']} images)"
+    where = ("no detection fits the budget" if rescue["threshold"] is None
+             else f"score >= {rescue['threshold']:.3f}, {rescue['fppi']:.2f} false alarms / image")
+    return (head + f"{rescue['recall']:.4f} ({where}, {rescue['num_true_positives']} of {rescue['num_gt']} "
+            f"{name}s, {rescue['num_images']} images)")

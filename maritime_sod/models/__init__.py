@@ -11,10 +11,13 @@ from .checkpoint import default_weights_path, load_checkpoint, load_detector, sa
 from .augment import AugmentConfig
 from .training import TrainConfig, evaluate_detector, train
 from .two_stage import TwoStageDetector
+from .size_prior import SizePrior
+from .pipeline import FieldDetector, build_field_detector, calibrate_operating_threshold
 
 __all__ = [
     "build_detector", "DETECTOR_PRESETS", "DetectorConfig", "get_detector_config", "DEFAULT_PRESET",
     "NativeScaleTransform", "SlicedDetector", "AltitudeAwareDetector", "prepare_images",
     "load_detector", "save_checkpoint", "load_checkpoint", "default_weights_path",
     "AugmentConfig", "TrainConfig", "train", "evaluate_detector", "TwoStageDetector",
+    "SizePrior", "FieldDetector", "build_field_detector", "calibrate_operating_threshold",
 ]

@@ -7,6 +7,11 @@ A checkpoint is a ``torch.save``'d dict::
      "state_dict": {...}, "class_names": {id: name}, "meta": {...},
      # optional, for resuming training:
      "optimizer": ..., "scheduler": ..., "scaler": ..., "epoch": int, "step": int, "rng": {...}}
+
+Everything in it is a tensor or a plain value (`maritime_sod.checkpoint_io.to_plain` converts numpy RNG
+states, `torch.__version__` and the like when saving), and every checkpoint is read with
+`torch.load(weights_only=True)` (`maritime_sod.checkpoint_io.read_checkpoint`): a file holding Python
+objects is refused before anything in it runs, a VAE checkpoint or any other file gets one line naming it.
 """
 from __future__ import annotations
 
@@ -46,16 +51,20 @@ def save_checkpoint(path: PathLike, model: nn.Module, meta: Optional[Dict[str, A
     """Write ``model`` (built by :func:`build_detector`) with its config, class names and ``meta``.
 
     Args:
-        path: output file (parent folders are created); written atomically (temp file + rename).
+        path: output file (parent folders are created); written atomically (temp file + fsync + rename, see
+            `maritime_sod.outputs`).
         model: the detector.
         meta: training metadata (JSON-like: epochs, data, metrics, command, ...).
         **extra: more top-level entries (``optimizer``, ``scheduler``, ``epoch``, ``rng`` ... for resuming).
+            Stored as plain values (`maritime_sod.checkpoint_io.to_plain`: numpy arrays become lists, str
+            subclasses str, ...), so the file loads with `weights_only=True`.
 
     Returns:
         The path written.
     """
+    from ..checkpoint_io import write_checkpoint
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     ckpt = {
         "format": CHECKPOINT_FORMAT,
@@ -66,9 +75,7 @@ def save_checkpoint(path: PathLike, model: nn.Module, meta: Optional[Dict[str, A
         "meta": dict(meta or {}),
         **extra,
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(ckpt, tmp)
-    tmp.replace(path)
+    write_checkpoint(path, ckpt)
     return path
 
 
@@ -86,22 +93,18 @@ def load_checkpoint(path: PathLike, device: Optional[Union[str, torch.device]] =
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file is corrupt / not a maritime_sod detector checkpoint, or holds another class count
-            (messages name the file).
+        ValueError: the file is corrupt / not a maritime_sod detector checkpoint (a VAE checkpoint is named as
+            such), holds Python objects (refused unread: loading is `weights_only=True`), or holds another class
+            count (messages name the file).
     """
+    from ..checkpoint_io import read_checkpoint
+
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint: no such file {str(path)!r}")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unpickling / zip error means a corrupt file
-        raise ValueError(f"checkpoint {str(path)!r}: cannot be read as a torch checkpoint ({exc})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT or "state_dict" not in ckpt:
-        raise ValueError(
-            f"checkpoint {str(path)!r}: expected a {CHECKPOINT_FORMAT!r} checkpoint written by "
-            "maritime_sod.models.save_checkpoint, got something else"
-        )
-    cfg = ckpt["model"]
+    ckpt = read_checkpoint(path, CHECKPOINT_FORMAT)  # weights_only=True; one-line errors
+    cfg = ckpt.get("model")
+    if "state_dict" not in ckpt or not isinstance(cfg, dict) or not isinstance(cfg.get("num_classes"), int):
+        raise ValueError(f"checkpoint {str(path)!r}: expected 'model' (preset, num_classes) and 'state_dict' "
+                         f"entries, got keys {sorted(map(str, ckpt))}")
     n = int(cfg["num_classes"])
     if num_classes is not None and n != num_classes:
         raise ValueError(

@@ -13,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from ..data.image import to_float_image, to_uint8_image
+from ..meta import SOURCE_KEY, check_altitude, resolve_altitude, resolve_camera, resolve_gimbal_pitch
 from ..tiling.boxes import clip_boxes
 from ..tiling.camera import Camera, camera_for_image, get_camera
 from ..tiling.grid import iter_tile_views
@@ -278,9 +279,10 @@ class AltitudeAwareDetector(nn.Module):
 
     ``forward(images, altitudes=None, metas=None)``: ``images`` as :func:`prepare_images` takes them (uint8
     images are resized before their conversion to float, which is cheaper on CPU); ``altitudes`` is a list of
-    metres (or ``None`` per image); without it the altitude is read from ``metas[i]["altitude_m"]`` (dataset meta dicts of
-    :class:`maritime_sod.data.coco.CocoDetection`). Returns the sliced detector's dicts with boxes mapped back
-    to the input resolution with the exact scale factors of the resize
+    metres (or `None` per image); without it the altitude is read from `metas[i]` (dataset meta dicts of
+    `maritime_sod.data.coco.CocoDetection` or raw SeaDronesSee meta: the keys of `maritime_sod.meta`,
+    `altitude_m`, `height_above_takeoff(meter)`, `altitude`; an unknown `camera` name is an error). Returns the
+    sliced detector's dicts with boxes mapped back to the input resolution with the exact scale factors of the resize
     (:func:`maritime_sod.tiling.scaling.unscale_boxes`).
     """
 
@@ -308,16 +310,13 @@ class AltitudeAwareDetector(nn.Module):
         self.policy = policy
         self.camera = camera
 
-    def _camera_for(self, height: int, width: int, meta: Optional[Mapping[str, Any]]):
+    def _camera_for(self, height: int, width: int, meta: Optional[Mapping[str, Any]], where: str = "meta"):
         if self.camera is not None:
             return self.camera
-        meta = meta or {}
-        if meta.get("camera"):
-            try:
-                return get_camera(str(meta["camera"]))
-            except ValueError:
-                pass
-        return camera_for_image(width, height, source=meta.get("source"))
+        cam = resolve_camera(meta, where)  # maritime_sod.meta: an unknown camera name is an error
+        if cam is not None:
+            return cam
+        return camera_for_image(width, height, source=(meta or {}).get(SOURCE_KEY))
 
     def target_sizes(self, images: List[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
                      metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None) -> List[Tuple[int, int]]:
@@ -344,14 +343,11 @@ class AltitudeAwareDetector(nn.Module):
         for i, img in enumerate(images):
             h, w = int(img.shape[-2]), int(img.shape[-1])
             meta = metas[i] if metas is not None else None
-            alt = altitudes[i] if altitudes is not None else None
-            if alt is None and meta is not None:
-                alt = meta.get("altitude_m")
-            if alt is not None and not (float(alt) > 0.0):
-                raise ValueError(f"altitudes[{i}]: expected a positive altitude in metres or None, got {alt!r}")
-            pitch = meta.get("gimbal_pitch") if meta else None
-            out.append((None if alt is None else float(alt), self._camera_for(h, w, meta),
-                        None if pitch is None else float(pitch)))
+            alt = check_altitude(altitudes[i], f"altitudes[{i}]") if altitudes is not None else None
+            if alt is None:  # maritime_sod.meta: altitude_m, height_above_takeoff(meter) or altitude
+                alt = resolve_altitude(meta, f"metas[{i}]")
+            pitch = resolve_gimbal_pitch(meta, f"metas[{i}]")
+            out.append((alt, self._camera_for(h, w, meta, f"metas[{i}]"), pitch))
         return out
 
     @torch.inference_mode()

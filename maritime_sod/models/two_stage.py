@@ -331,7 +331,7 @@ class TwoStageDetector(nn.Module):
     ``forward(images, altitudes=None, cameras=None, metas=None) -> list[dict(boxes Tensor[K, 4], scores Tensor[K],
     labels LongTensor[K])]``, boxes in original pixels on the detector's device. ``images``: a list of
     Tensor[3, H, W] or a Tensor[B, 3, H, W] (anything :func:`~maritime_sod.models.prepare_images` accepts);
-    ``altitudes``: metres or ``None`` per image (else ``metas[i]["altitude_m"]``); ``cameras``: a Camera, preset
+    `altitudes`: metres or `None` per image (else read from `metas[i]` by `maritime_sod.meta`); `cameras`: a Camera, preset
     name or ``None`` per image; ``metas``: dataset meta dicts.
 
     After each call ``last_stats`` holds: ``images``, ``rois`` (proposals kept), ``regions`` (after growth and

@@ -13,6 +13,11 @@ default (black, as torchvision's padding transforms; a black band is the least o
 on sea images), or ``"mean"`` (the image's per-channel mean). Predictions falling in the padding should be
 clipped with :func:`maritime_sod.tiling.clip_boxes` after :func:`shift_boxes`.
 
+A grid is capped at `max_tiles` tiles per image (default `DEFAULT_MAX_TILES` = 10,000; `None` lifts
+the cap): more raise `TileLimitError` (a `ValueError` naming tile size and overlap) before anything is
+allocated, since `overlap=0.99` (a 7 px step for 640 px tiles) or `tile_size=1` on a 4K frame would ask for
+10^5 to 10^7 tiles. The overlap is always below the tile side, so the step is at least 1 px.
+
 Example (REFERENCE.md section 4): a 1080 x 1920 image with 512-px tiles at 20 % overlap has 3 x 5 = 15 tiles,
 x starts 0, 410, 820, 1230, 1408 and y starts 0, 410, 568.
 """
@@ -36,10 +41,23 @@ __all__ = [
     "TileViews",
     "iter_tile_views",
     "shift_boxes",
+    "DEFAULT_MAX_TILES",
+    "TileLimitError",
+    "check_tile_count",
 ]
+
+#: Most tiles one frame may be cut into (`max_tiles` default): a 4K frame at 640 px / 20 % has 32; 10,000 tiles
+#: is already hours of detector time on a CPU, and `overlap=0.99` or `tile_size=1` would ask for 10^5-10^7.
+DEFAULT_MAX_TILES = 10_000
 
 SizeArg = Union[int, Tuple[int, int], Sequence[int]]
 OverlapArg = Union[float, int, Tuple[Union[float, int], Union[float, int]]]
+
+
+class TileLimitError(ValueError):
+    """A tile plan asks for more tiles than `max_tiles` (a `ValueError`; the message names the tile size,
+    the overlap and the tile count; attributes `count`, `rows`, `cols`, `step` (str, px), `max_tiles`,
+    `height`, `width`)."""
 
 
 def _is_int(value) -> bool:
@@ -138,12 +156,55 @@ def count_tiles(height: int, width: int, tile_size: SizeArg = 640, overlap: Over
     return rows * cols
 
 
+def _check_max_tiles(max_tiles) -> Optional[int]:
+    if max_tiles is None:
+        return None
+    if not _is_int(max_tiles) or max_tiles <= 0:
+        raise ValueError(f"max_tiles: expected a positive int or None, got {max_tiles!r}")
+    return int(max_tiles)
+
+
+def check_tile_count(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
+                     max_tiles: Optional[int] = DEFAULT_MAX_TILES) -> int:
+    """Number of tiles of an `height` x `width` image, refused when above `max_tiles`.
+
+    Args:
+        height, width, tile_size, overlap: as `tile_grid`.
+        max_tiles: the cap (default `DEFAULT_MAX_TILES`); `None`: no cap.
+
+    Returns:
+        The tile count (`rows * cols`).
+
+    Raises:
+        TileLimitError: more than `max_tiles` tiles; the message names the tile size, the overlap, the step and
+            the count, e.g. `overlap=0.99` on a 3840 x 2160 frame (step 7 px: about 100,000 tiles).
+    """
+    max_tiles = _check_max_tiles(max_tiles)
+    rows, cols = grid_shape(height, width, tile_size, overlap)
+    n = rows * cols
+    if max_tiles is not None and n > max_tiles:
+        th, tw = _tile_hw(tile_size)
+        oy, ox = overlap_pixels((th, tw), overlap)
+        size = f"{th}" if th == tw else f"{th}x{tw}"
+        step = f"{th - oy}" if (th - oy) == (tw - ox) else f"{th - oy}x{tw - ox}"
+        exc = TileLimitError(
+            f"tile_size {size} with overlap {overlap!r} (a step of {step} px) cuts a {width}x{height} image into "
+            f"{n:,} tiles ({rows} x {cols}), more than max_tiles={max_tiles:,}: use a larger tile size or a "
+            "smaller overlap"
+        )
+        exc.count, exc.rows, exc.cols, exc.step, exc.max_tiles = n, rows, cols, step, max_tiles
+        exc.height, exc.width = height, width
+        raise exc
+    return n
+
+
 def tile_grid(
     height: int,
     width: int,
     tile_size: SizeArg = 640,
     overlap: OverlapArg = 0.2,
     device: Optional[Union[str, torch.device]] = None,
+    max_tiles: Optional[int] = DEFAULT_MAX_TILES,
 ) -> Tensor:
     """Tile windows of an image.
 
@@ -154,15 +215,21 @@ def tile_grid(
         overlap: float ratio in ``[0, 1)``, int pixels, or an ``(overlap_y, overlap_x)`` pair
             (see :func:`overlap_pixels`).
         device: device of the returned tensor (default CPU).
+        max_tiles: refuse grids of more tiles than this (default `DEFAULT_MAX_TILES`; `None`: no cap),
+            checked before anything is allocated.
 
     Returns:
         LongTensor[N, 4]: x1, y1, x2, y2 of every tile, row-major; ``x2 - x1 == tile_w`` and
         ``y2 - y1 == tile_h`` always (a window extends beyond an image axis shorter than the tile).
+
+    Raises:
+        TileLimitError: more than `max_tiles` tiles (see `check_tile_count`).
     """
     height = _check_length(height, "height")
     width = _check_length(width, "width")
     th, tw = _tile_hw(tile_size)
     oy, ox = overlap_pixels((th, tw), overlap)
+    check_tile_count(height, width, (th, tw), overlap, max_tiles)
     ys = torch.tensor(_axis_starts(height, th, oy), dtype=torch.int64, device=device)
     xs = torch.tensor(_axis_starts(width, tw, ox), dtype=torch.int64, device=device)
     gy, gx = torch.meshgrid(ys, xs, indexing="ij")
@@ -268,6 +335,7 @@ def iter_tile_batches(
     pad_value: Union[float, str] = 0.0,
     *,
     buffer: Optional[Tensor] = None,
+    max_tiles: Optional[int] = DEFAULT_MAX_TILES,
 ) -> Iterator[TileBatch]:
     """Cut images into tiles and yield them in batches of at most ``batch_size`` tiles.
 
@@ -292,6 +360,7 @@ def iter_tile_batches(
             overwritten by the next batch: consume (or clone) a batch before advancing the iterator. For
             inference only (``out=`` kernels record no autograd graph); without a buffer, gradients flow from
             the tiles back to images that require grad.
+        max_tiles: most tiles per image (default `DEFAULT_MAX_TILES`; `None`: no cap).
 
     Raises:
         ValueError: at the call (not at the first ``next``) for a bad argument.
@@ -337,8 +406,11 @@ def iter_tile_batches(
     # Host-side plan from Python ints only (image sizes are known on the host): no device sync.
     windows_list: List[Tensor] = []
     counts: List[int] = []
+    max_tiles = _check_max_tiles(max_tiles)
+    for img in imgs:  # every image's count is checked before any grid is built
+        check_tile_count(int(img.shape[1]), int(img.shape[2]), (th, tw), overlap, max_tiles)
     for img in imgs:
-        win = tile_grid(img.shape[1], img.shape[2], (th, tw), (oy, ox), device=device)
+        win = tile_grid(img.shape[1], img.shape[2], (th, tw), (oy, ox), device=device, max_tiles=None)
         windows_list.append(win)
         counts.append(int(win.shape[0]))
     windows = torch.cat(windows_list)
@@ -434,6 +506,7 @@ def iter_tile_views(
     tile_size: SizeArg = 640,
     overlap: OverlapArg = 0.2,
     batch_size: int = 8,
+    max_tiles: Optional[int] = DEFAULT_MAX_TILES,
 ) -> Iterator[TileViews]:
     """The tiles of :func:`iter_tile_batches` as lists of zero-copy views, in the same order and batches.
 
@@ -448,9 +521,10 @@ def iter_tile_views(
         tile_size: tile side, or ``(tile_h, tile_w)``.
         overlap: ratio in ``[0, 1)``, int pixels, or an ``(overlap_y, overlap_x)`` pair (see :func:`tile_grid`).
         batch_size: maximum number of tiles per batch (> 0).
+        max_tiles: most tiles per image (default `DEFAULT_MAX_TILES`; `None`: no cap).
 
     Raises:
-        ValueError: at the call for a bad argument.
+        ValueError: at the call for a bad argument; `TileLimitError` for more than `max_tiles` tiles.
 
     Yields:
         :class:`TileViews`; ``offsets``, ``image_index`` and ``windows`` are on the images' device (computed from
@@ -461,6 +535,9 @@ def iter_tile_views(
     oy, ox = overlap_pixels((th, tw), overlap)
     if not _is_int(batch_size) or batch_size <= 0:
         raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+    max_tiles = _check_max_tiles(max_tiles)
+    for img in imgs:  # every image's count is checked before any plan is built
+        check_tile_count(int(img.shape[1]), int(img.shape[2]), (th, tw), overlap, max_tiles)
     plan: List[Tuple[int, int, int, int, int]] = []  # (image, x1, y1, x2, y2), windows clipped to the image
     for i, img in enumerate(imgs):
         h, w = int(img.shape[1]), int(img.shape[2])

@@ -18,6 +18,13 @@ box pairs and no N x N matrix:
    a handful. Greedy selection is inherently sequential on adversarial inputs (a long chain of successive
    matches with decreasing scores), so after 32 waves the boxes still undecided (few, in practice none) are
    finished in rank order on the host.
+5. Dense clusters (more than `_DENSE_PAIRS` = 4M candidate pairs, e.g. tens of thousands of boxes piled on a few
+   objects) would make the match list itself huge (up to N^2 / 2 pairs). There the greedy methods take boxes in
+   rank blocks matched only against the keepers found so far, and transitive NMM scores the candidate pairs chunk
+   by chunk into growing components, skipping ranges and pairs already joined: memory stays bounded by a block or
+   a chunk of pairs, and the results are identical (tested against the default path).
+6. `nms` with `metric="iou"` on the CPU runs torchvision's compiled kernel (per class, ranks passed as
+   scores so ties break as here): same IoU arithmetic, same `>` rule, same keepers.
 
 Semantics:
 
@@ -39,7 +46,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import List, Optional, Tuple
+from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -47,7 +54,7 @@ from torch import Tensor
 
 from .boxes import BOX_METRICS, _metric, _upcast, check_boxes
 
-__all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS"]
+__all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS", "class_consensus"]
 
 #: Methods understood by :func:`merge_predictions`.
 MERGE_METHODS: Tuple[str, ...] = ("greedy_nmm", "nmm", "nms", "none")
@@ -56,6 +63,12 @@ MERGE_METHODS: Tuple[str, ...] = ("greedy_nmm", "nmm", "nms", "none")
 _PAIR_CHUNK = 1 << 20
 # Parallel waves of the greedy resolution before the sequential finish (random scenes need fewer than ~10).
 _MAX_WAVES = 32
+# Candidate pairs above which merging takes the bounded-memory path (dense clusters; see the module docstring).
+_DENSE_PAIRS = 1 << 22
+# Ranks per block of the bounded-memory greedy path.
+_DENSE_BLOCK = 256
+# IoU NMS on the CPU through torchvision's compiled kernel (identical keepers; False: the engine above).
+_TORCHVISION_NMS = True
 
 
 def _check_inputs(
@@ -103,40 +116,20 @@ def _rank(scores: Tensor) -> Tensor:
     return torch.sort(scores, descending=True, stable=True)[1]
 
 
-def _match_pairs(
-    boxes: Tensor,
-    labels: Tensor,
-    threshold: float,
-    metric: str,
-    strict: bool,
-    class_agnostic: bool,
-    chunk: int = _PAIR_CHUNK,
-) -> Tuple[Tensor, Tensor]:
-    """All matching pairs ``(i, j)``, ``i < j``: same label (unless class-agnostic) and metric ``>=`` (or ``>``
-    when ``strict``) threshold. The threshold must be >= 0 with ``strict`` and > 0 without: only boxes that
-    intersect with a positive area can match.
+def _sweep_plan(boxes: Tensor, labels: Tensor, class_agnostic: bool) -> Optional[dict]:
+    """The band sweep of `_match_pairs`: per query box, the range of candidate boxes in sorted order.
 
-    Candidates come from a band sweep: boxes of positive area are put in horizontal bands of height
-    ``B > max box height`` (so a box can only intersect boxes of its own band or the neighbouring ones) and,
-    per (class, band), sorted by ``x1``. A box is then compared only with the boxes of its band that start
-    inside its x-range and the boxes of the next band that start within ``[x1 - max_width, x2]``; each range is
-    found by one ``searchsorted``. Sort keys are float64 with the class and band as offsets; rounding is
-    monotonic and the ranges are inclusive, so no intersecting pair is missed, and the exact metric decides.
-
-    Args:
-        boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid, see :func:`check_boxes`).
-        labels (Tensor[N]): integer labels.
-
-    Returns:
-        two LongTensor[P]: ``i`` and ``j`` with ``i < j``.
+    Returns None when fewer than two boxes have a positive area, else a dict with `valid` (indices of the
+    boxes of positive area), `perm` (their sort order), `sb` (the sorted boxes), `query`, `start`,
+    `count` (the candidate ranges, two per box), `csum` (cumulative counts) and `total` (number of
+    candidate pairs, an int).
     """
     device = boxes.device
-    empty = torch.empty(0, dtype=torch.int64, device=device)
     b = _upcast(boxes)
     valid = ((b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])).nonzero().squeeze(1)  # zero-area boxes match nothing
     m = valid.numel()
     if m < 2:
-        return empty, empty
+        return None
     bv = b[valid]
     d = bv.double()
     x1, y1, x2, y2 = d.unbind(1)
@@ -168,9 +161,17 @@ def _match_pairs(
     start = torch.cat((start1, start2))
     count = (torch.cat((end1, end2)) - start).clamp_(min=0)
     csum = count.cumsum(0)
-    total = int(csum[-1])
+    return {"valid": valid, "perm": perm, "sb": sb, "query": query, "start": start, "count": count, "csum": csum,
+            "total": int(csum[-1])}
+
+
+def _candidate_chunks(plan: dict, chunk: int) -> Iterator[Tuple[Tensor, Tensor]]:
+    """Candidate pairs of a `_sweep_plan` as `(rows, cols)` (positions in sorted order), in chunks of
+    about `chunk` pairs (a query range is never split, so one chunk may hold one larger range)."""
+    query, start, count, csum, total = plan["query"], plan["start"], plan["count"], plan["csum"], plan["total"]
     if total == 0:
-        return empty, empty
+        return
+    device = query.device
     excl = csum - count  # first pair id of each range
     r = query.numel()
     if total <= chunk:
@@ -180,8 +181,6 @@ def _match_pairs(
         cuts = torch.searchsorted(csum, targets, right=True).unique().tolist()
         bounds = [0] + [c for c in cuts if 0 < c < r] + [r]
     pair_ids = [0] + [int(v) for v in csum[torch.tensor(bounds[1:], device=device) - 1].tolist()]
-    out_i: List[Tensor] = []
-    out_j: List[Tensor] = []
     for c in range(len(bounds) - 1):
         r0, r1 = bounds[c], bounds[c + 1]
         p = pair_ids[c + 1] - pair_ids[c]
@@ -190,6 +189,48 @@ def _match_pairs(
         ranges = torch.repeat_interleave(torch.arange(r0, r1, device=device), count[r0:r1], output_size=p)
         rows = query[ranges]
         cols = start[ranges] + (torch.arange(pair_ids[c], pair_ids[c + 1], device=device) - excl[ranges])
+        yield rows, cols
+
+
+def _match_pairs(
+    boxes: Tensor,
+    labels: Tensor,
+    threshold: float,
+    metric: str,
+    strict: bool,
+    class_agnostic: bool,
+    chunk: int = _PAIR_CHUNK,
+    plan: Optional[dict] = None,
+) -> Tuple[Tensor, Tensor]:
+    """All matching pairs `(i, j)`, `i < j`: same label (unless class-agnostic) and metric `>=` (or `>`
+    when `strict`) threshold. The threshold must be >= 0 with `strict` and > 0 without: only boxes that
+    intersect with a positive area can match.
+
+    Candidates come from a band sweep: boxes of positive area are put in horizontal bands of height
+    `B > max box height` (so a box can only intersect boxes of its own band or the neighbouring ones) and,
+    per (class, band), sorted by `x1`. A box is then compared only with the boxes of its band that start
+    inside its x-range and the boxes of the next band that start within `[x1 - max_width, x2]`; each range is
+    found by one `searchsorted`. Sort keys are float64 with the class and band as offsets; rounding is
+    monotonic and the ranges are inclusive, so no intersecting pair is missed, and the exact metric decides.
+
+    Args:
+        boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid, see `check_boxes`).
+        labels (Tensor[N]): integer labels.
+        plan: the `_sweep_plan` of these boxes, if already computed.
+
+    Returns:
+        two LongTensor[P]: `i` and `j` with `i < j`.
+    """
+    device = boxes.device
+    empty = torch.empty(0, dtype=torch.int64, device=device)
+    if plan is None:
+        plan = _sweep_plan(boxes, labels, class_agnostic)
+    if plan is None:
+        return empty, empty
+    valid, perm, sb = plan["valid"], plan["perm"], plan["sb"]
+    out_i: List[Tensor] = []
+    out_j: List[Tensor] = []
+    for rows, cols in _candidate_chunks(plan, chunk):
         value = _metric(sb[rows], sb[cols], metric).double()
         ok = (value > threshold if strict else value >= threshold).nonzero().squeeze(1)
         i = valid[perm[rows[ok]]]
@@ -199,6 +240,197 @@ def _match_pairs(
     if not out_i:
         return empty, empty
     return torch.cat(out_i), torch.cat(out_j)
+
+
+def _greedy_blocked(boxes: Tensor, labels: Tensor, threshold: float, metric: str, strict: bool,
+                    class_agnostic: bool, block: int = 256, chunk: int = _PAIR_CHUNK) -> Tensor:
+    """Greedy assignment of boxes in rank order with bounded memory (dense clusters).
+
+    Boxes are taken in rank blocks. A block's boxes are first matched against the keepers found so far (a band
+    sweep from the block's boxes into the keepers, sorted by band and `x1`; pairs between keepers are never
+    formed), and a box matched by a keeper joins the highest-ranked one; the remaining boxes of the block are
+    matched among themselves (`_match_pairs`) and resolved by `_greedy_status`. This is exact:
+    whether a box is a keeper depends only on the higher-ranked keepers. Memory grows with one block's pairs, not
+    with all matching pairs of a dense cluster (up to `N^2 / 2`). Blocks grow with the number of keepers (up to
+    `8 * block`) so that sorting the keepers stays a small part of the work.
+
+    Args:
+        boxes (Tensor[N, 4]), labels (Tensor[N]): in rank order (index 0 = best).
+
+    Returns:
+        LongTensor[N]: for every box the rank of its keeper (itself for a keeper).
+    """
+    n = boxes.shape[0]
+    device = boxes.device
+    rep = torch.arange(n, device=device)
+    b = _upcast(boxes)
+    d = b.double()
+    x1, y1, x2, y2 = d.unbind(1)
+    pos = (x2 > x1) & (y2 > y1)  # zero-area boxes match nothing: keepers of their own
+    if not bool(pos.any()):
+        return rep
+    dp = d[pos]
+    xmin = dp[:, 0].min()
+    span = (dp[:, 2].max() - xmin) + 1.0
+    band_h = (dp[:, 3] - dp[:, 1]).max() * (1.0 + 1e-6)
+    wmax = (dp[:, 2] - dp[:, 0]).max()
+    band = torch.floor((y1 - dp[:, 1].min()) / band_h)
+    if class_agnostic:
+        code = band
+    else:  # segments of one label are 3 bands apart from the next label's, so band +- 1 stays in the label
+        code = (labels - labels.min()).double() * (band[pos].max() + 3.0) + band
+    key = code * span + (x1 - xmin)
+    keepers = torch.empty(0, dtype=torch.int64, device=device)  # ranks of positive-area keepers
+    b0 = 0
+    while b0 < n:
+        b1 = min(n, b0 + min(max(block, keepers.numel()), 8 * block))
+        blk = torch.arange(b0, b1, device=device)
+        assign = torch.full((b1 - b0,), n, dtype=torch.int64, device=device)
+        q = blk[pos[b0:b1]]
+        if keepers.numel() and q.numel():
+            korder = torch.argsort(key[keepers], stable=True)
+            sk = keepers[korder]
+            skey = key[sk]
+            qc, qx1, qx2 = code[q], x1[q] - xmin, x2[q] - xmin
+            starts, ends = [], []
+            for dc in (-1.0, 0.0, 1.0):  # a keeper intersecting a box lies in its band or a neighbouring one
+                base = (qc + dc) * span
+                starts.append(torch.searchsorted(skey, base + (qx1 - wmax).clamp(min=0.0)))
+                ends.append(torch.searchsorted(skey, base + qx2, right=True))
+            start = torch.cat(starts)
+            count = (torch.cat(ends) - start).clamp_(min=0)
+            csum = count.cumsum(0)
+            cross = {"query": torch.arange(q.numel(), device=device).repeat(3), "start": start, "count": count,
+                     "csum": csum, "total": int(csum[-1])}
+            for rows, cols in _candidate_chunks(cross, chunk):
+                qi, ki = q[rows], sk[cols]
+                value = _metric(b[ki], b[qi], metric).double()
+                ok = (value > threshold if strict else value >= threshold).nonzero().squeeze(1)
+                assign.scatter_reduce_(0, qi[ok] - b0, ki[ok], reduce="amin")
+        free = (assign == n).nonzero().squeeze(1)
+        if free.numel():
+            fr = blk[free]
+            hi, lo = _match_pairs(boxes[fr], labels[fr], threshold, metric, strict, class_agnostic, chunk)
+            m = fr.numel()
+            keep = _greedy_status(m, hi, lo)
+            local = torch.arange(m, device=device).scatter_reduce(
+                0, lo, torch.where(keep[hi], hi, torch.full_like(hi, m)), reduce="amin"
+            )
+            assign[free] = fr[local]
+            new = fr[keep]
+            keepers = torch.cat((keepers, new[pos[new]]))
+        rep[b0:b1] = assign
+        b0 = b1
+    return rep
+
+
+def _range_table(values: Tensor) -> List[Tensor]:
+    """Sparse table of `values` (Tensor[M]): level k holds (min, max) of `values[i : i + 2^k]`."""
+    lo, hi = values, values
+    levels = [(lo, hi)]
+    width = 1
+    while 2 * width <= values.numel():
+        lo = torch.minimum(lo[:-width], lo[width:])
+        hi = torch.maximum(hi[:-width], hi[width:])
+        levels.append((lo, hi))
+        width *= 2
+    return levels
+
+
+def _range_min_max(levels: List[Tensor], start: Tensor, end: Tensor) -> Tuple[Tensor, Tensor]:
+    """(min, max) of `values[start:end]` per range (non-empty ranges) from `_range_table`."""
+    length = end - start
+    k = torch.floor(torch.log2(length.double())).long()
+    lo = torch.empty_like(start)
+    hi = torch.empty_like(start)
+    for level in torch.unique(k).tolist():
+        sel = (k == level).nonzero().squeeze(1)
+        tlo, thi = levels[level]
+        a, b_ = start[sel], end[sel] - (1 << level)
+        lo[sel] = torch.minimum(tlo[a], tlo[b_])
+        hi[sel] = torch.maximum(thi[a], thi[b_])
+    return lo, hi
+
+
+def _components_streamed(boxes: Tensor, labels: Tensor, threshold: float, metric: str, class_agnostic: bool,
+                         plan: dict, chunk: int, lookahead: int = 4096) -> Tensor:
+    """`_components` of the match graph with bounded memory (dense clusters).
+
+    The candidate ranges of the sweep (`_sweep_plan`) are scored a chunk of pairs at a time and merged into
+    the components at once, starting from the greedy groups (`_greedy_blocked`, each a connected set). Before
+    a chunk is formed, every range whose boxes all lie in its query box's component already is skipped whole
+    (range minimum and maximum of the component ids from a sparse table), and inside a chunk the pairs already
+    joined are not scored: in a dense cluster most of the `N^2 / 2` candidate pairs are never formed.
+
+    Returns:
+        LongTensor[N]: for every box the smallest index of its component.
+    """
+    n = boxes.shape[0]
+    device = boxes.device
+    vp, sb = plan["valid"][plan["perm"]], plan["sb"]  # sorted position -> box index
+    query, start, count = plan["query"], plan["start"], plan["count"]
+    nonempty = (count > 0).nonzero().squeeze(1)
+    query, start, count = query[nonempty], start[nonempty], count[nonempty]
+    # Greedy groups are connected (every member matches its keeper): start from them, so that in a dense cluster
+    # the few pairs joining groups are found early and almost every range is then skipped.
+    rep = _greedy_blocked(boxes, labels, threshold, metric, False, class_agnostic, _DENSE_BLOCK, chunk)
+    r = 0
+    total = query.numel()
+    while r < total:
+        r1 = min(total, r + lookahead)
+        srep = rep[vp]
+        lo, hi = _range_min_max(_range_table(srep), start[r:r1], start[r:r1] + count[r:r1])
+        own = srep[query[r:r1]]
+        todo = (~((lo == own) & (hi == own))).nonzero().squeeze(1)
+        if todo.numel() == 0:
+            r = r1
+            continue
+        csum = count[r:r1][todo].cumsum(0)
+        take = max(1, int(torch.searchsorted(csum, torch.tensor(chunk, device=device), right=True)))
+        take = min(take, todo.numel())
+        sel = todo[:take] + r
+        sub_count = count[sel]
+        sub_csum = sub_count.cumsum(0)
+        sub = {"query": query[sel], "start": start[sel], "count": sub_count, "csum": sub_csum,
+               "total": int(sub_csum[-1])}
+        for rows, cols in _candidate_chunks(sub, chunk):
+            i, j = vp[rows], vp[cols]
+            pending = (rep[i] != rep[j]).nonzero().squeeze(1)
+            if pending.numel() == 0:
+                continue
+            value = _metric(sb[rows[pending]], sb[cols[pending]], metric).double()
+            ok = (value >= threshold).nonzero().squeeze(1)
+            if ok.numel():
+                a, c = i[pending[ok]], j[pending[ok]]
+                rep = _components(n, torch.minimum(a, c), torch.maximum(a, c), rep)
+        r = int(sel[-1]) + 1
+    return rep
+
+
+def _torchvision_nms(boxes: Tensor, labels: Tensor, threshold: float, class_agnostic: bool) -> Tensor:
+    """Keepers of IoU NMS on boxes in rank order with torchvision's compiled kernel (CPU).
+
+    Ranks are passed as strictly decreasing scores, so ties are broken exactly as `_rank` does; the
+    kernel's IoU (`inter / (area_a + area_b - inter)` in the boxes' dtype) and rule (`> threshold`) are
+    those of `_match_pairs` with `strict=True`. Class-aware NMS runs per class (no coordinate offsets,
+    which would round the boxes).
+
+    Returns:
+        BoolTensor[N]: True for keepers.
+    """
+    import torchvision
+
+    b = _upcast(boxes)
+    n = b.shape[0]
+    fake = -torch.arange(n, device=b.device).to(b.dtype)
+    keep = torch.zeros(n, dtype=torch.bool, device=b.device)
+    if class_agnostic:
+        keep[torchvision.ops.nms(b, fake, float(threshold))] = True
+        return keep
+    for c in torch.unique(labels).tolist():
+        idx = (labels == c).nonzero().squeeze(1)
+        keep[idx[torchvision.ops.nms(b[idx], fake[idx], float(threshold))]] = True
+    return keep
 
 
 def _greedy_status(n: int, hi: Tensor, lo: Tensor) -> Tensor:
@@ -262,12 +494,14 @@ def _greedy_sequential(status: Tensor, hi: Tensor, lo: Tensor) -> Tensor:
     return torch.from_numpy(st == 1).to(status.device)
 
 
-def _components(n: int, hi: Tensor, lo: Tensor) -> Tensor:
+def _components(n: int, hi: Tensor, lo: Tensor, rep: Optional[Tensor] = None) -> Tensor:
     """Connected components of a graph on ``0..n-1``: for every node, the smallest node of its component.
 
-    Hook-and-shortcut label propagation (``rep[x] <= x`` and in the same component at every step).
+    Hook-and-shortcut label propagation (`rep[x] <= x` and in the same component at every step). `rep`: the
+    result of an earlier call (components of earlier edges) to extend with the edges `hi`, `lo`.
     """
-    rep = torch.arange(n, device=hi.device)
+    if rep is None:
+        rep = torch.arange(n, device=hi.device)
     if hi.numel() == 0:
         return rep
     while True:
@@ -295,15 +529,22 @@ def _group(
         return boxes.clone(), scores.clone(), labels.clone()
     order = _rank(scores)
     bs, ss, ls = boxes[order], scores[order], labels[order]
-    hi, lo = _match_pairs(bs, ls, threshold, metric, strict=False, class_agnostic=class_agnostic)
-    if transitive:
-        rep = _components(n, hi, lo)
+    plan = _sweep_plan(bs, ls, class_agnostic)
+    dense = plan is not None and plan["total"] > _DENSE_PAIRS
+    if transitive and dense:
+        rep = _components_streamed(bs, ls, threshold, metric, class_agnostic, plan, _PAIR_CHUNK // 4)
+    elif dense:
+        rep = _greedy_blocked(bs, ls, threshold, metric, False, class_agnostic, _DENSE_BLOCK)
     else:
-        keeper = _greedy_status(n, hi, lo)
-        # Each absorbed box joins the highest-ranked keeper that matches it (non-keeper pairs contribute n).
-        rep = torch.arange(n, device=boxes.device).scatter_reduce(
-            0, lo, torch.where(keeper[hi], hi, torch.full_like(hi, n)), reduce="amin"
-        )
+        hi, lo = _match_pairs(bs, ls, threshold, metric, strict=False, class_agnostic=class_agnostic, plan=plan)
+        if transitive:
+            rep = _components(n, hi, lo)
+        else:
+            keeper = _greedy_status(n, hi, lo)
+            # Each absorbed box joins the highest-ranked keeper that matches it (non-keeper pairs contribute n).
+            rep = torch.arange(n, device=boxes.device).scatter_reduce(
+                0, lo, torch.where(keeper[hi], hi, torch.full_like(hi, n)), reduce="amin"
+            )
     keepers = (rep == torch.arange(n, device=boxes.device)).nonzero().squeeze(1)
     gid_of_rank = torch.zeros(n, dtype=torch.int64, device=boxes.device)
     gid_of_rank[keepers] = torch.arange(keepers.numel(), device=boxes.device)
@@ -343,7 +584,14 @@ def nms(
     if n == 0:
         return torch.empty(0, dtype=torch.int64, device=boxes.device)
     order = _rank(scores)
-    hi, lo = _match_pairs(boxes[order], labels[order], threshold, metric, strict=True, class_agnostic=class_agnostic)
+    bs, ls = boxes[order], labels[order]
+    if _TORCHVISION_NMS and metric == "iou" and boxes.device.type == "cpu" and n < (1 << 24):
+        return order[_torchvision_nms(bs, ls, threshold, class_agnostic)]
+    plan = _sweep_plan(bs, ls, class_agnostic)
+    if plan is not None and plan["total"] > _DENSE_PAIRS:
+        rep = _greedy_blocked(bs, ls, threshold, metric, True, class_agnostic, _DENSE_BLOCK)
+        return order[rep == torch.arange(n, device=boxes.device)]
+    hi, lo = _match_pairs(bs, ls, threshold, metric, strict=True, class_agnostic=class_agnostic, plan=plan)
     return order[_greedy_status(n, hi, lo)]
 
 
@@ -431,3 +679,47 @@ def merge_predictions(
         return boxes[keep], scores[keep], labels[keep]
     labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=False)
     return boxes, scores, labels
+
+
+def class_consensus(boxes: Tensor, scores: Tensor, labels: Tensor, num_classes: int, threshold: float = 0.5,
+                    chunk: int = 4096) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+    """One box per object across classes: class-agnostic NMS (IoU), keeping every class's evidence.
+
+    An operator wants one box on a buoy, not a `jetski`, a `life_saving_appliances` and a `swimmer` box on top
+    of each other. The boxes are suppressed class-agnostically (torchvision's NMS at IoU `threshold`); each kept
+    box gets `class_scores[k, c]`, the highest score of a box of class `c` overlapping it with IoU >= `threshold`
+    (itself included), and its label and score are those of its best class (the kept box's own, since it is the
+    highest-scoring box of its neighbourhood).
+
+    Args:
+        boxes (Tensor[N, 4]): x1, y1, x2, y2 in pixels; scores (Tensor[N]); labels (Tensor[N] int64, < num_classes).
+        num_classes: columns of `class_scores` (class ids 0 .. num_classes - 1).
+        threshold: IoU in [0, 1] above which two boxes are one object.
+        chunk: kept boxes compared with all boxes at a time (bounded memory: chunk x N).
+
+    Returns:
+        (boxes Tensor[K, 4], scores Tensor[K], labels Tensor[K], class_scores Tensor[K, num_classes]) sorted by
+        descending score, on the input's device.
+    """
+    import torchvision
+
+    labels = _check_inputs(boxes, scores, labels, threshold, "iou", min_threshold_open=False)
+    if isinstance(num_classes, bool) or not isinstance(num_classes, int) or num_classes < 1:
+        raise ValueError(f"num_classes: expected an int >= 1, got {num_classes!r}")
+    n = boxes.shape[0]
+    if n and int(labels.max()) >= num_classes:
+        raise ValueError(f"labels: expected class ids < num_classes={num_classes}, got {int(labels.max())}")
+    if n == 0:
+        return boxes, scores, labels, scores.new_zeros((0, num_classes))
+    keep = torchvision.ops.nms(boxes.float(), scores.float(), float(threshold))
+    kb = boxes[keep]
+    class_scores = scores.new_zeros((keep.shape[0], num_classes))
+    from .boxes import box_iou
+
+    for s in range(0, keep.shape[0], chunk):
+        iou = box_iou(kb[s:s + chunk].float(), boxes.float())
+        near = torch.where(iou >= threshold, scores[None, :].to(class_scores.dtype), class_scores.new_zeros(()))
+        class_scores[s:s + chunk] = class_scores[s:s + chunk].scatter_reduce(
+            1, labels[None, :].expand_as(near), near, reduce="amax", include_self=True)
+    best_score, best_label = class_scores.max(dim=1)
+    return kb, best_score, best_label, class_scores

@@ -149,7 +149,7 @@ def patchify(images: Tensor, patch_size: int = 64, scaling: Scaling = "thesis") 
     """Resize a batch per Table 3.3 and cut it into non-overlapping square patches.
 
     Args:
-        images (Tensor[B, C, H, W] or Tensor[C, H, W]): float images (any device); B may be 0.
+        images (Tensor[B, C, H, W] or Tensor[C, H, W]): float images (any device), C in (1, 3); B may be 0.
         patch_size: patch side P (the VAE's input size).
         scaling: "thesis" (Table 3.3), an int (scaled shorter side) or None (pad to a multiple of P).
 
@@ -162,6 +162,10 @@ def patchify(images: Tensor, patch_size: int = 64, scaling: Scaling = "thesis") 
         raise ValueError(f"images: expected a Tensor[B, C, H, W] or Tensor[C, H, W], got {shape}")
     x = images.unsqueeze(0) if images.ndim == 3 else images
     b, c, h, w = x.shape
+    if c not in (1, 3):  # e.g. an HWC image given as CHW: 128 "channels" of 3 "columns"
+        hint = " (an [H, W, C] image? use .permute(2, 0, 1))" if x.shape[-1] in (1, 3, 4) else ""
+        raise ValueError(f"images: expected 1 or 3 channels, Tensor[B, C, H, W] or Tensor[C, H, W], got shape "
+                         f"{tuple(images.shape)}{hint}")
     nh, nw = thesis_scaled_size(h, w, patch_size, scaling)
     padded = scaling is None
     layout = PatchLayout(b, c, (h, w), (nh, nw), patch_size, padded)

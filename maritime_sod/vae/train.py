@@ -169,8 +169,9 @@ def calibrate(model: ConvVAE, background: Tensor, outliers: Optional[Tensor] = N
 def save_checkpoint(path: Union[str, Path], model: ConvVAE, calibration: Optional[dict] = None,
                     training: Optional[dict] = None) -> Path:
     """Write ``model`` (+ calibration and training metadata) in the checkpoint format of the module doc."""
+    from ..checkpoint_io import write_checkpoint
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().to("cpu", torch.float32).clone() for k, v in model.state_dict().items()}
     blob = {
         "format": CHECKPOINT_FORMAT,
@@ -182,9 +183,7 @@ def save_checkpoint(path: Union[str, Path], model: ConvVAE, calibration: Optiona
         "calibration": dict(calibration or {}),
         "training": dict(training or {}),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(path)
+    write_checkpoint(path, blob)  # plain values only (loads with weights_only=True), atomic
     return path
 
 
@@ -201,18 +200,18 @@ def load_vae(path: Union[str, Path, None] = None, preset: Optional[str] = None, 
         The :class:`ConvVAE` in eval mode, with attributes ``calibration`` (dict) and ``checkpoint`` (the path and
         training metadata).
     """
+    from ..checkpoint_io import read_checkpoint
+
     path = DEFAULT_WEIGHTS if path is None else Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"VAE checkpoint {path}: no such file" + (
             " (the shipped weights are missing: train them with `maritime-sod train-vae`, see "
             "maritime_sod/weights/VAE_README.md)" if path == DEFAULT_WEIGHTS else ""))
-    try:
-        blob = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # noqa: BLE001 -- any unreadable file is reported with its name
-        raise ValueError(f"VAE checkpoint {path}: cannot be read ({exc})") from exc
-    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"VAE checkpoint {path}: expected a {CHECKPOINT_FORMAT!r} checkpoint, got "
-                         f"{'format ' + repr(blob.get('format')) if isinstance(blob, dict) else type(blob).__name__}")
+    # weights_only=True: a file holding Python objects is refused unread; wrong kinds get one line naming the file
+    blob = read_checkpoint(path, CHECKPOINT_FORMAT, f"VAE checkpoint {path}", map_location="cpu")
+    if "state_dict" not in blob or "config" not in blob:
+        raise ValueError(f"VAE checkpoint {path}: expected 'config' and 'state_dict' entries, got keys "
+                         f"{sorted(map(str, blob))}")
     ck_preset, ck_size = blob.get("preset"), int(blob.get("input_size", -1))
     if preset is not None and ck_preset != preset:
         raise ValueError(f"VAE checkpoint {path}: expected preset {preset!r}, got {ck_preset!r}")

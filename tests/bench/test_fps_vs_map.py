@@ -44,6 +44,13 @@ def test_rows_json_and_table(tiny_setup, capsys):
     assert by["dss_v2"]["tiles_per_image"] <= by["sliced"]["tiles_per_image"]
     table = capsys.readouterr().out
     assert "| setup |" in table and "dss_v2" in table
+    # rescue metric, bootstrap against sliced and the thesis's reference rows
+    assert all("swimmer_recall_at_1fppi" in r and "swimmer_rescue" in r for r in result["rows"])
+    assert "vs_sliced" not in by["sliced"] and set(by["dss_v2"]["vs_sliced"]) == {"AP50", "AP50_small"}
+    assert result["bootstrap"]["num_samples"] == 200 and result["bootstrap"]["seconds"] >= 0
+    assert [r["setup"] for r in result["reference_rows"]] == ["full_res", "resized_640", "sliced", "dss_v1", "dss_v2"]
+    assert "swimmer R@1FA" in table and "dAP50 vs sliced [95 % CI]" in table
+    assert "sliced (thesis Table 4.1, reference)" in table
 
 
 def test_bad_rows_and_limit(tiny_setup):
@@ -54,6 +61,62 @@ def test_bad_rows_and_limit(tiny_setup):
     with pytest.raises(ValueError, match="--limit"):
         fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--limit", "0",
                          "--out-dir", str(root / "r3")])
+
+
+def test_bootstrap_flag_is_checked(tiny_setup):
+    ann, images, ckpt, root = tiny_setup
+    with pytest.raises(SystemExit):
+        fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--bootstrap", "-1",
+                         "--out-dir", str(root / "r4")])
+
+
+def _tiny_rows():
+    """Two images, one swimmer each; `sliced` finds both, `dss_v2` only the first, `full_res` both as sliced."""
+    gt = {"images": [{"id": i, "file_name": f"{i}.jpg", "width": 100, "height": 100} for i in (1, 2)],
+          "annotations": [{"id": i, "image_id": i, "category_id": 1, "bbox": [10, 10, 20, 20]} for i in (1, 2)]}
+    hit = [{"image_id": i, "category_id": 1, "bbox": [10, 10, 20, 20], "score": 0.9} for i in (1, 2)]
+    results = {"sliced": hit, "dss_v2": hit[:1], "full_res": [dict(d) for d in hit]}
+    rows = [{"setup": name} for name in results]
+    return gt, results, rows
+
+
+def test_bootstrap_against_sliced_on_a_tiny_case():
+    gt, results, rows = _tiny_rows()
+    info = fps_vs_map.bootstrap_vs_baseline(gt, results, rows, num_samples=50)
+    assert info["num_samples"] == 50 and info["baseline"] == "sliced"
+    by = {r["setup"]: r for r in rows}
+    assert "vs_sliced" not in by["sliced"]
+    # identical predictions: exactly zero, every resample
+    assert by["full_res"]["vs_sliced"]["AP50"] == {"delta": 0.0, "mean": 0.0, "low": 0.0, "high": 0.0}
+    # dss_v2 misses one of two swimmers: AP 51/101 against 1 on the full set; never better on a resample
+    d = by["dss_v2"]["vs_sliced"]["AP50"]
+    assert d["delta"] == pytest.approx(51 / 101 - 1) and d["high"] <= 0 and d["low"] < 0
+    assert by["dss_v2"]["vs_sliced"]["AP50_small"]["delta"] == pytest.approx(51 / 101 - 1)  # 20x20: small
+    assert fps_vs_map.bootstrap_vs_baseline(gt, results, [{"setup": "x"}], num_samples=0)["skipped"] == "--bootstrap 0"
+    assert "skipped" in fps_vs_map.bootstrap_vs_baseline(gt, {"x": []}, [{"setup": "x"}], num_samples=5)
+
+
+def test_table_has_the_rescue_and_ci_columns_and_reference_rows():
+    gt, results, rows = _tiny_rows()
+    fps_vs_map.bootstrap_vs_baseline(gt, results, rows, num_samples=20)
+    for r in rows:
+        r.update(AP=0.1, AP50=0.2, AP50_small=0.3, AP50_medium=0.4, AP50_large=0.5, fps=1.0, ms_per_image=1000.0,
+                 tiles_per_image=1.0, peak_memory_mb=1.0, AP50_by_altitude={}, swimmer_recall_at_1fppi=0.75)
+    result = {"rows": rows, "reference_rows": fps_vs_map.reference_rows(),
+              "bootstrap": {"num_samples": 20, "seed": 0, "baseline": "sliced"}}
+    table = fps_vs_map.markdown_table(result)
+    header = table.splitlines()[0]
+    assert header.endswith("| swimmer R@1FA | dAP50 vs sliced [95 % CI] | dAP50_small vs sliced [95 % CI] |")
+    line = next(x for x in table.splitlines() if x.startswith("| full_res |"))
+    assert line.endswith("| 0.750 | +0.000 [+0.000, +0.000] | +0.000 [+0.000, +0.000] |")
+    # thesis Table 4.1: fixed slicing ("SAHI") AP50 0.62, small 0.42 at 0.60 fps; DSS v2 small 0.47 at 1.87 fps
+    ref = next(x for x in table.splitlines() if x.startswith("| sliced (thesis Table 4.1, reference) |"))
+    assert "| 0.34 | 0.62 | 0.42 | 0.75 | 0.91 | 0.60 |" in ref
+    assert "| 0.27 | 0.52 | 0.47 | 0.73 | 0.97 | 1.87 |" in table
+    assert "paired bootstrap over images (20 resamples" in table
+    # older JSON without the new keys still renders
+    old = {"rows": [{k: v for k, v in rows[0].items() if k not in ("vs_sliced", "swimmer_recall_at_1fppi")}]}
+    assert fps_vs_map.markdown_table(old).splitlines()[2].endswith("|  |  |  |")
 
 
 def test_altitude_bins_sort_by_lower_edge_with_unknown_last():
@@ -84,5 +147,13 @@ def test_detector_diagnostics_runs_and_replays_the_same_predictions(tiny_setup, 
     # the NMS merge at score 0.05 replays exactly what the cap-100 row scored
     assert r["merge"]["nms_iou_score0.05"]["AP50"] == r["cap"]["100"]["AP50"]
     assert set(r["ignore_larger_than"]) == {"128", "640"} and "AP50" in r["class_agnostic"]
+    # error analysis (Figure 4.1), false positives by cause, rescue metric; the PNG beside the JSON
+    ea = r["error_analysis"]
+    assert list(ea["ap"]["all"]) == ["C75", "C50", "Loc", "Sim", "Oth", "BG", "FN"] and "Sim" in ea["note"]
+    assert ea["ap"]["all"]["C50"] == pytest.approx(r["cap"]["100"]["AP50"], abs=1e-4)
+    causes = r["false_positive_causes"]["score>=0.3"]
+    assert sum(causes["causes"].values()) == causes["num_false_positives"]
+    assert "recall" in r["rescue"] and r["seconds"] > 0
+    assert out.with_suffix(".png").stat().st_size > 0
     with pytest.raises(SystemExit):
         detector_diagnostics.main(["--limit", "0"])

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from ...classes import CLASS_NAMES, TARGET_CLASS_IDS, coco_categories
+from ...outputs import atomic_write_bytes, atomic_write_text, write_image
 from ...tiling.boxes import xyxy_to_xywh
 from .recipes import ImagePlan, get_recipe, plan_images
 from .scene import render
@@ -82,7 +83,7 @@ def _one(args: Tuple[ImagePlan, str, Optional[str], bool]) -> Tuple[dict, List[d
                                [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
         if not ok:
             raise RuntimeError(f"JPEG encoding failed for image {entry['file_name']}")
-        (Path(image_dir) / entry["file_name"]).write_bytes(buf.tobytes())
+        atomic_write_bytes(Path(image_dir) / entry["file_name"], buf.tobytes())  # maritime_sod.outputs
     return entry, res.annotations
 
 
@@ -162,7 +163,7 @@ def generate_dataset(out_dir: Union[str, Path], recipe: str = "default", seed: i
     res = _run([(p, rec.name, str(image_dir), False) for p in plans], workers, show_progress, f"synth {rec.name}")
     coco = _coco([e for e, _ in res], [a for _, a in res], rec.name, seed)
     ann_file = out / "annotations.json"
-    ann_file.write_text(json.dumps(coco))
+    atomic_write_text(ann_file, json.dumps(coco))
     return ann_file
 
 
@@ -278,5 +279,5 @@ def make_contact_sheet(ann_file: Union[str, Path], image_dir: Union[str, Path, N
         sheet = grid
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out_png), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    write_image(out_png, cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])  # checked
     return out_png

@@ -1,0 +1,463 @@
+"""Video benchmark: detection along a descent (per 20 m altitude bin) and tracking + georeferencing on a sweep.
+
+Usage::
+
+    python -m benchmarks.descent                  # the full run (synthetic flights cached in cache/)
+    python -m benchmarks.descent --weights CKPT   # another detector (e.g. newly trained weights)
+    python -m benchmarks.descent --quick          # tiny flights (320x180, a few frames), for the tests
+
+Flights (`maritime-sod synth-video`, `maritime_sod.data.synthetic.flight`), rendered once and cached: `descent`
+(150 m -> 10 m over a swimmer and a boat) and `sweep` (lawn-mower at 60-100 m over six swimmers), 1920x1080 frames
+of the `dji_m210_1080p` camera at 10 fps (a modest frame size keeps the run inside 10 minutes of a 2-core CPU; the
+detectors then see fewer pixels than at 4K, see the README). Frames are read back from the MP4, telemetry from the
+SRT, as `maritime-sod track` does.
+
+Descent: for each setup (`benchmarks.fps_vs_map.build_setups`: `sliced` = 640 px tiles on the native frame,
+`dss_v2` = AltitudeAwareDetector, `resized_640` = longest side 640, one pass) and each 20 m altitude bin of the
+SRT altitude: recall (class-agnostic: a ground-truth box counts as found when a detection scoring at least the
+operating threshold overlaps it with IoU >= 0.5, greedy by score, one detection per box), class-aware recall,
+precision, frames per second (the setup's wall time on the frames of the bin, one frame at a time, decoded uint8
+frame in memory) and detector inputs (tiles) per frame. The operating threshold is the checkpoint's (from
+`maritime-sod calibrate-detector`), else 0.4.
+
+Sweep: the whole `maritime-sod track` pipeline (`maritime_sod.video.track_video` with `build_video_detector`:
+dss_v2, ground-coordinate tracking) against the MOTChallenge ground truth: MOTA, IDF1, ID switches (and per 100
+frames) with `maritime_sod.eval.mot.evaluate_mot` (CLEAR MOT / IDF1, IoU >= 0.5); the time per frame of
+georeferencing + tracking against the detector's; and the georeferencing error: the distance in metres between each
+tracked box's position (the tracker's filtered position) and the true position of the object it covers (matched
+per frame at IoU >= 0.5), as median / mean / 95th percentile / max, also relative to the altitude.
+
+Outputs: a summary on stdout, `benchmarks/results/descent.json` and, with matplotlib, `descent.png`.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+
+from benchmarks._common import machine_info, machine_summary
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results"
+CACHE = REPO / "cache"
+
+ROWS = ("sliced", "dss_v2", "resized_640")
+CAMERA = "dji_m210_1080p"
+FULL = {"descent": 70, "sweep": 200, "size": None}
+QUICK = {"descent": 7, "sweep": 12, "size": (320, 180)}
+BIN_M = 20.0
+IOU = 0.5
+#: Targets of the issue (reported as met or missed; the metric definitions above do not depend on them).
+TARGETS = {"sweep_idf1_min": 0.8, "sweep_switches_per_100_frames_max": 1.0, "tracking_ms_per_frame_max": 5.0,
+           "descent_recall_margin": 0.02, "descent_fps_ratio_min": 2.0}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Flights
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def ensure_flight(scenario: str, frames: int, seed: int, camera: str, size, cache: Path) -> Path:
+    """Render (once; cached by scenario, frames, seed, camera, size and renderer versions) and return its folder."""
+    from maritime_sod.data.synthetic import RENDERER_VERSION
+    from maritime_sod.data.synthetic.flight import FLIGHT_VERSION, plan_flight, write_flight
+
+    tag = "native" if size is None else f"{size[0]}x{size[1]}"
+    out = cache / f"flight_{scenario}_{frames}_{seed}_{camera}_{tag}_f{FLIGHT_VERSION}_r{RENDERER_VERSION}"
+    if not (out / "flight.json").exists():
+        print(f"rendering the {scenario} flight into {out} (once; cached) ...", file=sys.stderr)
+        plan = plan_flight(scenario, frames=frames, seed=seed, camera=camera, size=size)
+        write_flight(plan, out, progress=True)
+    return out
+
+
+def _ground_truth(folder: Path) -> Tuple[np.ndarray, Dict[int, int], Dict[Tuple[int, int], Tuple[float, float]]]:
+    """gt rows (frame, id, x1, y1, x2, y2, conf), object id -> class, (frame, id) -> (lat, lon)."""
+    from maritime_sod.eval.mot import read_mot
+
+    meta = json.loads((folder / "flight.json").read_text())
+    classes = {o["object_id"]: o["category_id"] for o in meta["objects"]}
+    truth = {}
+    with open(folder / "truth.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            truth[(int(row["frame"]), int(row["object_id"]))] = (float(row["lat"]), float(row["lon"]))
+    return read_mot(folder / "gt.txt"), classes, truth
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Descent: detection by altitude bin
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def match_counts(gt_boxes: np.ndarray, gt_labels: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
+                 labels: np.ndarray, iou: float = IOU) -> Tuple[int, int, int]:
+    """(found class-agnostic, found class-aware, true-positive detections) for one frame: detections greedy by
+    score, each matched to the unmatched ground-truth box it overlaps most (IoU >= `iou`; class-aware: same class
+    only)."""
+    from maritime_sod.tiling.boxes import box_iou
+
+    if len(gt_boxes) == 0 or len(boxes) == 0:
+        return 0, 0, 0
+    ious = box_iou(torch.as_tensor(boxes, dtype=torch.float64), torch.as_tensor(gt_boxes, dtype=torch.float64)).numpy()
+    order = np.argsort(-scores, kind="stable")
+    out = []
+    for aware in (False, True):
+        free = np.ones(len(gt_boxes), bool)
+        hits = 0
+        for d in order:
+            cand = ious[d] * free
+            if aware:
+                cand = cand * (gt_labels == labels[d])
+            j = int(np.argmax(cand))
+            if cand[j] >= iou:
+                free[j] = False
+                hits += 1
+        out.append(hits)
+    return out[0], out[1], out[0]
+
+
+def _bin_of(altitude: float, lo: float) -> str:
+    k = max(0, int(math.floor((altitude - lo) / BIN_M + 1e-9)))
+    a = lo + k * BIN_M
+    return f"{a:g}-{a + BIN_M:g}"
+
+
+def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True) -> dict:
+    from benchmarks.fps_vs_map import build_setups
+    from maritime_sod.telemetry import read_srt, telemetry_at
+    from maritime_sod.video import FrameSource
+
+    gt, classes, _ = _ground_truth(folder)
+    records = read_srt(folder / "flight.srt")
+    frames = FrameSource(folder / "flight.mp4")
+    setups = build_setups(detector, list(ROWS), device, camera_override=camera)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    alts = [r.rel_altitude_m for r in records]
+    lo = math.floor(min(alts) / 10.0) * 10.0
+    per: Dict[str, Dict[str, Dict[str, float]]] = {s.name: {} for s in setups}
+    first = True
+    for frame in frames:
+        rec = telemetry_at(records, frame.time_s)
+        meta = {"altitude_m": rec.rel_altitude_m, "gimbal_pitch": rec.gimbal_pitch_deg, "camera": camera.name}
+        image = frame.image.to(device)
+        g = gt[gt[:, 0] == frame.number]
+        g_boxes, g_labels = g[:, 2:6], np.array([classes[int(i)] for i in g[:, 1]], dtype=np.int64)
+        # the top bin is closed (150 m falls in 130-150)
+        name = _bin_of(min(rec.rel_altitude_m, max(alts) - 1e-6), lo)
+        if first and warmup:
+            for s in setups:
+                s.run(image, meta)
+            first = False
+        for s in setups:
+            sync()
+            t0 = time.perf_counter()
+            out = s.run(image, meta)
+            sync()
+            dt = time.perf_counter() - t0
+            keep = out["scores"].detach().cpu().numpy() >= threshold
+            boxes = out["boxes"].detach().cpu().double().numpy()[keep]
+            scores = out["scores"].detach().cpu().double().numpy()[keep]
+            labels = out["labels"].detach().cpu().numpy()[keep]
+            found, aware, tp = match_counts(g_boxes, g_labels, boxes, scores, labels)
+            acc = per[s.name].setdefault(name, {"frames": 0, "gt": 0, "found": 0, "found_class": 0, "tp": 0,
+                                                "detections": 0, "seconds": 0.0, "tiles": 0})
+            acc["frames"] += 1
+            acc["gt"] += len(g_boxes)
+            acc["found"] += found
+            acc["found_class"] += aware
+            acc["tp"] += tp
+            acc["detections"] += int(keep.sum())
+            acc["seconds"] += dt
+            acc["tiles"] += int(s.tiles(frames.height, frames.width, meta))
+    rows = {}
+    for setup, bins in per.items():
+        out_bins = {}
+        total = {"frames": 0, "gt": 0, "found": 0, "found_class": 0, "tp": 0, "detections": 0, "seconds": 0.0,
+                 "tiles": 0}
+        for name in sorted(bins, key=lambda b: float(b.split("-")[0])):
+            acc = bins[name]
+            for k in total:
+                total[k] += acc[k]
+            out_bins[name] = _summary(acc)
+        rows[setup] = {"bins": out_bins, "overall": _summary(total)}
+    return {"rows": rows, "frames": frames.num_frames, "width": frames.width, "height": frames.height,
+            "score_threshold": threshold, "iou": IOU, "bin_m": BIN_M}
+
+
+def _summary(acc: Dict[str, float]) -> Dict[str, float]:
+    def ratio(a, b):
+        return a / b if b else float("nan")
+
+    return {"frames": acc["frames"], "gt_boxes": acc["gt"], "recall": ratio(acc["found"], acc["gt"]),
+            "recall_class_aware": ratio(acc["found_class"], acc["gt"]),
+            "precision": ratio(acc["tp"], acc["detections"]), "fps": ratio(acc["frames"], acc["seconds"]),
+            "ms_per_frame": 1000.0 * ratio(acc["seconds"], acc["frames"]),
+            "tiles_per_frame": ratio(acc["tiles"], acc["frames"])}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Sweep: tracking and georeferencing
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def georef_errors(rows, gt: np.ndarray, truth: Dict[Tuple[int, int], Tuple[float, float]],
+                  altitudes: Dict[int, float], iou: float = IOU) -> Tuple[List[float], List[float]]:
+    """Metres between each tracked row's (lat, lon) and the true position of the ground-truth object its box
+    matches in that frame (one-to-one, greedy by IoU >= `iou`), and the same relative to the frame's altitude."""
+    from maritime_sod.geo import latlon_to_enu
+    from maritime_sod.tiling.boxes import box_iou
+
+    by_frame: Dict[int, list] = {}
+    for r in rows:
+        if r.track_id > 0 and r.lat is not None:
+            by_frame.setdefault(r.frame, []).append(r)
+    errors, relative = [], []
+    for frame, hyps in by_frame.items():
+        g = gt[gt[:, 0] == frame]
+        if len(g) == 0:
+            continue
+        ious = box_iou(torch.tensor([h.box for h in hyps], dtype=torch.float64),
+                       torch.as_tensor(g[:, 2:6], dtype=torch.float64)).numpy()
+        pairs = sorted(((ious[i, j], i, j) for i in range(len(hyps)) for j in range(len(g)) if ious[i, j] >= iou),
+                       reverse=True)
+        used_h, used_g = set(), set()
+        for _, i, j in pairs:
+            if i in used_h or j in used_g:
+                continue
+            used_h.add(i)
+            used_g.add(j)
+            lat, lon = truth[(frame, int(g[j, 1]))]
+            e, n = latlon_to_enu(lat, lon, hyps[i].lat, hyps[i].lon)
+            d = math.hypot(e, n)
+            errors.append(d)
+            relative.append(d / altitudes[frame])
+    return errors, relative
+
+
+def _stats(values: Sequence[float]) -> Dict[str, float]:
+    if not values:
+        return {"n": 0}
+    a = np.asarray(values, dtype=np.float64)
+    return {"n": int(a.size), "median": float(np.median(a)), "mean": float(a.mean()),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def _histogram(values: Sequence[float], bins: int = 30) -> Dict[str, list]:
+    if not values:
+        return {"edges": [], "counts": []}
+    counts, edges = np.histogram(np.asarray(values, dtype=np.float64), bins=bins)
+    return {"edges": [round(float(e), 4) for e in edges], "counts": [int(c) for c in counts]}
+
+
+def run_sweep(folder: Path, weights, device, camera) -> dict:
+    from maritime_sod.eval.mot import evaluate_mot
+    from maritime_sod.video import build_video_detector, mot_rows, track_video
+
+    gt, _, truth = _ground_truth(folder)
+    detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device)
+    t0 = time.perf_counter()
+    result = track_video(folder / "flight.mp4", detector, srt=folder / "flight.srt", camera=camera,
+                         operating_threshold=operating)
+    wall = time.perf_counter() - t0
+    hyp = mot_rows(result)
+    metrics = evaluate_mot(gt, hyp, iou_threshold=IOU)
+    n_frames = len(result.frames)
+    altitudes = {f.frame: f.altitude_m for f in result.frames}
+    errors, relative = georef_errors(result.rows, gt, truth, altitudes)
+    t = result.timings
+    keys = ("MOTA", "MOTP", "IDF1", "IDP", "IDR", "precision", "recall", "num_switches", "num_false_positives",
+            "num_misses", "num_objects", "num_unique_objects", "num_unique_predictions", "mostly_tracked",
+            "partially_tracked", "mostly_lost")
+    return {
+        "frames": n_frames, "mode": result.mode, "tracks": len(result.tracks), "operating_threshold": operating,
+        "mot": {k: metrics[k] for k in keys},
+        "switches_per_100_frames": 100.0 * metrics["num_switches"] / n_frames if n_frames else float("nan"),
+        "ms_per_frame": {k: t[k] for k in sorted(t)},
+        "georef_error_m": _stats(errors), "georef_error_rel_altitude": _stats(relative),
+        "georef_error_histogram": _histogram(errors),
+        "wall_s": wall, "messages": result.messages,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Report
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def check_targets(descent: dict, sweep: dict) -> Dict[str, dict]:
+    """Each target of the issue: the measured value(s) and whether it is met."""
+    out: Dict[str, dict] = {}
+    rows = descent["rows"]
+    s, d = rows["sliced"], rows["dss_v2"]
+    per_bin = {}
+    for name, b in s["bins"].items():
+        db = d["bins"][name]
+        per_bin[name] = {"recall_dss_v2": db["recall"], "recall_sliced": b["recall"],
+                         "recall_ok": bool(db["recall"] >= b["recall"] - TARGETS["descent_recall_margin"]
+                                           or (math.isnan(b["recall"]) and math.isnan(db["recall"]))),
+                         "fps_ratio": db["fps"] / b["fps"], "fps_ok": bool(db["fps"] / b["fps"] >= 2.0)}
+    out["descent_recall_every_bin"] = {"met": all(v["recall_ok"] for v in per_bin.values()), "bins": per_bin}
+    out["descent_fps_2x_every_bin"] = {"met": all(v["fps_ok"] for v in per_bin.values())}
+    ratio = d["overall"]["fps"] / s["overall"]["fps"]
+    out["descent_fps_2x_overall"] = {"met": bool(ratio >= TARGETS["descent_fps_ratio_min"]), "ratio": ratio}
+    idf1 = sweep["mot"]["IDF1"]
+    out["sweep_idf1"] = {"met": bool(idf1 >= TARGETS["sweep_idf1_min"]), "value": idf1}
+    sw = sweep["switches_per_100_frames"]
+    out["sweep_id_switches"] = {"met": bool(sw <= TARGETS["sweep_switches_per_100_frames_max"]), "value": sw}
+    ms = sweep["ms_per_frame"].get("overhead_ms_median", float("nan"))
+    out["tracking_ms_per_frame"] = {"met": bool(ms <= TARGETS["tracking_ms_per_frame_max"]), "median": ms,
+                                    "mean": sweep["ms_per_frame"].get("overhead_ms_mean")}
+    out["georef_error_reported"] = {"met": sweep["georef_error_m"].get("n", 0) > 0,
+                                    "median_m": sweep["georef_error_m"].get("median")}
+    return out
+
+
+def summary_text(result: dict) -> str:
+    d = result["descent"]
+    bins = list(d["rows"]["sliced"]["bins"])
+    lines = [f"descent ({d['frames']} frames {d['width']}x{d['height']}, recall at score >= "
+             f"{d['score_threshold']:g}, IoU {d['iou']:g}):", "",
+             "| setup | " + " | ".join(f"{b} m" for b in bins) + " | all |", "|" + "---|" * (len(bins) + 2)]
+    for name, row in d["rows"].items():
+        cells = [f"{row['bins'][b]['recall']:.2f} / {row['bins'][b]['fps']:.2f}" for b in bins]
+        cells.append(f"{row['overall']['recall']:.2f} / {row['overall']['fps']:.2f}")
+        lines.append(f"| {name} (recall / fps) | " + " | ".join(cells) + " |")
+    s = result["sweep"]
+    m = s["mot"]
+    e = s["georef_error_m"]
+    lines += ["", f"sweep ({s['frames']} frames, {s['mode']} tracking): MOTA {m['MOTA']:.3f}, IDF1 {m['IDF1']:.3f}, "
+              f"ID switches {m['num_switches']} ({s['switches_per_100_frames']:.2f} per 100 frames), "
+              f"recall {m['recall']:.3f}, precision {m['precision']:.3f}",
+              f"per frame: detector {s['ms_per_frame'].get('detector_ms_median', float('nan')):.1f} ms, "
+              f"georeferencing + tracking {s['ms_per_frame'].get('overhead_ms_median', float('nan')):.2f} ms "
+              "(medians)"]
+    if e.get("n"):
+        lines.append(f"georeferencing error of track positions: median {e['median']:.2f} m, mean {e['mean']:.2f} m, "
+                     f"p95 {e['p95']:.2f} m, max {e['max']:.2f} m over {e['n']} matched boxes")
+    lines += ["", "targets: " + ", ".join(f"{k} {'met' if v['met'] else 'MISSED'}" for k, v in result["targets"].items())]
+    return "\n".join(lines)
+
+
+def plot(result: dict, path: Path) -> Optional[Path]:
+    """Recall and fps per altitude bin (descent), georeferencing error distribution (sweep). Needs matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed: no plot (pip install 'maritime_sod[plots]')", file=sys.stderr)
+        return None
+    d = result["descent"]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for i, (name, row) in enumerate(d["rows"].items()):
+        bins = list(row["bins"])
+        x = [float(b.split("-")[0]) + BIN_M / 2 for b in bins]
+        marker = "osD"[i % 3]
+        axes[0].plot(x, [row["bins"][b]["recall"] for b in bins], marker=marker, label=name)
+        axes[1].plot(x, [row["bins"][b]["fps"] for b in bins], marker=marker, label=name)
+    axes[0].set_title(f"descent: recall (score >= {d['score_threshold']:g}, IoU {d['iou']:g})")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[1].set_title("descent: frames per second")
+    axes[1].set_yscale("log")
+    for ax in axes[:2]:
+        ax.set_xlabel("altitude (m, bin centre)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    s = result["sweep"]
+    hist = s.get("georef_error_histogram", {})
+    if hist.get("counts"):
+        edges = hist["edges"]
+        axes[2].bar(edges[:-1], hist["counts"], width=np.diff(edges), align="edge")
+    axes[2].set_title(f"sweep: georeferencing error, IDF1 {s['mot']['IDF1']:.2f}")
+    axes[2].set_xlabel("metres")
+    fig.suptitle(result["machine_summary"], fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
+    p.add_argument("--weights", default=None, help="detector checkpoint (default: the shipped weights)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest on a shared CPU)")
+    p.add_argument("--seed", type=int, default=0, help="flight seed (default 0)")
+    p.add_argument("--camera", default=CAMERA, help=f"camera preset of the flights (default {CAMERA})")
+    p.add_argument("--descent-frames", type=int, default=None, help="frames of the descent (default 70)")
+    p.add_argument("--sweep-frames", type=int, default=None, help="frames of the sweep (default 200)")
+    p.add_argument("--cache-dir", default=str(CACHE), help="where rendered flights are kept")
+    p.add_argument("--out-dir", default=str(RESULTS), help="where descent.json and descent.png go")
+    args = p.parse_args(argv)
+    if args.threads < 1:
+        p.error(f"--threads: expected an int >= 1, got {args.threads}")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        p.error("--device: CUDA was asked for but torch.cuda.is_available() is False")
+    torch.set_num_threads(args.threads)
+    from maritime_sod.models import load_detector
+    from maritime_sod.models.checkpoint import default_weights_path, load_checkpoint
+    from maritime_sod.models.pipeline import FALLBACK_THRESHOLD, stored_operating_threshold
+    from maritime_sod.tiling.camera import get_camera
+
+    spec = QUICK if args.quick else FULL
+    n_descent = args.descent_frames or spec["descent"]
+    n_sweep = args.sweep_frames or spec["sweep"]
+    t_start = time.perf_counter()
+    load_before = os.getloadavg()
+    cache = Path(args.cache_dir)
+    descent_dir = ensure_flight("descent", n_descent, args.seed, args.camera, spec["size"], cache)
+    sweep_dir = ensure_flight("sweep", n_sweep, args.seed, args.camera, spec["size"], cache)
+    t_rendered = time.perf_counter()
+    device = torch.device(args.device)
+    width, height = json.loads((descent_dir / "flight.json").read_text())["width"], \
+        json.loads((descent_dir / "flight.json").read_text())["height"]
+    camera = get_camera(args.camera).with_size(width, height)
+    _, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
+    stored = stored_operating_threshold(ckpt)
+    threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
+    detector = load_detector(args.weights, device=device).eval()
+    descent = run_descent(descent_dir, detector, device, camera, threshold)
+    t_descent = time.perf_counter()
+    sweep = run_sweep(sweep_dir, args.weights, device, camera)
+    t_end = time.perf_counter()
+    result = {
+        "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),
+        "quick": bool(args.quick),
+        "weights": str(args.weights or default_weights_path()),
+        "camera": args.camera, "seed": args.seed, "flights": {"descent": str(descent_dir), "sweep": str(sweep_dir)},
+        "descent": descent, "sweep": sweep,
+        "targets": check_targets(descent, sweep),
+        "machine": machine_info(), "machine_summary": machine_summary(device),
+        "load_average_before": list(load_before), "load_average_after": list(os.getloadavg()),
+        "wall_s": {"total": t_end - t_start, "render_flights": t_rendered - t_start,
+                   "descent": t_descent - t_rendered, "sweep": t_end - t_descent},
+    }
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from maritime_sod.outputs import atomic_write_json
+
+    atomic_write_json(out_dir / "descent.json", result, indent=1)
+    print(summary_text(result))
+    print(f"total {result['wall_s']['total']:.0f} s (rendering {result['wall_s']['render_flights']:.0f} s, descent "
+          f"{result['wall_s']['descent']:.0f} s, sweep {result['wall_s']['sweep']:.0f} s); load average "
+          f"{load_before[0]:.2f} before, {result['load_average_after'][0]:.2f} after")
+    png = plot(result, out_dir / "descent.png")
+    if png:
+        print(f"plot: {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,191 @@
+"""What each accuracy lever changes, on the same test frames: the table of maritime_sod/weights/README.md.
+
+Usage::
+
+    python -m benchmarks.detector_levers                                  # shipped weights, seeds 2023 and 7
+    python -m benchmarks.detector_levers --weights A.pt --baseline B.pt   # two checkpoints side by side
+
+For each checkpoint and each synthetic test set (recipe `default`; seed 2023 is the benchmark set of
+`benchmarks.fps_vs_map`, seed 7 a fresh set no training run uses) the detector runs once per setting and the
+levers are replayed exactly on its outputs:
+
+* `sliced`: SlicedDetector at native resolution (640 tiles, 20 % overlap, NMS IoU 0.5, score >= 0.05): its tile
+  boxes unmerged, then merged with `merge_predictions` — the same function SlicedDetector calls;
+* `+ full_image_pass`: the frame resized to 640 run once more, its boxes (mapped back) merged with the tiles', as
+  `SlicedDetector(full_image_pass=True)` does;
+* `+ size_prior`: the metric prior (maritime_sod.models.SizePrior, GSD at each box from the frame's altitude,
+  camera and gimbal pitch), applied to the merged boxes in original pixels as AltitudeAwareDetector applies it;
+* `dss_v2`, `dss_v2 + size_prior`: AltitudeAwareDetector with and without the prior;
+* `detect defaults`: `build_field_detector()`'s post-processing (one box per object, the checkpoint's operating
+  threshold) on `dss_v2 + size_prior`: boxes shown per ground-truth object and the AP50 of exactly those boxes.
+
+Every row reports AP, AP50, AP50_small (COCO, maritime_sod.eval.evaluate_coco) and, where the evaluation offers it,
+swimmer recall at <= 1 false alarm per image. JSON: benchmarks/results/detector_levers.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+import torch
+
+from benchmarks._common import machine_info
+from maritime_sod.data.coco import CocoDetection, load_coco
+from maritime_sod.eval import evaluate_coco
+from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_checkpoint
+from maritime_sod.models.pipeline import FieldDetector, stored_operating_threshold, FALLBACK_THRESHOLD
+from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
+from maritime_sod.tiling.merge import merge_predictions
+from maritime_sod.tiling.scaling import resize_image
+
+REPO = Path(__file__).resolve().parents[1]
+CACHE = REPO / "cache"
+RESULTS = REPO / "benchmarks" / "results"
+
+
+def ensure_set(seed: int, num_images: Optional[int] = None) -> Path:
+    """The `default` recipe at `seed` (generated once, cached, keyed on the renderer version)."""
+    from maritime_sod.data.synthetic import RENDERER_VERSION, generate_dataset
+
+    out = CACHE / f"fps_vs_map_default_{seed}_{num_images or 'default'}_r{RENDERER_VERSION}"
+    ann = out / "annotations.json"
+    if not ann.exists():
+        print(f"generating the synthetic test set {out} (once; cached) ...", file=sys.stderr)
+        ann = Path(generate_dataset(out, recipe="default", seed=seed, num_images=num_images, workers=2))
+    return ann
+
+
+def _results(preds: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    out = []
+    for p in preds:
+        for (x1, y1, x2, y2), s, c in zip(p["boxes"].tolist(), p["scores"].tolist(), p["labels"].tolist()):
+            out.append({"image_id": p["image_id"], "category_id": int(c), "bbox": [x1, y1, x2 - x1, y2 - y1],
+                        "score": float(s)})
+    return out
+
+
+def _score(gt: dict, preds: List[Dict[str, Any]]) -> Dict[str, Any]:
+    m = evaluate_coco(gt, _results(preds))
+    row = {k: round(float(m[k]), 4) for k in ("AP", "AP50", "AP50_small", "AP50_medium", "AP50_large") if k in m}
+    for key in ("swimmer_recall_at_1fppi", "swimmer_recall_1fppi"):
+        if key in m:
+            v = m[key]
+            row["swimmer_recall_1fppi"] = round(float(v["recall"] if isinstance(v, dict) else v), 4)
+    row["boxes"] = sum(int(p["boxes"].shape[0]) for p in preds)
+    return row
+
+
+def _nms(boxes, scores, labels):
+    return merge_predictions(boxes, scores, labels, method="nms", metric="iou", threshold=0.5)
+
+
+def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[str, Any]:
+    model, ckpt = load_checkpoint(weights)
+    model.score_thresh = 0.05
+    threshold = stored_operating_threshold(ckpt)
+    raw_tiles = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, merge="none")
+    dss = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, merge="nms",
+                                               match_metric="iou", match_threshold=0.5),
+                                policy="dss_v2", size_prior=None)
+    prior = SizePrior()
+    field = FieldDetector(dss, score_threshold=threshold if threshold is not None else FALLBACK_THRESHOLD)
+    dataset = CocoDetection(ann)
+    n = len(dataset) if limit is None else min(limit, len(dataset))
+    rows: Dict[str, List[Dict[str, Any]]] = {k: [] for k in (
+        "sliced", "sliced + full_image_pass", "sliced + size_prior", "sliced + full_image_pass + size_prior",
+        "dss_v2", "dss_v2 + size_prior", "detect defaults")}
+    t0 = time.perf_counter()
+    with torch.inference_mode():
+        for i in range(n):
+            image, target, meta = dataset[i]
+            image_id = int(target["image_id"])
+            h, w = image.shape[-2:]
+            alt, cam, pitch = dss.frame_geometry([image], metas=[meta])[0]
+
+            def gated(p):
+                if alt is None or cam is None:
+                    return p
+                return prior.apply(p, frame_box_gsd(p["boxes"], h, w, cam, alt, pitch))
+
+            t = raw_tiles([image])[0]
+            b, s, l = _nms(t["boxes"], t["scores"], t["labels"])
+            sliced = {"boxes": b, "scores": s, "labels": l}
+            f = 640 / max(h, w)
+            small, scale = resize_image(image, (max(1, round(h * f)), max(1, round(w * f))))
+            full = model([small])[0]
+            fb = full["boxes"] / scale.flip(0).repeat(2)
+            b2, s2, l2 = _nms(torch.cat([t["boxes"], fb]), torch.cat([t["scores"], full["scores"]]),
+                              torch.cat([t["labels"], full["labels"]]))
+            sliced_full = {"boxes": b2, "scores": s2, "labels": l2}
+            d = dss([image], metas=[meta])[0]
+            d_prior = gated(d)
+            shown = field.postprocess(d_prior)
+            for key, p in (("sliced", sliced), ("sliced + full_image_pass", sliced_full),
+                           ("sliced + size_prior", gated(sliced)),
+                           ("sliced + full_image_pass + size_prior", gated(sliced_full)),
+                           ("dss_v2", d), ("dss_v2 + size_prior", d_prior), ("detect defaults", shown)):
+                rows[key].append({"image_id": image_id, **{k: v.cpu() for k, v in p.items()
+                                                            if k in ("boxes", "scores", "labels")}})
+    seconds = time.perf_counter() - t0
+    gt = load_coco(ann)
+    ids = {r["image_id"] for r in rows["sliced"]}
+    gt = {**gt, "images": [im for im in gt["images"] if im["id"] in ids],
+          "annotations": [a for a in gt["annotations"] if a["image_id"] in ids]}
+    n_gt = sum(1 for a in gt["annotations"] if a["category_id"] > 0)
+    out = {name: _score(gt, preds) for name, preds in rows.items()}
+    out["detect defaults"]["boxes_per_object"] = round(out["detect defaults"]["boxes"] / max(n_gt, 1), 3)
+    out["detect defaults"]["threshold"] = field.score_threshold
+    return {"weights": str(weights), "annotations": str(ann), "images": n, "objects": n_gt,
+            "seconds": round(seconds, 1), "rows": out}
+
+
+def markdown(result: Dict[str, Any]) -> str:
+    lines = []
+    for run in result["runs"]:
+        lines.append(f"\n{run['weights']} on {run['annotations']} ({run['images']} frames, {run['objects']} objects)\n")
+        lines.append("| setting | AP | AP50 | AP50 small | swimmer R@1FA | boxes |")
+        lines.append("|---|---|---|---|---|---|")
+        for name, r in run["rows"].items():
+            extra = f" ({r['boxes_per_object']} per object, threshold {r['threshold']:.2f})" \
+                if "boxes_per_object" in r else ""
+            lines.append(f"| {name} | {r['AP']:.3f} | {r['AP50']:.3f} | {r.get('AP50_small', float('nan')):.3f} | "
+                         f"{r.get('swimmer_recall_1fppi', float('nan')):.3f} | {r['boxes']}{extra} |")
+    return "\n".join(lines)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--weights", type=Path, default=None, help="checkpoint (default: the shipped weights)")
+    p.add_argument("--baseline", type=Path, default=None, help="a second checkpoint to compare")
+    p.add_argument("--seeds", type=int, nargs="+", default=[2023, 7], help="test-set seeds (default 2023 7)")
+    p.add_argument("--limit", type=int, default=None, help="first N frames of each set")
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--out", type=Path, default=RESULTS / "detector_levers.json")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from maritime_sod.models.checkpoint import default_weights_path
+
+    weights = [args.weights or default_weights_path()] + ([args.baseline] if args.baseline else [])
+    runs = []
+    for seed in args.seeds:
+        ann = ensure_set(seed)
+        for wpath in weights:
+            print(f"{wpath} on seed {seed} ...", file=sys.stderr, flush=True)
+            runs.append(run_levers(wpath, ann, args.limit))
+    result = {"machine": machine_info(), "runs": runs}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_name(args.out.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    tmp.replace(args.out)
+    print(markdown(result))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

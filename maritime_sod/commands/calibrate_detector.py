@@ -1,0 +1,53 @@
+"""``maritime-sod calibrate-detector``: choose a detector's operating threshold on validation frames and store it.
+
+Example::
+
+    maritime-sod calibrate-detector --weights runs/det.pt --val runs/synth/splits/val.json \
+        --images runs/synth/train_full/images --out runs/det.pt
+
+Runs the pipeline of ``maritime-sod detect`` with its defaults (DSS v2, sliced, size prior, one box per object)
+without a threshold on the full validation frames, picks the F1-best score threshold of class-agnostic matches
+(IoU 0.5, maritime_sod.eval.operating) and writes the checkpoint with it in ``meta["operating_threshold"]``
+(threshold, precision, recall, F1, boxes per object, the curve). ``maritime-sod detect`` then uses it by default.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("calibrate-detector", help="choose and store a detector's operating threshold",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--weights", required=True, metavar="CKPT", help="detector checkpoint to calibrate")
+    p.add_argument("--val", required=True, metavar="COCO", help="validation frames (COCO JSON with altitude meta)")
+    p.add_argument("--images", metavar="DIR", help="image folder of --val (default: next to the JSON)")
+    p.add_argument("--max-images", type=int, default=None, metavar="N", help="use the first N frames only")
+    p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint to write (may be --weights itself)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..checkpoint_io import read_checkpoint, write_checkpoint
+    from ..models.checkpoint import CHECKPOINT_FORMAT
+    from ..models.pipeline import calibrate_operating_threshold
+
+    for name, path in (("--weights", args.weights), ("--val", args.val)):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{name}: no such file {path!r}")
+    if args.max_images is not None and args.max_images < 1:
+        raise ValueError(f"--max-images: expected an int >= 1, got {args.max_images}")
+    ckpt = read_checkpoint(Path(args.weights), CHECKPOINT_FORMAT)
+    result = calibrate_operating_threshold(args.weights, args.val, image_dir=args.images,
+                                           max_images=args.max_images, progress=not args.no_progress)
+    ckpt.setdefault("meta", {})["operating_threshold"] = result
+    write_checkpoint(Path(args.out), ckpt)
+    print(f"operating threshold {result['threshold']:.3f}: precision {result['precision']:.3f}, recall "
+          f"{result['recall']:.3f}, F1 {result['f1']:.3f}, {result['boxes_per_object']:.2f} boxes per object on "
+          f"{result['num_images']} frames ({result['num_gt']} objects); wrote {args.out}")
+    return 0

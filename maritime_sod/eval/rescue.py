@@ -1,0 +1,126 @@
+"""The rescue metric: swimmer recall at <= 1 false alarm per image.
+
+Definition (`recall_at_fppi`, defaults category 1 = swimmer in maritime_sod.classes, max_fppi 1, IoU 0.5):
+
+1. Take every detection labelled with the category, over all images, and judge it with COCO's greedy matching
+   (maritime_sod.eval.matching): in decreasing score order a detection is a true positive when it matches a
+   not yet matched ground-truth box of the category with IoU >= 0.5, ignored when its best match is a crowd /
+   ignore region of the category (as COCO ignores it: neither hit nor false alarm), and a false alarm otherwise.
+   There is no cap of 100 detections per image: every box counts.
+2. A score threshold s keeps the detections with score >= s. Because greedy matching by score is
+   prefix-consistent, the hits TP(s) and false alarms FA(s) of the kept set are the counts above among them.
+3. FPPI(s) = FA(s) / number of images (all images of the ground truth, with or without the category).
+   The operating threshold is the lowest detection score s with FPPI(s) <= max_fppi (ties: all detections of
+   equal score are kept or dropped together); recall = TP(s) / number of non-crowd ground-truth boxes of the
+   category. Since TP grows as s falls, this is the highest recall reachable within the false-alarm budget.
+   When even the highest-scored detections exceed the budget (or there are none), nothing is kept: recall 0,
+   FPPI 0, threshold None.
+
+Class-aware by choice: only detections labelled with the category can be hits or false alarms. A swimmer box on
+a boat (or on empty sea) is a false alarm; a boat box on a swimmer is neither a hit nor a swimmer false alarm
+(the swimmer stays missed). Counting other classes' boxes at swimmer-free places as swimmer alarms would mix
+alerts an operator reads separately ("person in water" against "vessel"); their own cost shows in their AP.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, Mapping, Sequence, Union
+
+import numpy as np
+
+from maritime_sod.classes import CLASS_IDS
+
+from .coco_eval import PathLike
+from .matching import FALSE_POSITIVE, TRUE_POSITIVE, MatchResult, _check_iou, coco_match
+
+__all__ = ["recall_at_fppi", "rescue_key", "SWIMMER_ID"]
+
+#: The class the rescue metric is about.
+SWIMMER_ID: int = CLASS_IDS["swimmer"]
+
+
+def rescue_key(max_fppi: float = 1.0, category_name: str = "swimmer") -> str:
+    """The result key of the metric, e.g. "swimmer_recall_at_1fppi" (max_fppi 1) or "..._at_0.5fppi"."""
+    return f"{category_name}_recall_at_{max_fppi:g}fppi"
+
+
+def _check_max_fppi(max_fppi: Any) -> float:
+    if isinstance(max_fppi, bool) or not isinstance(max_fppi, (int, float, np.floating)) \
+            or not math.isfinite(float(max_fppi)) or float(max_fppi) < 0:
+        raise ValueError(f"max_fppi: expected a finite number >= 0 (false alarms per image), got {max_fppi!r}")
+    return float(max_fppi)
+
+
+def _operating_point(scores: np.ndarray, is_tp: np.ndarray, is_fa: np.ndarray, num_gt: int, num_images: int,
+                     max_fppi: float) -> Dict[str, Any]:
+    """The lowest-threshold operating point within the budget, from the judged detections of one category.
+
+    Args:
+        scores (ndarray[D]): detection scores.
+        is_tp (ndarray[D] bool), is_fa (ndarray[D] bool): verdicts (ignored detections are neither).
+    """
+    out = {"recall": -1.0 if num_gt == 0 else 0.0, "threshold": None, "fppi": 0.0, "num_gt": int(num_gt),
+           "num_images": int(num_images), "num_true_positives": 0, "num_false_alarms": 0}
+    if scores.size == 0 or num_images == 0:
+        return out
+    order = np.argsort(-scores, kind="mergesort")
+    s = scores[order]
+    tp = np.cumsum(is_tp[order])
+    fa = np.cumsum(is_fa[order])
+    last_of_tie = np.flatnonzero(np.append(s[1:] != s[:-1], True))  # a threshold keeps whole ties
+    ok = last_of_tie[fa[last_of_tie] / num_images <= max_fppi]
+    if ok.size == 0:
+        return out
+    j = int(ok[-1])
+    out.update(threshold=float(s[j]), fppi=float(fa[j]) / num_images, num_true_positives=int(tp[j]),
+               num_false_alarms=int(fa[j]))
+    if num_gt:
+        out["recall"] = float(tp[j]) / num_gt
+    return out
+
+
+def _from_matches(m: MatchResult, category_id: int, max_fppi: float) -> Dict[str, Any]:
+    sel = m.labels == category_id
+    return _operating_point(m.scores[sel], m.status[sel] == TRUE_POSITIVE, m.status[sel] == FALSE_POSITIVE,
+                            m.num_gt.get(category_id, 0), m.num_images, max_fppi)
+
+
+def recall_at_fppi(
+    gt: Union[PathLike, Mapping[str, Any]],
+    predictions: Union[PathLike, Sequence[Mapping[str, Any]]],
+    category_id: int = SWIMMER_ID,
+    max_fppi: float = 1.0,
+    iou: float = 0.5,
+) -> Dict[str, Any]:
+    """Recall of one class at the lowest score threshold with at most `max_fppi` false alarms per image.
+
+    See the module docstring for the exact definition (class-aware, COCO greedy matching, crowd ignored).
+
+    Args:
+        gt: ground-truth COCO path or dict.
+        predictions: COCO results path or list, or detector outputs.
+        category_id: the class (default 1, swimmer).
+        max_fppi: false alarms per image allowed (>= 0).
+        iou: IoU a hit needs, in (0, 1].
+
+    Returns:
+        dict with `recall` (TP / num_gt; -1 when the class has no ground truth), `threshold` (the lowest kept
+        score; None when nothing fits the budget), `fppi` (false alarms per image there), `num_gt`, `num_images`,
+        `num_true_positives`, `num_false_alarms`, and the arguments `category_id`, `max_fppi`, `iou`.
+
+    Raises:
+        ValueError: bad inputs, `max_fppi` negative or not finite, `iou` outside (0, 1], `category_id` not an int.
+    """
+    if isinstance(category_id, bool) or not isinstance(category_id, (int, np.integer)):
+        raise ValueError(f"category_id: expected an int class id, got {category_id!r}")
+    max_fppi = _check_max_fppi(max_fppi)
+    iou = _check_iou(iou)
+    m = coco_match(gt, predictions, categories=[int(category_id)], iou=iou)
+    return {**_from_matches(m, int(category_id), max_fppi), "category_id": int(category_id), "max_fppi": max_fppi,
+            "iou": iou}
+
+
+def _rescue_block(data: dict, results: list, max_fppi: float) -> Dict[str, Any]:
+    """The swimmer metric for evaluate_coco from its already validated inputs."""
+    m = coco_match(data, results, categories=[SWIMMER_ID], iou=0.5)
+    return {**_from_matches(m, SWIMMER_ID, max_fppi), "category_id": SWIMMER_ID, "max_fppi": max_fppi, "iou": 0.5}

@@ -1,0 +1,54 @@
+"""benchmarks.descent: the recall matcher and the target checks by hand, and a --quick run end to end."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks import descent
+
+
+def test_match_counts_greedy_by_score_class_agnostic_and_aware():
+    gt = np.array([[0, 0, 10, 10], [20, 0, 30, 10]], float)
+    gt_labels = np.array([1, 2])
+    # det 0 covers gt 0 (IoU 1) with the wrong class, det 1 covers gt 0 too (IoU 0.81), det 2 misses everything
+    boxes = np.array([[0, 0, 10, 10], [0, 0, 9, 9], [50, 50, 60, 60]], float)
+    scores = np.array([0.9, 0.8, 0.7])
+    labels = np.array([2, 1, 1])
+    found, aware, tp = descent.match_counts(gt, gt_labels, boxes, scores, labels)
+    assert (found, aware, tp) == (1, 1, 1)  # agnostic: det 0 takes gt 0; aware: det 1 (class 1) takes gt 0
+    assert descent.match_counts(gt, gt_labels, np.zeros((0, 4)), np.zeros(0), np.zeros(0, int)) == (0, 0, 0)
+
+
+def test_check_targets_reports_each_target():
+    def row(recalls, fps):
+        return {"bins": {b: {"recall": r, "fps": f} for b, r, f in zip(("10-30", "30-50"), recalls, fps)},
+                "overall": {"fps": sum(fps) / 2}}
+
+    dsc = {"rows": {"sliced": row([0.8, 0.5], [1.0, 1.0]), "dss_v2": row([0.79, 0.4], [4.0, 1.5])}}
+    sweep = {"mot": {"IDF1": 0.85}, "switches_per_100_frames": 1.5,
+             "ms_per_frame": {"overhead_ms_median": 1.2, "overhead_ms_mean": 1.4}, "georef_error_m": {"n": 3,
+                                                                                                     "median": 0.4}}
+    t = descent.check_targets(dsc, sweep)
+    assert t["descent_recall_every_bin"]["met"] is False  # 0.4 < 0.5 - 0.02 in 30-50
+    assert t["descent_recall_every_bin"]["bins"]["10-30"]["recall_ok"] is True  # 0.79 >= 0.8 - 0.02
+    assert t["descent_fps_2x_every_bin"]["met"] is False and t["descent_fps_2x_overall"]["ratio"] == 2.75
+    assert t["sweep_idf1"]["met"] is True and t["sweep_id_switches"]["met"] is False
+    assert t["tracking_ms_per_frame"]["met"] is True and t["georef_error_reported"]["met"] is True
+
+
+def test_quick_run_writes_json_and_plot(tmp_path, capsys):
+    out = tmp_path / "results"
+    assert descent.main(["--quick", "--cache-dir", str(tmp_path / "cache"), "--out-dir", str(out)]) == 0
+    result = json.loads((out / "descent.json").read_text())
+    rows = result["descent"]["rows"]
+    assert list(rows) == ["sliced", "dss_v2", "resized_640"]
+    # 7 frames from 150 m to 10 m: one per 20 m bin
+    assert list(rows["sliced"]["bins"]) == ["10-30", "30-50", "50-70", "70-90", "90-110", "110-130", "130-150"]
+    assert all(b["frames"] == 1 and b["fps"] > 0 for b in rows["dss_v2"]["bins"].values())
+    sweep = result["sweep"]
+    assert sweep["mode"] == "ground" and sweep["frames"] == 12
+    assert {"MOTA", "IDF1", "num_switches"} <= set(sweep["mot"]) and "overhead_ms_median" in sweep["ms_per_frame"]
+    assert set(result["targets"]) >= {"sweep_idf1", "descent_recall_every_bin", "tracking_ms_per_frame"}
+    assert result["wall_s"]["total"] > 0 and len(result["load_average_before"]) == 3
+    assert "targets:" in capsys.readouterr().out

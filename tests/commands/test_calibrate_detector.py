@@ -1,0 +1,36 @@
+"""maritime-sod calibrate-detector: the operating threshold is chosen on frames and stored in the checkpoint."""
+import pytest
+
+from maritime_sod.cli import main
+
+
+@pytest.fixture(scope="module")
+def quick_set(tmp_path_factory):
+    from maritime_sod.data.synthetic import generate_dataset
+
+    return generate_dataset(tmp_path_factory.mktemp("quick"), recipe="quick", seed=0, num_images=2)
+
+
+def test_calibrate_detector_stores_the_threshold(tmp_path, quick_set, capsys):
+    from maritime_sod.models import load_checkpoint
+    from maritime_sod.models.checkpoint import default_weights_path
+    from maritime_sod.models.pipeline import build_field_detector, stored_operating_threshold
+
+    out = tmp_path / "calibrated.pt"
+    rc = main(["calibrate-detector", "--weights", str(default_weights_path()), "--val", str(quick_set),
+               "--out", str(out), "--no-progress"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "operating threshold" in printed and str(out) in printed
+    _, ckpt = load_checkpoint(out)
+    op = ckpt["meta"]["operating_threshold"]
+    assert 0.05 <= op["threshold"] <= 1.0 and op["num_images"] == 2
+    assert set(op) >= {"precision", "recall", "f1", "boxes_per_object", "curve"}
+    assert stored_operating_threshold(ckpt) == op["threshold"]
+    assert build_field_detector(out).score_threshold == pytest.approx(op["threshold"])
+
+
+def test_calibrate_detector_errors(tmp_path, capsys):
+    assert main(["calibrate-detector", "--weights", str(tmp_path / "none.pt"), "--val", "x.json",
+                 "--out", str(tmp_path / "o.pt")]) == 2
+    assert "--weights: no such file" in capsys.readouterr().err

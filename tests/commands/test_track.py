@@ -1,0 +1,130 @@
+"""maritime-sod track on a tiny synthetic flight with a stand-in detector: every output file exists and parses;
+no telemetry, a short SRT, an unreadable video and a camera of another aspect ratio give clear messages."""
+import csv
+import dataclasses
+import json
+import xml.etree.ElementTree as ET
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from maritime_sod import video
+from maritime_sod.cli import main
+from maritime_sod.data.synthetic.flight import plan_flight, write_flight
+from maritime_sod.eval.mot import read_mot
+from maritime_sod.telemetry import read_srt, write_srt
+
+FRAMES = 6
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("flight")
+    write_flight(plan_flight("hover", frames=FRAMES, seed=1, size=(320, 180)), out)
+    return out
+
+
+class FixedDetector:
+    """Stand-in detector: the same box every frame (a hovering drone over an object that does not move)."""
+
+    def __init__(self):
+        self.altitudes = []
+
+    def __call__(self, images, altitudes=None, metas=None):
+        self.altitudes.append(altitudes[0])
+        return [{"boxes": torch.tensor([[150.0, 80.0, 160.0, 90.0]]), "scores": torch.tensor([0.9]),
+                 "labels": torch.tensor([1])}]
+
+
+@pytest.fixture()
+def stand_in(monkeypatch):
+    det = FixedDetector()
+    monkeypatch.setattr(video, "build_video_detector", lambda *a, **k: (det, 0.5))
+    return det
+
+
+def run(args, capsys):
+    rc = main(["track", *map(str, args), "--no-progress"])
+    captured = capsys.readouterr()
+    return rc, captured.out, captured.err
+
+
+def test_track_writes_every_output(flight, stand_in, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, stdout, err = run([flight / "flight.mp4", "--srt", flight / "flight.srt", "--camera", "dji_m210_1080p",
+                           "--out", out], capsys)
+    assert rc == 0, err
+    assert "note: the frames are 320x180" in err  # resized frames of the 1920x1080 preset
+    assert f"{FRAMES} frame(s), 1 track(s) (ground tracking)" in stdout
+    assert stand_in.altitudes == [50.0] * FRAMES  # the SRT's altitude reaches the detector every frame
+    # GeoJSON: a LineString and the last Point, [lon, lat] near the home point (63.47 N, 10.38 E)
+    gj = json.loads((out / "tracks.geojson").read_text())
+    assert gj["type"] == "FeatureCollection"
+    assert [f["geometry"]["type"] for f in gj["features"]] == ["LineString", "Point"]
+    lon, lat = gj["features"][1]["geometry"]["coordinates"]
+    assert abs(lon - 10.38) < 1e-3 and abs(lat - 63.47) < 1e-3
+    props = gj["features"][0]["properties"]
+    assert props["track_id"] == 1 and props["class"] == "swimmer" and props["best_score"] == 0.9
+    assert props["first_frame"] == 2 and props["last_frame"] == FRAMES and props["first_seen"].startswith("2023-06-01")
+    # KML: well-formed, two placemarks
+    root = ET.parse(out / "tracks.kml").getroot()
+    assert root.tag == "{http://www.opengis.net/kml/2.2}kml"
+    assert len(root.findall(".//{http://www.opengis.net/kml/2.2}Placemark")) == 2
+    # CSV: the documented columns, one row per tracked frame
+    with open(out / "tracks.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == list(video.TRACK_COLUMNS) and len(rows) == FRAMES - 1
+    assert {r["track"] for r in rows} == {"1"} and all(r["lat"] and r["flag"] == "ok" for r in rows)
+    with open(out / "frames.csv", newline="") as fh:
+        frames = list(csv.DictReader(fh))
+    assert [int(f["frame"]) for f in frames] == list(range(1, FRAMES + 1)) and frames[0]["altitude_m"] == "50.000"
+    mot = read_mot(out / "mot.txt")
+    assert mot.shape == (FRAMES - 1, 7) and np.allclose(mot[0, 2:6], [150, 80, 160, 90])
+    cap = cv2.VideoCapture(str(out / "tracks.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
+    cap.release()
+    assert not list(out.glob(".*.tmp*"))  # no temporary file left
+
+
+def test_track_without_telemetry_says_why_no_map(flight, stand_in, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, stdout, err = run([flight / "flight.mp4", "--out", out, "--no-video"], capsys)
+    assert rc == 0 and "(pixel tracking)" in stdout
+    assert "no tracks.geojson / tracks.kml written: no telemetry (no SRT)" in err
+    assert not (out / "tracks.geojson").exists() and not (out / "tracks.kml").exists()
+    assert not (out / "tracks.mp4").exists() and (out / "mot.txt").exists()
+    assert stand_in.altitudes == [None] * FRAMES
+
+
+def test_track_flags_frames_beyond_a_short_srt(flight, stand_in, tmp_path, capsys):
+    short = tmp_path / "short.srt"
+    # three 40 ms records at 0.0, 0.1 and 0.2 s: telemetry_at clamps one record interval past the last end
+    # (0.24 + 0.04 s), so of the 0.1 s frames 1-6 (0.0-0.5 s) frames 4-6 have no telemetry
+    recs = [dataclasses.replace(r, end_s=r.start_s + 0.04) for r in read_srt(flight / "flight.srt")[:3]]
+    write_srt(recs, short)
+    out = tmp_path / "out"
+    rc, _, err = run([flight / "flight.mp4", "--srt", short, "--camera", "dji_m210_1080p", "--out", out,
+                      "--no-video"], capsys)
+    assert rc == 0
+    assert "ends at 0.24 s, before the video's frames 4-6: 3 frame(s) without telemetry, flagged beyond_srt" in err
+    with open(out / "tracks.csv", newline="") as fh:
+        late = [r for r in csv.DictReader(fh) if int(r["frame"]) >= 4]
+    assert [(r["frame"], r["track"], r["flag"], r["lat"]) for r in late] == [
+        (str(k), "0", "beyond_srt", "") for k in (4, 5, 6)]
+
+
+def test_track_errors(flight, stand_in, tmp_path, capsys):
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"\x00\x01garbage" * 50)
+    rc, _, err = run([bad, "--out", tmp_path / "o1"], capsys)
+    assert rc == 2 and "cannot open it as a video" in err and len(err.strip().splitlines()) == 1
+    rc, _, err = run([flight / "flight.mp4", "--camera", "trinity_multispectral", "--out", tmp_path / "o2"], capsys)
+    assert rc == 2 and "--camera trinity_multispectral: the frames are 320x180" in err
+    rc, _, err = run([flight / "flight.mp4", "--srt", tmp_path / "none.srt", "--out", tmp_path / "o3"], capsys)
+    assert rc == 2 and "--srt: no such file" in err
+    empty = tmp_path / "empty.srt"
+    empty.write_text("")
+    rc, _, err = run([flight / "flight.mp4", "--srt", empty, "--out", tmp_path / "o4"], capsys)
+    assert rc == 2 and "empty.srt:1: empty file" in err

@@ -1,0 +1,52 @@
+"""maritime_sod.models.pipeline: the operator pipeline (consensus + operating threshold) around a detector."""
+import pytest
+import torch
+from torch import nn
+
+from maritime_sod.models.pipeline import FALLBACK_THRESHOLD, FieldDetector, build_field_detector, \
+    stored_operating_threshold
+
+
+class _Fixed(nn.Module):
+    """Stand-in frames -> boxes detector: the same predictions for every image, records its arguments."""
+
+    def __init__(self, boxes, scores, labels):
+        super().__init__()
+        self.pred = {"boxes": torch.tensor(boxes, dtype=torch.float32), "scores": torch.tensor(scores),
+                     "labels": torch.tensor(labels)}
+        self.seen = []
+
+    def forward(self, images, altitudes=None, metas=None):
+        self.seen.append((len(images), altitudes, metas))
+        return [dict(self.pred) for _ in images]
+
+
+def test_one_box_per_object_then_threshold():
+    inner = _Fixed([[0, 0, 10, 10], [0, 0, 10, 10.5], [40, 40, 50, 50]], [0.6, 0.5, 0.3], [5, 3, 1])
+    det = FieldDetector(inner, score_threshold=0.4)
+    (out,) = det([torch.zeros(3, 64, 64)], altitudes=[20.0], metas=[{"a": 1}])
+    assert inner.seen == [(1, [20.0], [{"a": 1}])]
+    assert out["boxes"].tolist() == [[0.0, 0.0, 10.0, 10.0]] and out["labels"].tolist() == [5]
+    assert out["class_scores"].shape == (1, 6)
+    assert out["class_scores"][0, 3] == pytest.approx(0.5) and out["class_scores"][0, 5] == pytest.approx(0.6)
+    raw = FieldDetector(inner, score_threshold=None, consensus_iou=None)([torch.zeros(3, 8, 8)])[0]
+    assert raw["boxes"].shape == (3, 4) and "class_scores" not in raw
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="score_threshold: expected None or a number in"):
+        FieldDetector(_Fixed([], [], []), score_threshold=1.5)
+    with pytest.raises(ValueError, match="consensus_iou"):
+        FieldDetector(_Fixed([], [], []), consensus_iou=-0.1)
+
+
+def test_stored_threshold_and_fallback():
+    assert stored_operating_threshold({"meta": {"operating_threshold": {"threshold": 0.37}}}) == 0.37
+    assert stored_operating_threshold({"meta": {}}) is None
+    from tests.models.stubs import BrightBoxModel
+
+    det = build_field_detector(BrightBoxModel())
+    assert det.score_threshold == FALLBACK_THRESHOLD
+    assert build_field_detector(BrightBoxModel(), score_threshold=0.2).score_threshold == 0.2
+    with pytest.raises(ValueError, match="score_threshold: expected 'auto'"):
+        build_field_detector(BrightBoxModel(), score_threshold="high")
