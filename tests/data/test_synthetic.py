@@ -233,8 +233,9 @@ def test_meta_null_share(default_layout):
     assert np.mean([i["meta"] is None for i in t20]) > 0.5
 
 
-def _size_altitude_medians(coco: dict, min_pitch: float = 60.0) -> dict:
-    """Median of sqrt(w * h) x altitude (px m) per class over 3840x2160 images with gimbal pitch >= min_pitch."""
+def _per_class_medians(coco: dict, value, min_pitch=lambda cid: 60.0) -> dict:
+    """(median, count) per class of `value(bbox, altitude)` over 3840x2160 images whose |gimbal pitch| is at least
+    `min_pitch(class id)`."""
     images = {i["id"]: i for i in coco["images"]}
     values: dict = {}
     for a in coco["annotations"]:
@@ -244,10 +245,15 @@ def _size_altitude_medians(coco: dict, min_pitch: float = 60.0) -> dict:
             continue
         alt = meta.get("height_above_takeoff(meter)", meta.get("altitude"))
         pitch = meta.get("gimbal_pitch(degrees)", meta.get("gimbal_pitch"))
-        if alt is None or pitch is None or pitch < min_pitch:
+        if alt is None or pitch is None or abs(pitch) < min_pitch(a["category_id"]):
             continue
-        values.setdefault(a["category_id"], []).append(math.sqrt(a["bbox"][2] * a["bbox"][3]) * alt)
+        values.setdefault(a["category_id"], []).append(value(a["bbox"], alt))
     return {c: (float(np.median(v)), len(v)) for c, v in values.items()}
+
+
+def _size_altitude_medians(coco: dict) -> dict:
+    """Median of sqrt(w * h) x altitude (px m) per class over 4K images with gimbal pitch >= 60."""
+    return _per_class_medians(coco, lambda b, alt: math.sqrt(b[2] * b[3]) * alt)
 
 
 def test_realism_size_altitude_medians_within_factor_of_real(fixtures_dir, default_layout):
@@ -299,21 +305,10 @@ def test_realism_long_side_in_metres_all_five_classes(fixtures_dir, default_layo
     the real SeaDronesSee val medians for every class (real: swimmer 1.34, boat 6.27, jet-ski 2.05, LSA 0.83,
     buoy 1.66 m)."""
     def medians(coco):
-        images = {i["id"]: i for i in coco["images"]}
-        vals: dict = {}
-        for a in coco["annotations"]:
-            img = images[a["image_id"]]
-            meta = img.get("meta")
-            if (img["width"], img["height"]) != (3840, 2160) or not meta:
-                continue
-            alt = meta.get("height_above_takeoff(meter)", meta.get("altitude"))
-            pitch = meta.get("gimbal_pitch(degrees)", meta.get("gimbal_pitch"))
-            min_pitch = 45.0 if a["category_id"] == 3 else 60.0
-            if alt is None or pitch is None or abs(pitch) < min_pitch:
-                continue
-            gsd = 2 * alt * math.tan(math.radians(65.0 / 2)) / 3840
-            vals.setdefault(a["category_id"], []).append(max(a["bbox"][2], a["bbox"][3]) * gsd)
-        return {c: float(np.median(v)) for c, v in vals.items()}
+        gsd = lambda alt: 2 * alt * math.tan(math.radians(65.0 / 2)) / 3840  # noqa: E731 (thesis Eq. 2.1)
+        out = _per_class_medians(coco, lambda b, alt: max(b[2], b[3]) * gsd(alt),
+                                 min_pitch=lambda cid: 45.0 if cid == 3 else 60.0)
+        return {c: m for c, (m, _) in out.items()}
 
     real = medians(json.loads((fixtures_dir / "seadronessee" / "instances_val.json").read_text()))
     for cid, value in {1: 1.34, 2: 6.27, 3: 2.05, 4: 0.83, 5: 1.66}.items():
