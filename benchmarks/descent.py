@@ -36,7 +36,6 @@ import csv
 import json
 import math
 import os
-import statistics
 import sys
 import time
 from pathlib import Path

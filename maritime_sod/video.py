@@ -38,8 +38,9 @@ position on the sea stays meaningful while the object is out of view (a lawn-mow
 in pixel mode, where a lost object's pixel position means nothing once the drone has moved. Frame numbers are the
 video's (1-based), so with `every=N` the tracker's motion model counts the skipped frames.
 
-Cost. Georeferencing and tracking take about 1 ms per frame with a few objects (`VideoTrackResult.timings`), next to
-hundreds of milliseconds for the detector on a CPU.
+Cost. Georeferencing and tracking take 1-2 ms per frame with a few objects (`VideoTrackResult.timings`;
+`python -m benchmarks.descent` measures them on its sweep), next to hundreds of milliseconds for the detector on a
+CPU.
 """
 from __future__ import annotations
 
@@ -715,8 +716,9 @@ def track_video(source: Union[PathLike, FrameSource], detector: Callable[..., Li
             DJI XMP instead, see `use_xmp`).
         srt_name: how messages name the SRT (default: its path, or "the telemetry" for records).
         camera: a preset name or Camera for the frames (`resolve_video_camera`); None: guessed from the frame size.
-        every: process every N-th frame.
-        fps: frame rate; None: the video's, for a folder one frame per SRT record (else `DEFAULT_FOLDER_FPS`).
+        every: process every N-th frame (a FrameSource given as `source` keeps its own).
+        fps: frame rate; None: the video's, for a folder one frame per SRT record (else `DEFAULT_FOLDER_FPS`); a
+            FrameSource keeps its own.
         tracker, operating_threshold, low_threshold, anchor, altitude_offset_m: as in VideoTracker.
         use_xmp: for a folder without an SRT, read each photo's DJI XMP telemetry.
         progress: progress with fps and ETA on stderr.

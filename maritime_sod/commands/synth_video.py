@@ -1,4 +1,4 @@
-"""``maritime-sod synth-video``: render a synthetic drone flight (MP4 + DJI SRT + ground truth).
+"""`maritime-sod synth-video`: render a synthetic drone flight (MP4 + DJI SRT + ground truth).
 
 Examples::
 
@@ -6,9 +6,9 @@ Examples::
     maritime-sod synth-video --scenario sweep --frames 300 --seed 1 --out runs/sweep
     maritime-sod synth-video --scenario hover --size 640x360 --frames 30 --out /tmp/hover
 
-Writes ``OUT/flight.mp4`` (mp4v), ``OUT/flight.srt`` (DJI bracket format, one record per frame), ``OUT/gt.txt``
-(MOTChallenge ground truth), ``OUT/truth.csv`` (every object's true latitude/longitude per frame) and
-``OUT/flight.json`` (the plan). Scenarios and rendering: ``maritime_sod.data.synthetic.flight``.
+Writes `OUT/flight.mp4` (mp4v), `OUT/flight.srt` (DJI bracket format, one record per frame), `OUT/gt.txt`
+(MOTChallenge ground truth), `OUT/truth.csv` (every object's true latitude/longitude per frame) and
+`OUT/flight.json` (the plan). Scenarios and rendering: `maritime_sod.data.synthetic.flight`.
 """
 from __future__ import annotations
 

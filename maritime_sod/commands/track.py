@@ -1,4 +1,4 @@
-"""``maritime-sod track``: detect, track and georeference objects in a drone video (or a folder of frames).
+"""`maritime-sod track`: detect, track and georeference objects in a drone video (or a folder of frames).
 
 Examples::
 
@@ -6,16 +6,16 @@ Examples::
     maritime-sod track frames/ --every 3 --out runs/track            # DJI photos: telemetry from their XMP
     maritime-sod track clip.mp4 --out runs/track                     # no telemetry: pixel tracks only
 
-The per-frame altitude of the telemetry picks the DSS scale (``--policy``); with a full pose (position, altitude,
+The per-frame altitude of the telemetry picks the DSS scale (`--policy`); with a full pose (position, altitude,
 gimbal pitch and yaw) detections are turned into positions on the sea and tracked there, else in pixels.
-Pipeline: ``maritime_sod.video``. Writes into ``OUT``:
+Pipeline: `maritime_sod.video`. Writes into `OUT`:
 
-- ``tracks.mp4``: the frames with boxes, track ids and short trails (mp4v);
-- ``tracks.csv``: frame, time_s, track, class, score, box, lat, lon, east/north metres, flag (track 0: a
+- `tracks.mp4`: the frames with boxes, track ids and short trails (mp4v);
+- `tracks.csv`: frame, time_s, track, class, score, box, lat, lon, east/north metres, flag (track 0: a
   detection of a frame that could not be tracked on the sea, e.g. after the end of the SRT);
-- ``frames.csv``: per frame the telemetry used, its flag, detections and the time of each stage;
-- ``mot.txt``: the tracks as MOTChallenge rows (frame, id, x, y, w, h, score);
-- ``tracks.geojson`` (one LineString per track and a Point at its last position, [lon, lat]) and ``tracks.kml``:
+- `frames.csv`: per frame the telemetry used, its flag, detections and the time of each stage;
+- `mot.txt`: the tracks as MOTChallenge rows (frame, id, x, y, w, h, score);
+- `tracks.geojson` (one LineString per track and a Point at its last position, [lon, lat]) and `tracks.kml`:
   only with telemetry; without, a message says why they were not written.
 """
 from __future__ import annotations
@@ -32,7 +32,6 @@ from ._common import finite_float, positive_int, resolve_device
 
 __all__ = ["register", "run", "TrackVideoWriter", "draw_tracks"]
 
-OUTPUT_FILES = ("tracks.mp4", "tracks.csv", "frames.csv", "mot.txt", "tracks.geojson", "tracks.kml")
 
 
 def register(subparsers) -> argparse.ArgumentParser:

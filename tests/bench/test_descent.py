@@ -1,9 +1,7 @@
 """benchmarks.descent: the recall matcher and the target checks by hand, and a --quick run end to end."""
 import json
-import math
 
 import numpy as np
-import pytest
 
 from benchmarks import descent
 

@@ -6,9 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from maritime_sod.data.synthetic.flight import DEFAULT_FRAMES, FlightPose, plan_flight, render_flight
+from maritime_sod.data.synthetic.flight import DEFAULT_FRAMES, plan_flight, render_flight
 from maritime_sod.geo import latlon_to_pixel
-from maritime_sod.tiling.camera import get_camera
 
 SIZE = (320, 180)
 

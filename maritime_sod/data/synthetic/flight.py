@@ -29,8 +29,8 @@ and what belongs to one frame):
    are levels, each twice as coarse as the next (a frame uses the level whose resolution is between 0.625 and
    1.25 times its ground sample distance). A finer level is its coarser parent resampled plus its own high
    frequencies (a Laplacian pyramid), so the waves do not change when the descent switches level. Canvases hold
-   at most `MAX_CANVAS_PX` pixels (a larger area is drawn coarser: the sweep's canvas is up to 1.7x coarser than
-   its 60 m frames, like `render`'s own 4K frames, whose sea is composed at half resolution). The sea's
+   at most `MAX_CANVAS_PX` pixels (a larger area is drawn coarser: the sweep's canvas is up to 1.55x coarser
+   than its 60 m frames at 1920x1080, like `render`'s own 4K frames, whose sea is composed at half resolution). The sea's
    vignetting and illumination ramp (camera effects in `render`) are left out, and its sun glitter patch is fixed
    on the sea instead of following the camera.
 2. Per frame: the camera's footprint is sampled from the canvas with one `cv2.warpPerspective` (the ground plane
@@ -48,7 +48,8 @@ Files (`write_flight`): `flight.mp4` (mp4v), `flight.srt` (DJI's bracket format,
 `maritime_sod.telemetry.write_srt`), `gt.txt` (MOTChallenge), `truth.csv` (every object every frame: lat/lon,
 east/north, visibility, box) and `flight.json` (the plan: camera, fps, home, objects, sea).
 
-Cost at 1920x1080 on one CPU core: about 0.1 s per frame plus 1-10 s per canvas.
+Cost at 1920x1080 on one (shared) CPU core: about 0.15 s per frame plus 2-15 s per canvas (the descent has four
+canvases of about 5 MP, the sweep one of 16 MP; the sweep's shading peaks at about 2.6 GB of memory).
 """
 from __future__ import annotations
 
@@ -625,7 +626,7 @@ def render_flight(plan: FlightPlan) -> Iterator[FlightFrame]:
         FlightFrame for frames 1 .. plan.num_frames.
     """
     from ...geo import enu_to_latlon
-    from .scene import _add_noise, _sparkles  # the renderer's own sparkles and sensor noise
+    from .scene import add_sensor_noise, add_sparkles  # the renderer's own sparkles and sensor noise
 
     cam = plan.camera
     w, h = cam.width, cam.height
@@ -656,7 +657,7 @@ def render_flight(plan: FlightPlan) -> Iterator[FlightFrame]:
         img = cv2.warpPerspective(canvas.rgb, m, (w, h), flags=flags, borderMode=cv2.BORDER_REFLECT)
         if canvas.glitter is not None and params.glitter > 0:
             glitter = cv2.warpPerspective(canvas.glitter, m, (w, h), flags=flags, borderMode=cv2.BORDER_REFLECT)
-            _sparkles(img, glitter, 1, params.glitter, rng)
+            add_sparkles(img, glitter, 1, params.glitter, rng)
         positions = {}
         for o in plan.objects + plan.debris:
             positions[id(o)] = _place(o, specs[id(o)], view, pose.time_s)
@@ -674,7 +675,7 @@ def render_flight(plan: FlightPlan) -> Iterator[FlightFrame]:
             rasters[id(o)] = rasterize(specs[id(o)], h, w, image=img)
         if params.blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), params.blur_sigma)
-        _add_noise(img, params.noise_std, rng)
+        add_sensor_noise(img, params.noise_std, rng)
         en = np.array([positions[id(o)] for o in plan.objects]).reshape(-1, 2)
         lat, lon = enu_to_latlon(en[:, 0], en[:, 1], plan.home_lat, plan.home_lon)
         truth = []

@@ -30,7 +30,8 @@ from .geometry import ViewGeometry
 from .objects import ObjectSpec, Raster, build_distractor, build_object, draw_effects, rasterize
 from .sea import SEA_CONDITIONS, get_sea_condition, sample_sea_params, sea_fields, shade_sea
 
-__all__ = ["SceneConfig", "SceneResult", "render_scene", "render", "mask_to_rle", "SDS_VAL_CLASS_FREQ"]
+__all__ = ["SceneConfig", "SceneResult", "render_scene", "render", "mask_to_rle", "SDS_VAL_CLASS_FREQ", "add_sparkles",
+           "add_sensor_noise"]
 
 #: Class frequencies of SeaDronesSee ODv2 val (share of boxes): swimmer 6206, boat 2214, jetski 320, life-saving
 #: 330, buoy 560 of 9630.
@@ -233,7 +234,7 @@ def _layout(geom: ViewGeometry, cfg: SceneConfig, rng: np.random.Generator, back
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def _sparkles(img: np.ndarray, glitter: Optional[np.ndarray], factor: int, strength: float,
+def add_sparkles(img: np.ndarray, glitter: Optional[np.ndarray], factor: int, strength: float,
               rng: np.random.Generator) -> None:
     """Full-resolution sun-glint sparkles where the compose-resolution glitter field is high."""
     if glitter is None or strength <= 0:
@@ -258,7 +259,7 @@ def _sparkles(img: np.ndarray, glitter: Optional[np.ndarray], factor: int, stren
         img[y2, x2] = np.maximum(cur2, 0.75 * val[big, None]).astype(np.uint8)
 
 
-def _add_noise(img: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+def add_sensor_noise(img: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
     """Add sensor noise in place (saturating): a Gaussian tile of odd size (about a quarter of the image,
     numpy-seeded) laid with a random phase; cheaper than full-size noise and without visible period at these
     levels."""
@@ -327,12 +328,12 @@ def render(camera: Union[str, Camera], altitude_m: float, gimbal_pitch_deg: floa
     small = cv2.convertScaleAbs(col, alpha=255.0)
     img = small if fields.factor == 1 and small.shape[:2] == (h, w) else \
         cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-    _sparkles(img, glitter, fields.factor, params.glitter, rng)
+    add_sparkles(img, glitter, fields.factor, params.glitter, rng)
     for o in distractors + objects:
         rasterize(o, h, w, image=img)
     if params.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), params.blur_sigma)
-    _add_noise(img, params.noise_std, rng)
+    add_sensor_noise(img, params.noise_std, rng)
     if params.jpeg_pre_quality is not None:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, params.jpeg_pre_quality])
         img = cv2.imdecode(buf, cv2.IMREAD_COLOR)  # channel order is kept as is (RGB stays RGB)
