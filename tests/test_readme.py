@@ -38,4 +38,4 @@ def test_readme_python_examples_run_and_match_their_comments():
         if value and (value[0].isdigit() or value[0] == "(" or value.startswith("torch.")):
             assert value in line, f"README says {comment!r}, the code printed {line!r}"
             checked += 1
-    assert checked == 3
+    assert checked == 4
