@@ -9,6 +9,13 @@
   model's forward calls are timed inside the call by a wrapper module, and ``outside_share`` is the part of the
   call spent elsewhere (tiling, shifting, clipping, merging; target <= 5 %).
 
+* ``batched`` (on CUDA, or with ``--batches``): tiles/s at each batch size (default 1, 8, 16, 32) for the model
+  alone on 640 x 640 tiles and through ``SlicedDetector`` and ``AltitudeAwareDetector`` (policy none, so the
+  same 32 tiles) on the 3840 x 2160 frame handed over as uint8 on the device (moved once, converted there);
+  ``pipeline_share_of_peak`` is the pipeline's tiles/s over the model's best batched tiles/s (target >= 0.9),
+  and ``host_syncs_per_sliced_call`` counts the warnings of ``torch.cuda.set_sync_debug_mode("warn")`` during
+  one sliced call (CUDA only).
+
 Run: ``python -m benchmarks.bench_detector [--device cpu|cuda] [--preset NAME] [--weights CKPT] [--repeat N]``;
 writes ``benchmarks/results/bench_detector.json`` (``--out``) and prints a summary. On a shared machine the
 load average is recorded with the figures.
@@ -73,7 +80,58 @@ def _test_image(device: torch.device) -> tuple:
         return image.to(device), f"smooth random image (renderer unavailable: {type(exc).__name__})"
 
 
-def run(device_name: str, preset: str, weights: str, repeat: int) -> Dict[str, Any]:
+def batched_throughput(model: nn.Module, image: torch.Tensor, device: torch.device, repeat: int,
+                       batches=(1, 8, 16, 32)) -> Dict[str, Any]:
+    """tiles/s of `model` alone and through the sliced and altitude-aware detectors at each batch size.
+
+    Args:
+        model: the detector in eval mode on `device`.
+        image (Tensor[3, H, W]): the frame, float in [0, 1] (sent to the pipelines as uint8 on `device`).
+    """
+    import warnings
+
+    from maritime_sod.data.image import to_uint8_image
+    from maritime_sod.models import AltitudeAwareDetector
+    from maritime_sod.tiling.grid import count_tiles
+
+    frame = to_uint8_image(image.cpu()).to(device)  # moved once as uint8
+    h, w = frame.shape[-2:]
+    n_tiles = count_tiles(int(h), int(w), 640, 0.2)
+    tiles = torch.rand(max(batches), 3, 640, 640, device=device)
+    rows = []
+    for bs in batches:
+        batch = list(tiles[:bs].unbind(0))
+        model_s = median_seconds(lambda: model(batch), device, repeat)
+        sliced = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=bs, merge="nms", match_metric="iou")
+        aware = AltitudeAwareDetector(sliced, policy="none", size_prior=None)
+        sliced_s = median_seconds(lambda: sliced([frame]), device, max(3, repeat // 3))
+        aware_s = median_seconds(lambda: aware([frame], altitudes=[40.0]), device, max(3, repeat // 3))
+        rows.append({"batch": bs, "model_tiles_per_s": round(bs / model_s, 2),
+                     "sliced_tiles_per_s": round(n_tiles / sliced_s, 2),
+                     "altitude_aware_tiles_per_s": round(n_tiles / aware_s, 2)})
+    peak = max(r["model_tiles_per_s"] for r in rows)
+    for r in rows:
+        r["sliced_share_of_peak"] = round(r["sliced_tiles_per_s"] / peak, 3)
+        r["altitude_aware_share_of_peak"] = round(r["altitude_aware_tiles_per_s"] / peak, 3)
+    res: Dict[str, Any] = {"frame": f"{w}x{h} uint8 on {device}", "tiles": n_tiles, "rows": rows,
+                           "model_peak_tiles_per_s": peak,
+                           "pipeline_share_of_peak": max(r["sliced_share_of_peak"] for r in rows)}
+    if device.type == "cuda":
+        sliced = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=max(batches), merge="nms",
+                                match_metric="iou")
+        with torch.inference_mode(), warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            torch.cuda.set_sync_debug_mode("warn")
+            try:
+                sliced([frame])
+                torch.cuda.synchronize(device)
+            finally:
+                torch.cuda.set_sync_debug_mode(0)
+        res["host_syncs_per_sliced_call"] = sum("synchroniz" in str(c.message) for c in caught)
+    return res
+
+
+def run(device_name: str, preset: str, weights: str, repeat: int, batches=None) -> Dict[str, Any]:
     device = torch.device(device_name)
     if weights or default_weights_path().is_file():
         path = weights or str(default_weights_path())
@@ -120,6 +178,8 @@ def run(device_name: str, preset: str, weights: str, repeat: int) -> Dict[str, A
         "model_forward_ms": round(1000 * statistics.median(inside), 1),
         "outside_share": round(statistics.median(shares), 4),
     }
+    if batches or device.type == "cuda":
+        res["batched"] = batched_throughput(model, image, device, repeat, tuple(batches or (1, 8, 16, 32)))
     return res
 
 
@@ -130,6 +190,8 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", default="", help="checkpoint (default: the shipped weights if present)")
     parser.add_argument("--repeat", type=int, default=10)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default torch's)")
+    parser.add_argument("--batches", type=int, nargs="+", default=None, metavar="B",
+                        help="batch sizes of the batched tiles/s section (default on CUDA: 1 8 16 32; CPU: off)")
     parser.add_argument("--out", default=str(RESULTS))
     args = parser.parse_args(argv)
     if args.threads:
@@ -140,7 +202,7 @@ def main(argv=None) -> int:
                    + (f" --threads {args.threads}" if args.threads else ""),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                     "torch": torch.__version__, "loadavg_before": [round(x, 2) for x in os.getloadavg()]},
-        "results": [run(d, args.preset, args.weights, args.repeat) for d in devices],
+        "results": [run(d, args.preset, args.weights, args.repeat, args.batches) for d in devices],
     }
     report["machine"]["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -151,6 +213,14 @@ def main(argv=None) -> int:
               f"(batch 8), {r['ms_per_tile_batch1_contiguous_format']} ms/tile at batch 1 without channels_last; "
               f"sliced 3840x2160: {s['total_ms']} ms total, {s['model_forward_ms']} ms in forward, "
               f"outside share {100 * s['outside_share']:.1f} %  [{r['model']}]")
+        b = r.get("batched")
+        if b:
+            for row in b["rows"]:
+                print(f"  batch {row['batch']}: model {row['model_tiles_per_s']} tiles/s, sliced "
+                      f"{row['sliced_tiles_per_s']} ({100 * row['sliced_share_of_peak']:.0f} % of the model's peak), "
+                      f"altitude-aware {row['altitude_aware_tiles_per_s']}")
+            if "host_syncs_per_sliced_call" in b:
+                print(f"  host syncs in one sliced call: {b['host_syncs_per_sliced_call']}")
     print(f"wrote {args.out}")
     return 0
 

@@ -1,17 +1,23 @@
-"""Overhead of sliced inference around the detector: tile extraction + shifting + greedy NMM.
+"""Framework overhead of sliced inference around the detector: what a `SlicedDetector` call costs besides the model.
 
-A 3840x2160 image is cut into 640-px tiles at 20 % overlap (32 tiles). A near-free stand-in detector returns
-K random boxes per tile (pre-generated, so its own cost is excluded); the pipeline shifts them to image
-coordinates and merges them with greedy NMM (IoS 0.5, class-aware). Reported: milliseconds per image (median
-over repeats) for
+A 3840x2160 float32 frame in [0, 1] is cut into 640-px tiles at 20 % overlap (32 tiles). A near-free stand-in
+detector (an `nn.Module` returning K pre-generated random boxes per tile; its own time is measured and excluded)
+stands in for the model; the boxes are shifted to frame coordinates, clipped and merged with greedy NMM (IoS 0.5,
+class-aware). Reported: milliseconds per frame (median over repeats), all variants of one K run round-robin in
+one process so that background load hits them alike:
 
-* ``float32``: float image, a fresh tensor per tile batch (the library default);
-* ``float32+buffer``: float image, ``iter_tile_batches(..., buffer=buf)`` with one buffer kept across images;
-* ``float32 views``: float image, ``iter_tile_views`` (zero-copy views, what ``SlicedDetector`` passes to a
-  torchvision-style model, whose own transform then normalises and batches them);
-* ``uint8`` / ``uint8+buffer``: the decoded 8-bit frame is tiled (the detector converts each batch to float
-  itself, as torchvision detectors normalise their input anyway);
-* ``naive``: a per-tile loop with per-box Python objects and a keeper-by-keeper merge, as common tools do.
+* `SlicedDetector`: `SlicedDetector(stand_in, 640, 0.2, batch_size, merge="greedy_nmm", match_metric="ios")` called
+  on the float frame, exactly what a user calls (input conversion and the float range scan of `to_float_image`
+  included);
+* `SlicedDetector validate=False`: the same with the range scan skipped (`validate=False`, for frames known to be
+  in [0, 1]);
+* `naive`: a per-tile loop with per-box Python objects and a keeper-by-keeper merge, as the common tools do (the
+  per-image overhead they add around the same stand-in model), at K = 100;
+* slicer variants (`float32`, `float32+buffer`, `uint8`, `uint8+buffer`: `iter_tile_batches` gathering tiles into
+  one tensor per batch, fresh or into a reused buffer; `float32 views`: `iter_tile_views`) with the same shift and
+  merge written out, to compare the slicers.
+
+`ratio_naive` in the JSON is the naive time over each SlicedDetector variant's at K = 100.
 
 Also timed (``conversions`` in the JSON): ``resize_image`` of the 3840x2160 frame to 2304x1296 (a DSS size) in
 float32 and in uint8, and ``to_float_image`` of the uint8 frame.
@@ -34,7 +40,10 @@ from typing import Dict, List
 
 import torch
 
+from torch import nn
+
 from benchmarks._common import machine_info, median_seconds
+from maritime_sod.models import SlicedDetector
 from maritime_sod.tiling import greedy_nmm, iter_tile_batches, iter_tile_views, shift_boxes, tile_grid
 
 HEIGHT, WIDTH, TILE, OVERLAP = 2160, 3840, 640, 0.2
@@ -72,6 +81,35 @@ class StandIn:
         return out
 
 
+class StandInModel(nn.Module):
+    """`StandIn` as a torchvision-style `nn.Module` (what `SlicedDetector` takes) that times its own calls."""
+
+    def __init__(self, predictions: List[Dict[str, torch.Tensor]]):
+        super().__init__()
+        self.stand_in = StandIn(predictions)
+        self.seconds = 0.0
+
+    def forward(self, tiles) -> List[Dict[str, torch.Tensor]]:
+        t = time.perf_counter()
+        out = self.stand_in(tiles)
+        self.seconds += time.perf_counter() - t
+        return out
+
+
+def sliced_detector_run(detector: SlicedDetector, image: torch.Tensor) -> Dict[str, float]:
+    """One `SlicedDetector` call on `image`; ms of the call minus the stand-in model's own time, box counts."""
+    model = detector.model
+    sync(image.device)
+    model.seconds = 0.0
+    t0 = time.perf_counter()
+    (result,) = detector([image])
+    sync(image.device)
+    total = time.perf_counter() - t0
+    boxes_in = sum(int(p["boxes"].shape[0]) for p in model.stand_in.predictions)
+    return {"total": (total - model.seconds) * 1e3, "model_excluded": model.seconds * 1e3, "boxes_in": boxes_in,
+            "boxes_out": int(result["boxes"].shape[0])}
+
+
 def sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -80,7 +118,8 @@ def sync(device: torch.device) -> None:
 def fast_pipeline(
     image: torch.Tensor, detector: StandIn, batch_size: int, buffer: torch.Tensor | str | None
 ) -> Dict[str, float]:
-    """The library path; returns stage times in ms (extraction, shift, merge) and box counts.
+    """A slicer variant with the shift and merge written out; returns stage times in ms (extraction, shift,
+    merge) and box counts.
 
     ``buffer``: None (fresh tile tensors), a reused Tensor, or ``"views"`` (:func:`iter_tile_views`)."""
     device = image.device
@@ -207,13 +246,14 @@ def _median(runs: List[Dict[str, float]], key: str) -> float:
 def _row(k: int, name: str, runs: List[Dict[str, float]]) -> Dict[str, object]:
     """Median and min over runs; the stage split is the median of each stage."""
     has_stages = "merge" in runs[0]
+    has_extract = "extract" in runs[0]
     return {
         "k": k,
         "variant": name,
         "ms_per_image": _median(runs, "total"),
         "ms_min": min(r["total"] for r in runs),
         "ms_max": max(r["total"] for r in runs),
-        "extract_ms": _median(runs, "extract"),
+        "extract_ms": _median(runs, "extract") if has_extract else None,
         "shift_ms": _median(runs, "shift") if has_stages else None,
         "merge_ms": _median(runs, "merge") if has_stages else None,
         "boxes_in": runs[0]["boxes_in"],
@@ -222,7 +262,8 @@ def _row(k: int, name: str, runs: List[Dict[str, float]]) -> Dict[str, object]:
     }
 
 
-def run(ks: List[int], device: torch.device, repeat: int, naive_repeat: int, batch_size: int) -> Dict[str, object]:
+def run(ks: List[int], device: torch.device, repeat: int, naive_repeat: int, batch_size: int,
+        slicers: bool = True) -> Dict[str, object]:
     """All settings; the variants of one K run round-robin so that background load hits them alike."""
     g = torch.Generator().manual_seed(0)
     image_f = torch.rand(3, HEIGHT, WIDTH, generator=g).to(device)
@@ -236,20 +277,35 @@ def run(ks: List[int], device: torch.device, repeat: int, naive_repeat: int, bat
         "float32 views": (image_f, "views"),
         "uint8": (image_u8, None),
         "uint8+buffer": (image_u8, buf_u8),
-    }
+    } if slicers else {}
     rows = []
+    ratios: Dict[str, float] = {}
     for k in ks:
-        detector = StandIn(make_predictions(num_tiles, k, seed=k, device=device))
-        runs: Dict[str, List[Dict[str, float]]] = {name: [] for name in variants}
+        predictions = make_predictions(num_tiles, k, seed=k, device=device)
+        detector = StandIn(predictions)
+        sliced = {name: SlicedDetector(StandInModel(predictions), tile_size=TILE, overlap=OVERLAP,
+                                       batch_size=batch_size, merge="greedy_nmm", match_metric="ios",
+                                       match_threshold=0.5, validate=validate)
+                  for name, validate in (("SlicedDetector", True), ("SlicedDetector validate=False", False))}
+        runs: Dict[str, List[Dict[str, float]]] = {name: [] for name in list(sliced) + list(variants)}
+        for name, det in sliced.items():
+            sliced_detector_run(det, image_f)  # warm-up
         for name, (image, buffer) in variants.items():
             fast_pipeline(image, detector, batch_size, buffer)  # warm-up
-        for _ in range(repeat):
+        naive_runs: List[Dict[str, float]] = []
+        for r in range(repeat):
+            for name, det in sliced.items():
+                runs[name].append(sliced_detector_run(det, image_f))
             for name, (image, buffer) in variants.items():
                 runs[name].append(fast_pipeline(image, detector, batch_size, buffer))
+            if k == 100 and r < naive_repeat:  # the naive baseline interleaved with the others
+                naive_runs.append(naive_pipeline(image_f, detector))
         rows += [_row(k, name, r) for name, r in runs.items()]
-        if naive_repeat > 0 and k == 100:
-            rows.append(_row(k, "naive", [naive_pipeline(image_f, detector) for _ in range(naive_repeat)]))
-    return {"rows": rows, "num_tiles": num_tiles}
+        if naive_runs:
+            rows.append(_row(k, "naive", naive_runs))
+            naive_ms = _median(naive_runs, "total")
+            ratios = {name: naive_ms / _median(runs[name], "total") for name in sliced}
+    return {"rows": rows, "num_tiles": num_tiles, "ratio_naive": ratios}
 
 
 def time_conversions(device: torch.device, repeat: int) -> Dict[str, float]:
@@ -290,18 +346,22 @@ def main(argv: List[str] | None = None) -> int:
     parser.add_argument("--naive-repeat", type=int, default=3, help="runs of the naive baseline at K=100 (0: skip)")
     parser.add_argument("--batch-size", type=int, default=8, help="tiles per batch")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument("--no-slicers", action="store_true",
+                        help="time only SlicedDetector and the naive baseline (skip the slicer variants)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON output path")
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     load_before = os.getloadavg()
-    result = run(args.k, device, args.repeat, args.naive_repeat, args.batch_size)
+    result = run(args.k, device, args.repeat, args.naive_repeat, args.batch_size, slicers=not args.no_slicers)
     conversions = time_conversions(device, args.repeat)
     print("conversions (ms per 3840x2160 frame): " + ", ".join(f"{k} {v}" for k, v in conversions.items()))
     load_after = os.getloadavg()
     table = markdown(result["rows"])
     print(table)
+    for name, ratio in result["ratio_naive"].items():
+        print(f"naive / {name} at K=100: {ratio:.1f}x")
     payload = {
         "command": "python -m benchmarks.bench_overhead " + " ".join(argv if argv is not None else sys.argv[1:]),
         "setup": {
@@ -312,11 +372,13 @@ def main(argv: List[str] | None = None) -> int:
             "batch_size": args.batch_size,
             "merge": "greedy_nmm, IoS 0.5, class-aware",
             "device": str(device),
-            "timed": "tile extraction + shifting + merging; stand-in detector excluded",
+            "timed": "SlicedDetector call (or the slicer variants' extraction + shifting + merging); stand-in "
+                     "detector excluded",
         },
         "machine": machine_info(),
         "load_average_1m": {"before": load_before[0], "after": load_after[0]},
         "results": result["rows"],
+        "ratio_naive": result["ratio_naive"],
         "conversions_ms": conversions,
         "markdown": table,
     }

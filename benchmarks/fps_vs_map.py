@@ -27,6 +27,11 @@ the AP50 and AP50_small differences (``--bootstrap B`` resamples, default 200, 0
 `maritime_sod.eval.paired_bootstrap` with its exact match-table fast path, the same resamples for every row).
 The thesis's Table 4.1 figures follow as reference rows (copied from the thesis, not measured here).
 
+Accuracy over several processes: ``torchrun --nproc-per-node N -m benchmarks.fps_vs_map --distributed ...``
+splits the images over the ranks (sorted indices, rank-strided; `maritime_sod.distributed.shard`), rank 0 gathers
+the predictions and writes the accuracy rows to ``fps_vs_map_accuracy.json``; fps, ms and memory are "n/a
+(distributed)" there (timings stay single-process: ranks share the machine) and no plot is drawn.
+
 Outputs: a markdown table on stdout, ``benchmarks/results/fps_vs_map.json`` and, when matplotlib is installed,
 ``benchmarks/results/fps_vs_map.png``.
 """
@@ -249,6 +254,14 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     from maritime_sod.models import load_detector
 
     device = torch.device(args.device)
+    distributed = bool(getattr(args, "distributed", False))
+    if distributed:  # one rank of a torchrun job: its shard of the images (accuracy rows only)
+        from maritime_sod import distributed as D
+
+        info = D.dist_info()
+        if device.type == "cuda" and device.index is None:
+            device = torch.device("cuda", info.local_rank)
+        D.init(device=device, backend="gloo")
     if args.coco:
         ann, image_dir = Path(args.coco), Path(args.images) if args.images else None
         if image_dir is None:
@@ -280,7 +293,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         s.run(img0, meta0)
     del img0
 
-    for i in range(n):
+    mine = D.shard(list(range(n)), info.rank, info.world_size, key=None) if distributed else range(n)
+    for i in mine:
         meta = dataset.get_meta(i)
         image_ids.append(int(dataset.image_ids[i]))
         # The decoded 8-bit frame, in memory (not timed); each setup converts what it needs inside its time.
@@ -306,6 +320,17 @@ def run_benchmark(args: argparse.Namespace) -> dict:
               file=sys.stderr)
         del image
 
+    if distributed:  # rank 0 puts every rank's predictions back in image order
+        parts = D.all_gather_objects({"index": list(mine), "ids": image_ids, "preds": preds, "tiles": tiles,
+                                      "extra": extra}, what="fps_vs_map: predictions")
+        if not info.main:
+            return None
+        order = sorted((i, r, j) for r, part in enumerate(parts) for j, i in enumerate(part["index"]))
+        image_ids = [parts[r]["ids"][j] for _, r, j in order]
+        for s in setups:
+            preds[s.name] = [parts[r]["preds"][s.name][j] for _, r, j in order]
+            tiles[s.name] = [parts[r]["tiles"][s.name][j] for _, r, j in order]
+            extra[s.name] = [parts[r]["extra"][s.name][j] for _, r, j in order if parts[r]["extra"][s.name]]
     gt = _subset_gt(ann, image_ids)
     rows = []
     results = {s.name: _to_results(preds[s.name]) for s in setups}
@@ -332,6 +357,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         }
         for key in extra[s.name][0] if extra[s.name] else ():  # per-image means of Setup.stats()
             row[key] = sum(d[key] for d in extra[s.name]) / len(extra[s.name])
+        if distributed:
+            row.update({k: "n/a (distributed)" for k in ("fps", "ms_per_image", "peak_memory_mb")})
         rows.append(row)
     t0 = time.perf_counter()
     bootstrap = bootstrap_vs_baseline(gt, results, rows, getattr(args, "bootstrap", DEFAULT_BOOTSTRAP))
@@ -347,6 +374,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "machine": machine_summary(device),
         "peak_memory": "CUDA max_memory_allocated" if device.type == "cuda" else "process RSS growth during the call",
         "command": "python -m benchmarks.fps_vs_map " + " ".join(sys.argv[1:]),
+        **({"distributed": {"world_size": info.world_size, "timings": "not measured"}} if distributed else {}),
     }
 
 
@@ -512,6 +540,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                         f"(default {DEFAULT_BOOTSTRAP}; 0 disables)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default torch's; 1 is much faster on a CPU shared with other jobs)")
+    p.add_argument("--distributed", action="store_true",
+                   help="under torchrun: split the images over the ranks, accuracy rows only (no timings)")
     args = p.parse_args(argv)
     if args.threads is not None:
         if args.threads < 1:
@@ -522,12 +552,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device: CUDA was asked for but torch.cuda.is_available() is False")
     result = run_benchmark(args)
+    if result is None:  # --distributed, rank > 0: rank 0 writes
+        return 0
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "fps_vs_map.json").write_text(json.dumps(result, indent=2) + "\n")
+    name = "fps_vs_map_accuracy.json" if args.distributed else "fps_vs_map.json"
+    (out_dir / name).write_text(json.dumps(result, indent=2) + "\n")
     print(markdown_table(result))
-    png = plot(result, out_dir / "fps_vs_map.png")
-    print(f"\nwrote {out_dir / 'fps_vs_map.json'}" + (f" and {png}" if png else ""), file=sys.stderr)
+    png = None if args.distributed else plot(result, out_dir / "fps_vs_map.png")
+    print(f"\nwrote {out_dir / name}" + (f" and {png}" if png else ""), file=sys.stderr)
     return 0
 
 

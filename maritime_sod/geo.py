@@ -103,6 +103,7 @@ import torch
 from torch import Tensor
 
 from maritime_sod.tiling.camera import Camera, get_camera
+from maritime_sod.validation import check_choice, check_fov_deg, check_number, check_positive_int
 
 __all__ = [
     "CameraPose",
@@ -146,48 +147,25 @@ _SHOW = 3
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def _check_real(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ValueError(f"{name}: expected a finite number, got {value!r}")
-    return float(value)
+def _check_range(name: str, value: Any, lo: float, hi: float, what: str) -> float:
+    return check_number(name, value, lo, hi, what=f"{what} in [{lo:g}, {hi:g}]")
 
 
 def _check_altitude(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (math.isfinite(value) and value > 0):
-        raise ValueError(f"altitude_m: expected a positive finite number (metres above the sea), got {value!r}")
-    return float(value)
-
-
-def _check_range(name: str, value: Any, lo: float, hi: float, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (lo <= value <= hi):
-        raise ValueError(f"{name}: expected {what} in [{lo:g}, {hi:g}], got {value!r}")
-    return float(value)
+    return check_number("altitude_m", value, 0.0, low_open=True, what="a positive finite number (metres above the sea)")
 
 
 def _check_camera(width: Any, height: Any, hfov_deg: Any) -> Tuple[float, float, float]:
     for name, value in (("width", width), ("height", height)):
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value <= 0:
-            raise ValueError(f"{name}: expected a positive int (pixels), got {value!r}")
-    if (
-        isinstance(hfov_deg, bool)
-        or not isinstance(hfov_deg, numbers.Real)
-        or not (math.isfinite(hfov_deg) and 0 < hfov_deg < 180)
-    ):
-        raise ValueError(f"hfov_deg: expected a field of view in degrees in (0, 180), got {hfov_deg!r}")
-    return float(width), float(height), float(hfov_deg)
+        check_positive_int(name, value, what="a positive int (pixels)")
+    return float(width), float(height), check_fov_deg("hfov_deg", hfov_deg)
 
 
 def _check_attitude(yaw_deg: Any, pitch_deg: Any, roll_deg: Any) -> Tuple[float, float, float]:
-    yaw = _check_real("yaw_deg", yaw_deg)
+    yaw = check_number("yaw_deg", yaw_deg)
     pitch = _check_range("pitch_deg", pitch_deg, -90.0, 90.0, "degrees (0 = horizon, -90 = straight down)")
     roll = _check_range("roll_deg", roll_deg, -180.0, 180.0, "degrees")
     return yaw, pitch, roll
-
-
-def _check_policy(name: str, value: Any) -> str:
-    if value not in INVALID_POLICIES:
-        raise ValueError(f"{name}: expected one of {list(INVALID_POLICIES)}, got {value!r}")
-    return value
 
 
 def _check_lat0_lon0(lat0: Any, lon0: Any, names: Tuple[str, str] = ("lat0", "lon0")) -> Tuple[float, float]:
@@ -458,7 +436,7 @@ def pixel_to_ground(
     width_f, height_f, hfov = _check_camera(width, height, hfov_deg)
     h = _check_altitude(altitude_m)
     yaw, pitch, roll = _check_attitude(yaw_deg, pitch_deg, roll_deg)
-    _check_policy("above_horizon", above_horizon)
+    check_choice("above_horizon", above_horizon, INVALID_POLICIES)
     kind, (ut, vt) = _prepare((("u", u), ("v", v)))
     e, n, valid = _pixel_to_ground(ut, vt, width_f, height_f, hfov, h, _rotation(yaw, pitch, roll))
     e, n = _apply_policy(
@@ -499,7 +477,7 @@ def ground_to_pixel(
     width_f, height_f, hfov = _check_camera(width, height, hfov_deg)
     h = _check_altitude(altitude_m)
     yaw, pitch, roll = _check_attitude(yaw_deg, pitch_deg, roll_deg)
-    _check_policy("behind_camera", behind_camera)
+    check_choice("behind_camera", behind_camera, INVALID_POLICIES)
     kind, (et, nt) = _prepare((("east_m", east_m), ("north_m", north_m)))
     u, v, valid = _ground_to_pixel(et, nt, width_f, height_f, hfov, h, _rotation(yaw, pitch, roll))
     u, v = _apply_policy(
@@ -646,7 +624,7 @@ def pixel_to_latlon(
     width_f, height_f, hfov = _check_camera(width, height, hfov_deg)
     h = _check_altitude(altitude_m)
     yaw, pitch, roll = _check_attitude(yaw_deg, pitch_deg, roll_deg)
-    _check_policy("above_horizon", above_horizon)
+    check_choice("above_horizon", above_horizon, INVALID_POLICIES)
     kind, (ut, vt) = _prepare((("u", u), ("v", v)))
     e, n, valid = _pixel_to_ground(ut, vt, width_f, height_f, hfov, h, _rotation(yaw, pitch, roll))
     lat, lon = _enu_to_latlon(e, n, lat0, lon0)
@@ -688,7 +666,7 @@ def latlon_to_pixel(
     width_f, height_f, hfov = _check_camera(width, height, hfov_deg)
     h = _check_altitude(altitude_m)
     yaw, pitch, roll = _check_attitude(yaw_deg, pitch_deg, roll_deg)
-    _check_policy("behind_camera", behind_camera)
+    check_choice("behind_camera", behind_camera, INVALID_POLICIES)
     kind, (lat_t, lon_t) = _prepare((("lat", lat), ("lon", lon)))
     _check_latlon_values(lat_t, lon_t, ("lat", "lon"))
     e, n = _latlon_to_enu(lat_t, lon_t, lat0, lon0)
@@ -761,7 +739,7 @@ def ground_sample_distance(
     width_f, height_f, hfov = _check_camera(width, height, hfov_deg)
     h = _check_altitude(altitude_m)
     yaw, pitch, roll = _check_attitude(yaw_deg, pitch_deg, roll_deg)
-    _check_policy("above_horizon", above_horizon)
+    check_choice("above_horizon", above_horizon, INVALID_POLICIES)
     gsd_kind = kind
     kind, (ut, vt) = _prepare((("u", u), ("v", v)))
     g, valid = _gsd(ut, vt, width_f, height_f, hfov, h, _rotation(0.0, pitch, roll), gsd_kind)
@@ -809,7 +787,7 @@ def box_gsd(
     width_f, height_f, hfov = _check_camera(width, height, hfov_deg)
     h = _check_altitude(altitude_m)
     yaw, pitch, roll = _check_attitude(yaw_deg, pitch_deg, roll_deg)
-    _check_policy("above_horizon", above_horizon)
+    check_choice("above_horizon", above_horizon, INVALID_POLICIES)
     out_dtype = torch.float32 if boxes.dtype in (torch.float16, torch.bfloat16) else boxes.dtype
     b = boxes.to(_work_dtype(boxes.device))
     cu = (b[:, 0] + b[:, 2]) * 0.5

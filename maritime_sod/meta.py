@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 __all__ = [
     "RAW_ALTITUDE_KEYS",
@@ -32,6 +32,11 @@ __all__ = [
     "resolve_gimbal_pitch",
     "resolve_camera",
     "read_meta",
+    "LATITUDE_KEYS",
+    "LONGITUDE_KEYS",
+    "YAW_KEYS",
+    "resolve_position",
+    "resolve_yaw",
 ]
 
 #: Altitude keys of raw SeaDronesSee meta: video frames, then Trinity multispectral frames.
@@ -44,6 +49,13 @@ GIMBAL_PITCH_KEYS: Tuple[str, ...] = ("gimbal_pitch(degrees)", "gimbal_pitch")
 CAMERA_KEY = "camera"
 #: Data source (a drone name such as "mavic", or a SeaDronesSee dict with a "drone" entry).
 SOURCE_KEY = "source"
+#: Camera position keys (degrees, WGS84): SeaDronesSee video frames (`latitude`), then Trinity frames
+#: (`gps_latitude`, with `gps_latitude_ref` "N" / "S"); see `resolve_position`.
+LATITUDE_KEYS: Tuple[str, ...] = ("latitude", "gps_latitude")
+LONGITUDE_KEYS: Tuple[str, ...] = ("longitude", "gps_longitude")
+#: Heading of the camera, degrees clockwise from north: a normalised `yaw_deg`, the gimbal's heading of
+#: SeaDronesSee video frames, then the aircraft's compass heading.
+YAW_KEYS: Tuple[str, ...] = ("yaw_deg", "gimbal_heading(degrees)", "compass_heading(degrees)")
 
 
 def _mapping(meta: Any, where: str) -> Optional[Mapping[str, Any]]:
@@ -158,12 +170,135 @@ def resolve_camera(meta: Optional[Mapping[str, Any]], where: str = "meta"):
 def read_meta(meta: Optional[Mapping[str, Any]], where: str = "meta") -> Dict[str, Any]:
     """Everything the project reads from a meta dict: `altitude_m`, `gimbal_pitch`, `camera` (a Camera or None)
     and `source` (as given, or None); errors as the resolvers above."""
-    source = None
+    return {"altitude_m": resolve_altitude(meta, where), "gimbal_pitch": resolve_gimbal_pitch(meta, where),
+            "camera": resolve_camera(meta, where), "source": _source(meta, where)}
+
+
+def _source(meta: Optional[Mapping[str, Any]], where: str) -> Any:
+    """The meta's `source` (the dict's own, else its nested COCO `meta`'s), or None."""
     m = _mapping(meta, where)
     if m is not None:
         for layer, _ in _layers(m, where):
             if layer.get(SOURCE_KEY) is not None:
-                source = layer.get(SOURCE_KEY)
-                break
-    return {"altitude_m": resolve_altitude(meta, where), "gimbal_pitch": resolve_gimbal_pitch(meta, where),
-            "camera": resolve_camera(meta, where), "source": source}
+                return layer.get(SOURCE_KEY)
+    return None
+
+
+def _hemisphere(meta: Mapping[str, Any], key: str) -> Optional[Any]:
+    for layer, _ in _layers(meta, "meta"):
+        if layer.get(key) is not None:
+            return layer.get(key)
+    return None
+
+
+def resolve_position(meta: Optional[Mapping[str, Any]], where: str = "meta") -> Optional[Tuple[float, float]]:
+    """(latitude, longitude) in degrees from a meta dict (keys `LATITUDE_KEYS` / `LONGITUDE_KEYS`), or None.
+
+    Trinity frames of SeaDronesSee write `gps_latitude` / `gps_longitude` as positive numbers with a hemisphere in
+    `gps_latitude_ref` / `gps_longitude_ref` ("S" and "W" negate the value); some of them hold the coordinates in
+    the `*_ref` keys themselves (a number there and no `gps_latitude`), which is read as the coordinate. A position
+    of exactly (0, 0) is "no GPS fix" (None), as DJI writes it; a latitude or longitude without the other is None.
+
+    Example:
+        `resolve_position({"meta": {"latitude": 47.67209, "longitude": 9.267889}})` is (47.67209, 9.267889).
+
+    Raises:
+        ValueError: a value that is not a finite number, or out of range ([-90, 90] / [-180, 180]); the message
+            names `where` and the key.
+    """
+    m = _mapping(meta, where)
+    if m is None:
+        return None
+    coords = []
+    for keys, ref_key, negative, limit in ((LATITUDE_KEYS, "gps_latitude_ref", "S", 90.0),
+                                           (LONGITUDE_KEYS, "gps_longitude_ref", "W", 180.0)):
+        found = meta_number(m, keys, where)
+        ref = _hemisphere(m, ref_key)
+        if found is None and isinstance(ref, numbers.Real) and not isinstance(ref, bool):
+            found = meta_number({ref_key: ref}, (ref_key,), where)
+            ref = None
+        if found is None:
+            return None
+        value, label = found
+        if isinstance(ref, str) and ref.strip().upper() == negative and value > 0:
+            value = -value
+        if not -limit <= value <= limit:
+            raise ValueError(f"{label}: expected degrees in [{-limit:g}, {limit:g}], got {value:g}")
+        coords.append(value)
+    if coords[0] == 0.0 and coords[1] == 0.0:
+        return None
+    return coords[0], coords[1]
+
+
+def resolve_yaw(meta: Optional[Mapping[str, Any]], where: str = "meta") -> Optional[float]:
+    """Heading of the camera in degrees clockwise from north (keys `YAW_KEYS`), or None.
+
+    Raises:
+        ValueError: not a finite number (the message names `where` and the key).
+    """
+    found = meta_number(meta, YAW_KEYS, where)
+    return None if found is None else found[0]
+
+
+class FrameGeometry(NamedTuple):
+    """What the pipelines know of one frame: altitude in metres, camera (a Camera adapted to nothing yet) and
+    gimbal pitch in degrees (meta convention), each None when unknown. A tuple `(altitude_m, camera, pitch)`."""
+
+    altitude_m: Optional[float]
+    camera: Any
+    gimbal_pitch: Optional[float]
+
+
+def frame_geometry(sizes: Sequence[Tuple[int, int]], altitudes: Optional[Sequence[Optional[float]]] = None,
+                   metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None, camera: Any = None,
+                   cameras: Optional[Sequence[Any]] = None) -> List[FrameGeometry]:
+    """`FrameGeometry` per frame, resolved the one way every pipeline resolves it.
+
+    * altitude: `altitudes[i]` when given and not None, else the meta's (`resolve_altitude`);
+    * camera: the fixed `camera` when given; else `cameras[i]` (a Camera or preset name) when given and not None;
+      else the meta's `camera` name (`resolve_camera`); else guessed from the frame size and the meta's `source`
+      (`maritime_sod.tiling.camera.camera_for_image`; None when nothing matches);
+    * gimbal pitch: the meta's (`resolve_gimbal_pitch`).
+
+    Args:
+        sizes: `(height, width)` per frame.
+        altitudes: metres or None per frame.
+        metas: meta dicts (or None) per frame.
+        camera: a Camera for every frame (already resolved) or None.
+        cameras: a Camera, preset name or None per frame.
+
+    Raises:
+        ValueError: a list of the wrong length, a bad altitude or camera (the message names `altitudes[i]`,
+            `metas[i]` or `cameras[i]`).
+    """
+    from .tiling.camera import Camera, camera_for_image, get_camera
+
+    n = len(sizes)
+    if altitudes is not None and len(altitudes) != n:
+        raise ValueError(f"altitudes: expected {n} values (one per image), got {len(altitudes)}")
+    if metas is not None and len(metas) != n:
+        raise ValueError(f"metas: expected {n} dicts (one per image), got {len(metas)}")
+    if cameras is not None and (isinstance(cameras, (str, Camera)) or not isinstance(cameras, Sequence)
+                                or len(cameras) != n):
+        what = len(cameras) if isinstance(cameras, Sequence) and not isinstance(cameras, str) else cameras
+        raise ValueError(f"cameras: expected a list of {n} cameras (Camera, preset name or None), got {what!r}")
+    out = []
+    for i, (h, w) in enumerate(sizes):
+        meta = metas[i] if metas is not None else None
+        alt = check_altitude(altitudes[i], f"altitudes[{i}]") if altitudes is not None else None
+        if alt is None:
+            alt = resolve_altitude(meta, f"metas[{i}]")
+        pitch = resolve_gimbal_pitch(meta, f"metas[{i}]")
+        cam = camera
+        if cam is None and cameras is not None and cameras[i] is not None:
+            cam = cameras[i]
+            if isinstance(cam, str):
+                cam = get_camera(cam)
+            elif not isinstance(cam, Camera):
+                raise ValueError(f"cameras[{i}]: expected a Camera, a preset name or None, got {type(cam).__name__}")
+        if cam is None:
+            cam = resolve_camera(meta, f"metas[{i}]")
+        if cam is None:
+            cam = camera_for_image(int(w), int(h), source=_source(meta, f"metas[{i}]"))
+        out.append(FrameGeometry(alt, cam, pitch))
+    return out

@@ -73,7 +73,7 @@ EXIT_INTERRUPTED = 130
 #: Name of the lock file `RunLock` creates in an output folder.
 LOCK_NAME = ".maritime_sod.lock"
 
-_IMAGE_WRITE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+IMAGE_WRITE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
 class OutputError(ValueError):
@@ -178,9 +178,9 @@ def encode_image(path: PathLike, bgr: Any, params: Optional[Sequence[int]] = Non
 
     p = Path(path)
     ext = p.suffix.lower()
-    if ext not in _IMAGE_WRITE_EXTENSIONS:
+    if ext not in IMAGE_WRITE_EXTENSIONS:
         raise OutputError(f"could not write image {str(p)!r}: no writer for the extension {p.suffix or 'none'!r} "
-                          f"(expected one of {', '.join(_IMAGE_WRITE_EXTENSIONS)})")
+                          f"(expected one of {', '.join(IMAGE_WRITE_EXTENSIONS)})")
     try:
         ok, buf = cv2.imencode(ext, bgr, list(params or []))
     except cv2.error as exc:
@@ -197,7 +197,7 @@ def write_image(path: PathLike, bgr: Any, params: Optional[Sequence[int]] = None
 
 
 # ------------------------------------------------------------------------------------------- checks of places
-def _same(a: Path, b: Path) -> bool:
+def same_file(a: Path, b: Path) -> bool:
     try:
         return os.path.samefile(a, b)
     except OSError:
@@ -231,7 +231,7 @@ def check_output_file(path: PathLike, option: str = "--out", inputs: Iterable[Pa
     if p.is_dir():
         raise OutputError(f"{option} {str(p)!r}: expected a file name, got an existing folder")
     for inp in inputs:
-        if inp is not None and Path(inp).exists() and p.exists() and _same(p, Path(inp)):
+        if inp is not None and Path(inp).exists() and p.exists() and same_file(p, Path(inp)):
             raise OutputError(f"{option} {str(p)!r}: is an input of this run; refusing to overwrite it")
     base = _existing_parent(p.parent)
     if not base.is_dir():
@@ -259,7 +259,7 @@ def check_output_dir(path: PathLike, option: str = "--out", input_dirs: Iterable
         raise OutputError(f"{option} {str(p)!r}: expected a folder, got an existing file")
     if not allow_inputs:
         for d in input_dirs:
-            if d is not None and p.is_dir() and Path(d).is_dir() and _same(p, Path(d)):
+            if d is not None and p.is_dir() and Path(d).is_dir() and same_file(p, Path(d)):
                 raise OutputError(
                     f"{option} {str(p)!r}: is a folder holding this run's inputs; outputs there could replace them "
                     "(choose another folder, or pass --overwrite to allow it)")

@@ -77,6 +77,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .validation import check_int, check_number
+
 __all__ = [
     "MotionNoise",
     "GROUND_NOISE",
@@ -119,9 +121,7 @@ class MotionNoise:
 
     def __post_init__(self) -> None:
         for name in ("measurement_std", "velocity_std", "acceleration_std"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: expected a positive number, got {v!r}")
+            check_number(name, getattr(self, name), 0.0, low_open=True, what="a positive number")
 
 
 #: Ground mode defaults, metres: 0.5 m position noise, up to a few m/frame unknown velocity of a new track.
@@ -251,7 +251,7 @@ def _assign_component(w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return rows[keep], cols[keep]
 
 
-def _assign_sparse(
+def assign_sparse(
     rows: np.ndarray, cols: np.ndarray, weights: np.ndarray
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Minimum-cost matching over candidate pairs (rows[k], cols[k]) with weights[k] < 0 (pairs unique).
@@ -330,7 +330,7 @@ def linear_assignment(cost: ArrayLike) -> Tuple[np.ndarray, np.ndarray]:
     if np.isneginf(a).any():
         raise ValueError("cost: expected no -inf entries, got at least one")
     r, c = np.nonzero(cand)
-    return _assign_sparse(r, c, a[r, c])
+    return assign_sparse(r, c, a[r, c])
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -401,13 +401,6 @@ class _Track:
         self.hits += 1
 
 
-def _check_positive(name: str, v: object, integer: bool = False, allow_zero: bool = False) -> None:
-    ok_type = isinstance(v, (int, np.integer)) if integer else isinstance(v, (int, float, np.integer, np.floating))
-    if isinstance(v, bool) or not ok_type or not math.isfinite(float(v)) or not (v >= 0 if allow_zero else v > 0):
-        what = ("a non-negative" if allow_zero else "a positive") + (" integer" if integer else " number")
-        raise ValueError(f"{name}: expected {what}, got {v!r}")
-
-
 def _to_numpy(x: ArrayLike, name: str) -> np.ndarray:
     if isinstance(x, Tensor):
         x = x.detach().cpu().numpy()
@@ -469,14 +462,12 @@ class Tracker:
             raise ValueError(
                 f"low_thresh: expected low_thresh <= high_thresh = {high_thresh!r}, got {low_thresh!r}"
             )
-        _check_positive("min_hits", min_hits, integer=True)
-        _check_positive("max_age", max_age, integer=True)
-        _check_positive("gate_m", gate_m)
-        _check_positive("gate_px", gate_px)
-        _check_positive("gate_rel", gate_rel)
-        _check_positive("max_tracks", max_tracks, integer=True)
-        _check_positive("max_history", max_history, integer=True)
-        _check_positive("max_finished", max_finished, integer=True, allow_zero=True)
+        for name, value in (("min_hits", min_hits), ("max_age", max_age), ("max_tracks", max_tracks),
+                            ("max_history", max_history)):
+            check_int(name, value, 1, what="a positive integer")
+        check_int("max_finished", max_finished, 0, what="a non-negative integer")
+        for name, value in (("gate_m", gate_m), ("gate_px", gate_px), ("gate_rel", gate_rel)):
+            check_number(name, value, 0.0, low_open=True, what="a positive number")
         if space not in _SPACES:
             raise ValueError(f"space: expected one of {list(_SPACES)}, got {space!r}")
         for name, nz in (("noise_ground", noise_ground), ("noise_pixel", noise_pixel)):

@@ -1,1 +1,1 @@
-"""CLI subcommands; see :mod:`maritime_sod.cli`."""
+"""CLI subcommands; see `maritime_sod.cli`."""

@@ -118,12 +118,12 @@ def image_file_option(value: Optional[str], option: str) -> Optional[Path]:
     """An output image path given by an option: its extension must be one OpenCV writes."""
     if value is None:
         return None
-    from ..outputs import _IMAGE_WRITE_EXTENSIONS, check_output_file
+    from ..outputs import IMAGE_WRITE_EXTENSIONS, check_output_file
 
     p = Path(value)
-    if p.suffix.lower() not in _IMAGE_WRITE_EXTENSIONS:
+    if p.suffix.lower() not in IMAGE_WRITE_EXTENSIONS:
         raise ValueError(f"{option} {value!r}: expected an image file name ending in one of "
-                         f"{', '.join(_IMAGE_WRITE_EXTENSIONS)}, got {p.suffix or 'no extension'!r}")
+                         f"{', '.join(IMAGE_WRITE_EXTENSIONS)}, got {p.suffix or 'no extension'!r}")
     return check_output_file(p, option)
 
 

@@ -1,6 +1,6 @@
 """`maritime-sod anomaly`: VAE anomaly heat maps and ROI boxes for images.
 
-Examples::
+Examples:
 
     maritime-sod anomaly photo.jpg --out runs/anomaly
     maritime-sod anomaly images/ --out runs/anomaly --threshold otsu --weights runs/vae.pt
@@ -23,18 +23,23 @@ from ._common import finite_float, nonnegative_float, positive_int
 
 __all__ = ["register", "run"]
 
-#: Named thresholds of RoiProposer (maritime_sod.vae.proposers).
-THRESHOLD_NAMES = ("yen", "otsu", "triangle", "percentile", "background")
+def _threshold_names():
+    """Named thresholds of RoiProposer (maritime_sod.vae.proposers.THRESHOLD_MODES: the histogram-threshold
+    registry plus "percentile" and "background")."""
+    from ..vae.proposers import THRESHOLD_MODES
+
+    return THRESHOLD_MODES
 
 
 def _threshold(value: str):
     """--threshold: a method name, or a finite absolute score >= 0 (NaN would flag nothing without a word)."""
-    if value.lower() in THRESHOLD_NAMES:
+    known = _threshold_names()
+    if value.lower() in known:
         return value.lower()
     try:
         number = float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected one of {', '.join(THRESHOLD_NAMES)} or a number, got {value!r}") \
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(known)} or a number, got {value!r}") \
             from None
     if not math.isfinite(number) or number < 0:
         raise argparse.ArgumentTypeError(f"expected a finite absolute score >= 0, got {value!r}")
@@ -49,29 +54,33 @@ def _quantile(value: str) -> float:
 
 
 def register(subparsers) -> argparse.ArgumentParser:
+    from ..registry import names
+
+    baselines = [n for n in names("proposer") if n != "vae"]
     p = subparsers.add_parser("anomaly", help="VAE anomaly heat maps and ROI boxes",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", metavar="IMAGE_OR_DIR", help="an image file or a folder of images")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--weights", metavar="CKPT", help="VAE checkpoint (default: the shipped compact weights)")
     p.add_argument("--threshold", type=_threshold, default="yen",
-                   help="yen (default) | otsu | triangle | percentile | background | a float (absolute score)")
+                   help=f"{' | '.join(_threshold_names())} (default yen) | a float (absolute score)")
     p.add_argument("--min-score", type=nonnegative_float, default=None,
                    help="absolute floor of the threshold (default: the checkpoint's calibrated value)")
     p.add_argument("--pool", type=positive_int, default=4, help="block max-pooling size (default 4; 1 = off)")
-    p.add_argument("--smoothing", default="none", choices=["knn", "median", "none"],
+    p.add_argument("--smoothing", default="none", choices=names("smoothing"),
                    help="smoothing of the pooled block map (default none: max pooling alone)")
     p.add_argument("--min-peak", type=nonnegative_float, default=None,
                    help="drop ROIs whose peak score is not above this")
     p.add_argument("--background-quantile", type=_quantile, default=97.5,
                    help="percentile for --threshold background (a key of the checkpoint's block_quantiles)")
     p.add_argument("--samples", type=positive_int, default=4, help="stochastic reconstructions per patch (default 4)")
-    p.add_argument("--baseline", choices=["otsu"], default=None, help="run the OpenCV Otsu baseline instead")
+    p.add_argument("--baseline", choices=baselines, default=None,
+                   help="run this registered proposer instead of the VAE (otsu: the thesis's OpenCV baseline)")
     p.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
     p.add_argument("--strict", action="store_true",
                    help="stop at the first image that cannot be read (default: report it, skip it, exit status 1)")
     p.add_argument("--overwrite", action="store_true", help="allow --out to be a folder holding the inputs")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
 
@@ -80,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
     from ..data.image import load_image
     from ..outputs import OutputDir
     from ..utils.progress import progress
-    from ..vae.proposers import OtsuProposer, RoiProposer
+    from ..proposers import get_proposer
+    from ..vae.proposers import RoiProposer
     from ..vae.train import load_vae
     from ..vae.visualize import overlay_heatmap
     from ._common import BatchRun, names_for, one_line, resolve_device
@@ -91,8 +101,10 @@ def run(args: argparse.Namespace) -> int:
     protected = files + ([Path(args.weights)] if args.weights else [])
     with OutputDir(args.out, inputs=protected, input_dirs=sorted({f.parent for f in files}),
                    allow_inputs=args.overwrite) as out:
-        if args.baseline == "otsu":
-            proposer = OtsuProposer()
+        if args.baseline is not None:
+            proposer = get_proposer(args.baseline)
+            if hasattr(proposer, "to"):
+                proposer = proposer.to(device)
         else:
             vae = load_vae(args.weights, map_location=device)
             proposer = RoiProposer(vae, threshold=args.threshold, pool=args.pool,
@@ -113,10 +125,14 @@ def run(args: argparse.Namespace) -> int:
                 if args.baseline is None:
                     vmax = max(float(res["heatmap"].max()), 2.0 * proposer.min_score) if res["heatmap"].numel() \
                         else None
-                overlay = overlay_heatmap(image, res["heatmap"].cpu(), res["boxes"].cpu(), vmax=vmax)
+                heat = res.get("heatmap")  # a registered proposer need not return one: an empty map then
+                heat = image.new_zeros(image.shape[-2:]) if heat is None else heat.cpu()
+                overlay = overlay_heatmap(image, heat, res["boxes"].cpu(), vmax=vmax)
                 out.write_image(names[path], _to_bgr(overlay))
+                threshold = res.get("threshold")
                 records.append({"file": str(path), "boxes": res["boxes"].cpu().tolist(),
-                                "scores": res["scores"].cpu().tolist(), "threshold": float(res["threshold"])})
+                                "scores": res["scores"].cpu().tolist(),
+                                "threshold": None if threshold is None else float(threshold)})
                 batch.done += 1
         except KeyboardInterrupt:
             batch.interrupted = True

@@ -1,15 +1,15 @@
-"""``maritime-sod evaluate``: COCO bbox evaluation of a results file against ground truth.
+"""`maritime-sod evaluate`: COCO bbox evaluation of a results file against ground truth.
 
-Examples::
+Examples:
 
     maritime-sod evaluate instances_val.json result.json
     maritime-sod evaluate instances_val.json result.json --protocol seadronessee --by-altitude --by-source
     maritime-sod evaluate gt.json pred.json --by-altitude 0,30,60,120 --json > metrics.json
 
 Prints a table (AP, AP50, AP75, the thesis's AP50 per object size, AR100; per class and per group), or with
-``--json`` one JSON object (keys ``AP``, ``AP50``, ``AP75``, ``AP50_small``, ``AP50_medium``, ``AP50_large``,
-``per_class``, ``by_altitude`` ..., and the rescue metric ``swimmer_recall_at_1fppi`` with its operating point
-in ``rescue``; -1 marks undefined values). See :mod:`maritime_sod.eval.coco_eval`.
+`--json` one JSON object (keys `AP`, `AP50`, `AP75`, `AP50_small`, `AP50_medium`, `AP50_large`,
+`per_class`, `by_altitude` ..., and the rescue metric `swimmer_recall_at_1fppi` with its operating point
+in `rescue`; -1 marks undefined values). See `maritime_sod.eval.coco_eval`.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ __all__ = ["register", "run", "parse_edges"]
 
 
 def parse_edges(text: Optional[str]) -> Union[bool, List[float], None]:
-    """``--by-altitude`` value: None (absent), ``"default"`` -> True, ``"0,50,100"`` -> [0.0, 50.0, 100.0]."""
+    """`--by-altitude` value: None (absent), `"default"` -> True, `"0,50,100"` -> [0.0, 50.0, 100.0]."""
     if text is None:
         return None
     if text == "default":

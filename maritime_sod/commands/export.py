@@ -1,6 +1,6 @@
 """`maritime-sod export`: export the per-tile detector as ONNX or TorchScript, for edge devices.
 
-Examples::
+Examples:
 
     maritime-sod export --format onnx --out fcos_tiny.onnx
     maritime-sod export --weights runs/det.pt --format torchscript --out det.ts.pt

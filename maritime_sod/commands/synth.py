@@ -1,6 +1,6 @@
 """`maritime-sod synth`: render a synthetic dataset of UAV sea images (JPEG + SeaDronesSee-style COCO JSON).
 
-Examples::
+Examples:
 
     maritime-sod synth --out data/synth_test                      # the benchmark set (recipe default, 40 images)
     maritime-sod synth --out data/synth_train --recipe train --workers 2
@@ -23,12 +23,12 @@ __all__ = ["register", "run"]
 
 
 def register(subparsers) -> argparse.ArgumentParser:
-    from ..data.synthetic.recipes import RECIPES
+    from ..registry import names
 
     p = subparsers.add_parser("synth", help="render a synthetic maritime dataset (images + COCO JSON)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--recipe", default="default", choices=sorted(RECIPES),
+    p.add_argument("--recipe", default="default", choices=names("recipe"),
                    help="dataset recipe (default: default, the benchmark set)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--num-images", type=int, default=None, metavar="N", help="number of images (default: recipe's)")

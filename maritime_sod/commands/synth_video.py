@@ -1,6 +1,6 @@
 """`maritime-sod synth-video`: render a synthetic drone flight (MP4 + DJI SRT + ground truth).
 
-Examples::
+Examples:
 
     maritime-sod synth-video --scenario descent --out runs/descent          # 150 m -> 10 m over a swimmer and a boat
     maritime-sod synth-video --scenario sweep --frames 300 --seed 1 --out runs/sweep

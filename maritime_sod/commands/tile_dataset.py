@@ -1,7 +1,7 @@
 """`maritime-sod tile-dataset`: a tiled COCO training set (2 x 2 grid as the thesis, or fixed crops), with an
 optional deterministic train/val/test split.
 
-Examples::
+Examples:
 
     maritime-sod tile-dataset train.json --images images/ --out tiles/
     maritime-sod tile-dataset train.json --images images/ --out tiles/ --crop 640 --overlap 0.2 --empty-fraction 0.1
@@ -30,7 +30,7 @@ __all__ = ["register", "run", "parse_pair"]
 
 
 def parse_pair(text: str, name: str) -> Union[int, Tuple[int, int]]:
-    """``"640"`` -> 640, ``"2x3"`` -> (2, 3) (first number: rows / height)."""
+    """`"640"` -> 640, `"2x3"` -> (2, 3) (first number: rows / height)."""
     try:
         parts = [int(p) for p in text.lower().split("x")]
     except ValueError:
@@ -54,7 +54,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="drop a box from a tile keeping less than this share of its area (default 0.3)")
     p.add_argument("--empty-fraction", type=finite_float, default=0.0,
                    help="share of the empty tiles to keep, drawn with --seed (default 0)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the empty-tile sample and the split (0)")
     p.add_argument("--ext", default=None, help="tile image extension, e.g. .png (default: the source's)")
     p.add_argument("--split", metavar="F,F[,F]", default=None,
                    help="also split the tiles into train/val[/test], e.g. 0.7,0.2,0.1")
@@ -62,7 +62,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="stop at the first source image that is missing or damaged (default: skip it, exit status 1)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace a tiled set already in --out, or allow --out to be a folder holding the inputs")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
 
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from maritime_sod.data.coco import CocoDetection, load_coco
     from maritime_sod.data.image import check_image_file
     from maritime_sod.data.tiled import split_dataset, tile_coco_dataset
-    from maritime_sod.outputs import OutputDir, OutputError, _same, atomic_write_json
+    from maritime_sod.outputs import OutputDir, OutputError, same_file, atomic_write_json
     from maritime_sod.tiling.grid import TileLimitError
 
     from ._common import BatchRun, one_line, tile_limit_message
@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     image_dir = Path(ds.image_dir)
     sources = [ds.image_path(i) for i in range(len(ds))]
     out_path = Path(args.out)
-    if not args.overwrite and (out_path / "images").is_dir() and _same(out_path / "images", image_dir):
+    if not args.overwrite and (out_path / "images").is_dir() and same_file(out_path / "images", image_dir):
         raise OutputError(f"--out {args.out!r}: its images folder is the source image folder {str(image_dir)!r}; "
                           "tiles would be mixed into the source images (choose another folder)")
     old = [n for n in ("annotations.json", "train.json", "val.json", "test.json") if (out_path / n).is_file()]
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         raise OutputError(f"--out {args.out!r}: already holds a tiled set (annotations.json); choose another folder "
                           "or pass --overwrite to replace it")
     for name in old:
-        if _same(out_path / name, ann):
+        if same_file(out_path / name, ann):
             raise OutputError(f"--out {args.out!r}: writing there would replace ANN itself ({str(ann)!r}), even with "
                               "--overwrite; choose another folder")
     with OutputDir(out_path, inputs=[ann] + sources, input_dirs=[ann.parent, image_dir],

@@ -1,6 +1,6 @@
 """`maritime-sod track`: detect, track and georeference objects in a drone video (or a folder of frames).
 
-Examples::
+Examples:
 
     maritime-sod track DJI_0001.MP4 --srt DJI_0001.SRT --camera dji_m210_1080p --out runs/track
     maritime-sod track frames/ --every 3 --out runs/track            # DJI photos: telemetry from their XMP

@@ -1,6 +1,6 @@
 """`maritime-sod train-detector`: train a detector on COCO sets (or on freshly generated synthetic data).
 
-Examples::
+Examples:
 
     maritime-sod train-detector --train tiles/train.json --val tiles/val.json --out runs/det.pt --epochs 30
     maritime-sod train-detector --synthetic runs/synth --out maritime_sod/weights/detector.pt --max-minutes 45
@@ -27,6 +27,8 @@ __all__ = ["register", "run"]
 
 
 def register(subparsers) -> argparse.ArgumentParser:
+    from ..registry import names
+
     p = subparsers.add_parser("train-detector", help="train a small-object detector (FCOS) on COCO tiles",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     data = p.add_argument_group("data")
@@ -41,27 +43,30 @@ def register(subparsers) -> argparse.ArgumentParser:
                       help="generate synthetic train/val/test sets under DIR (reused if present) and use them")
     data.add_argument("--synthetic-images", type=int, default=None, metavar="N",
                       help="with --synthetic: frames rendered for train + val (default: the 'train' recipe's 400)")
-    data.add_argument("--synthetic-scales", nargs="+", default=["none"], metavar="POLICY",
+    data.add_argument("--synthetic-scales", nargs="+", default=["none"], metavar="POLICY", choices=names("scale policy"),
                       help="with --synthetic: tile every frame at each of these scale policies (e.g. none dss_v2: "
                            "native and DSS-scaled tiles; default none)")
     data.add_argument("--empty-share", type=float, default=None, metavar="F",
                       help="with --synthetic: empty tiles up to this share of the set, hard negatives first "
                            "(default: 15 %% of the empty tiles)")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint to write")
-    p.add_argument("--preset", default="fcos_tiny", help="model preset (default fcos_tiny)")
-    p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this wall time")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--warmup-steps", type=int, default=200)
+    p.add_argument("--preset", default="fcos_tiny", choices=names("detector preset"),
+                   help="model preset (maritime_sod.models.DETECTOR_PRESETS; default fcos_tiny)")
+    p.add_argument("--epochs", type=int, default=30, help="passes over the training set; the schedule's length (30)")
+    p.add_argument("--max-minutes", type=float, default=None, help="time budget of this run in minutes (after --resume too: the earlier run does not count); "
+                        "stops cleanly after the step that spends it, then validates and saves")
+    p.add_argument("--batch-size", type=int, default=8, help="images per optimisation step (8)")
+    p.add_argument("--lr", type=float, default=2e-3, help="peak AdamW learning rate (2e-3)")
+    p.add_argument("--warmup-steps", type=int, default=200, help="linear warm-up steps before the cosine decay (200)")
     p.add_argument("--crop-size", type=int, default=416, help="random crop side for training (0: none)")
     p.add_argument("--scale-jitter", type=float, nargs=2, default=(0.75, 1.33), metavar=("LO", "HI"),
                    help="log-uniform scale jitter range (default 0.75 1.33; 1 1 disables it)")
     p.add_argument("--val-every", type=int, default=5, help="validate every N epochs (and at the end)")
-    p.add_argument("--val-max-images", type=int, default=None)
+    p.add_argument("--val-max-images", type=int, default=None, metavar="N",
+                   help="validate on the first N images only (default: all)")
     p.add_argument("--resume", metavar="CKPT", help="continue from a checkpoint")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N (default: cuda when available)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of data order, augmentation and weights (0)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default torch's; 1 is faster on a CPU shared with other jobs)")
     p.add_argument("--metrics-out", metavar="JSON", help="write validation/test metrics here")
@@ -72,6 +77,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from ..checkpoint_io import read_checkpoint
+    from ..distributed import is_main_process
     from ..models.checkpoint import CHECKPOINT_FORMAT
     from ..outputs import RunLock, check_output_file
     from ._common import resolve_device
@@ -97,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
     if args.max_minutes is not None and not (args.max_minutes > 0 and args.max_minutes < float("inf")):
         raise ValueError(f"--max-minutes: expected a positive number of minutes, got {args.max_minutes!r}")
     lock = RunLock(out.parent, name=f".{out.name}.lock", option="--out")
-    lock.acquire()
+    if is_main_process():  # torchrun: rank 0 writes the checkpoint, so it alone holds the lock (issue 16)
+        lock.acquire()
     try:
         return _run(args, started, command)
     finally:
@@ -106,14 +113,16 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, started: float, command: str) -> int:
     from ..models import AugmentConfig, SlicedDetector, TrainConfig, evaluate_detector, load_checkpoint, train
+    from ..distributed import is_main_process, rank0_first
     from ..models.training import prepare_synthetic_data
     from ..outputs import atomic_write_text
 
     train_json, val_json, test_json = args.train, args.val, args.test
     if args.synthetic:
-        sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress,
-                                      num_train=args.synthetic_images, scales=args.synthetic_scales,
-                                      empty_share=args.empty_share)
+        with rank0_first("train-detector: synthetic data"):  # torchrun: rank 0 generates, the others reuse
+            sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress,
+                                          num_train=args.synthetic_images, scales=args.synthetic_scales,
+                                          empty_share=args.empty_share)
         train_json, val_json = str(sets["train"]), str(sets["val"])
         test_json = test_json or str(sets["test"])
     if not train_json:
@@ -130,7 +139,9 @@ def _run(args: argparse.Namespace, started: float, command: str) -> int:
         device=args.device, seed=args.seed, resume=args.resume, threads=args.threads,
         progress=False if args.no_progress else None, meta={"command": command},
     )
-    summary = train(cfg)
+    summary = train(cfg)  # under torchrun (WORLD_SIZE > 1): DistributedDataParallel, maritime_sod.models.ddp
+    if not is_main_process():  # rank 0 tests and reports
+        return 0
     report = {"command": command, "checkpoint": str(args.out), "steps": summary["steps"],
               "epochs": summary["epochs"], "minutes": round(summary["minutes"], 2), "stopped": summary["stopped"],
               "val": summary["val"], "history": summary["history"]}

@@ -15,7 +15,6 @@ clipped, boxes left with area <= ``min_area`` are dropped, and both are counted 
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import warnings
@@ -31,6 +30,7 @@ from maritime_sod.data.image import load_image
 from maritime_sod.meta import GIMBAL_PITCH_KEYS as _META_PITCH_KEYS, RAW_ALTITUDE_KEYS, meta_number
 from maritime_sod.tiling.boxes import box_area, clip_boxes, xywh_to_xyxy, xyxy_to_xywh
 from maritime_sod.tiling.camera import camera_for_image
+from maritime_sod.validation import is_int, is_number
 
 __all__ = [
     "AnnotationWarning",
@@ -63,14 +63,6 @@ class AnnotationWarning(UserWarning):
 # --------------------------------------------------------------------------------------------------
 # loading and validation
 # --------------------------------------------------------------------------------------------------
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def _few(values: Iterable[Any], n: int = 5) -> str:
     values = sorted(set(values), key=str)
     text = ", ".join(str(v) for v in values[:n])
@@ -81,14 +73,14 @@ def _entry(entry: Any, where: str) -> str:
     """Check that a list entry is an object with an int ``id``; return its location text with the id."""
     if not isinstance(entry, Mapping):
         raise ValueError(f"{where}: expected an object, got {type(entry).__name__}")
-    if not _is_int(entry.get("id")):
+    if not is_int(entry.get("id")):
         raise ValueError(f"{where}.id: expected an int, got {entry.get('id')!r}")
     return f"{where} (id {entry['id']})"
 
 
-def _check_bbox(bbox: Any, where: str) -> None:
+def check_bbox(bbox: Any, where: str) -> None:
     """A COCO bbox: 4 finite numbers [x, y, w, h] with w, h >= 0."""
-    if not (isinstance(bbox, (list, tuple)) and len(bbox) == 4 and all(_is_number(v) for v in bbox)
+    if not (isinstance(bbox, (list, tuple)) and len(bbox) == 4 and all(is_number(v) for v in bbox)
             and bbox[2] >= 0 and bbox[3] >= 0):
         raise ValueError(f"{where}.bbox: expected [x, y, width, height] with 4 finite numbers and "
                          f"width, height >= 0, got {bbox!r}")
@@ -124,7 +116,7 @@ def validate_coco(data: Any, source: str = "<dict>") -> Dict[str, Any]:
         where = _entry(image, f"{source}: images[{i}]")
         for key in ("width", "height"):
             value = image.get(key)
-            if not (_is_number(value) and value > 0 and float(value).is_integer()):
+            if not (is_number(value) and value > 0 and float(value).is_integer()):
                 raise ValueError(f"{where}.{key}: expected a positive integer, got {value!r}")
         if not isinstance(image.get("file_name"), str):
             raise ValueError(f"{where}.file_name: expected a string, got {image.get('file_name')!r}")
@@ -138,7 +130,7 @@ def validate_coco(data: Any, source: str = "<dict>") -> Dict[str, Any]:
     if "categories" in data:
         category_ids = set()
         for i, category in enumerate(data["categories"]):
-            if not isinstance(category, Mapping) or not _is_int(category.get("id")):
+            if not isinstance(category, Mapping) or not is_int(category.get("id")):
                 got = category.get("id") if isinstance(category, Mapping) else category
                 raise ValueError(f"{source}: categories[{i}].id: expected an int, got {got!r}")
             if category["id"] in category_ids:
@@ -151,12 +143,12 @@ def validate_coco(data: Any, source: str = "<dict>") -> Dict[str, Any]:
     for i, ann in enumerate(annotations):
         where = _entry(ann, f"{source}: annotations[{i}]")
         for key in ("image_id", "category_id"):
-            if not _is_int(ann.get(key)):
+            if not is_int(ann.get(key)):
                 raise ValueError(f"{where}.{key}: expected an int, got {ann.get(key)!r}")
-        _check_bbox(ann.get("bbox"), where)
+        check_bbox(ann.get("bbox"), where)
         if "iscrowd" in ann and ann["iscrowd"] not in (0, 1):
             raise ValueError(f"{where}.iscrowd: expected 0 or 1, got {ann['iscrowd']!r}")
-        if "area" in ann and not _is_number(ann["area"]):
+        if "area" in ann and not is_number(ann["area"]):
             raise ValueError(f"{where}.area: expected a finite number, got {ann['area']!r}")
         if category_ids is not None and ann["category_id"] not in category_ids:
             raise ValueError(f"{where}.category_id: expected one of the categories {sorted(category_ids)}, "
@@ -176,7 +168,7 @@ def validate_coco(data: Any, source: str = "<dict>") -> Dict[str, Any]:
     return data  # type: ignore[return-value]
 
 
-def _read_json(path: PathLike, what: str = "annotation file") -> Any:
+def read_json(path: PathLike, what: str = "annotation file") -> Any:
     """JSON content of a file; FileNotFoundError / ValueError (malformed: line and column) naming the path."""
     p = Path(path)
     if not p.exists():
@@ -202,7 +194,7 @@ def load_coco(path: PathLike) -> Dict[str, Any]:
         FileNotFoundError: the file does not exist.
         ValueError: malformed JSON (file, line, column) or invalid content (file and field).
     """
-    return validate_coco(_read_json(path), source=str(path))
+    return validate_coco(read_json(path), source=str(path))
 
 
 def _as_dataset(gt: CocoSource) -> Tuple[Dict[str, Any], str]:
@@ -325,7 +317,7 @@ class CocoDetection(torch.utils.data.Dataset):
         include_ignored: bool = False,
         altitude_from_filename: bool = False,
     ) -> None:
-        if not _is_number(min_area) or min_area < 0:
+        if not is_number(min_area) or min_area < 0:
             raise ValueError(f"min_area: expected a finite number >= 0, got {min_area!r}")
         if transforms is not None and not callable(transforms):
             raise ValueError(f"transforms: expected a callable or None, got {type(transforms).__name__}")
@@ -529,7 +521,7 @@ def write_coco(
     Raises:
         ValueError: the result does not pass :func:`validate_coco`.
     """
-    next_id = 1 + max((a["id"] for a in annotations if _is_int(a.get("id"))), default=0)
+    next_id = 1 + max((a["id"] for a in annotations if is_int(a.get("id"))), default=0)
     out_anns = []
     for ann in annotations:
         ann = dict(ann)

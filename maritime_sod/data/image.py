@@ -162,16 +162,22 @@ def _describe(image: ImageLike) -> str:
     return f"{type(image).__name__} of shape {tuple(image.shape)} and dtype {image.dtype}"
 
 
-def to_float_image(image: ImageLike) -> Tensor:
+def to_float_image(image: ImageLike, validate: bool = True) -> Tensor:
     """Convert an image to ``Tensor[3, H, W]`` float32 in [0, 1] (same device as a tensor input).
 
     Args:
         image: ``Tensor[C, H, W]`` / ``Tensor[H, W]`` (channels first) or ``ndarray[H, W, C]`` /
             ``ndarray[H, W]`` (channels last), RGB, with C in (1, 3, 4); dtype uint8, uint16 or float.
+        validate: scan float values (finite, in [0, 1]; within `FLOAT_TOLERANCE` outside is clamped). The scan
+            reads every value once (`torch.aminmax`: 7 ms for a 3840 x 2160 float frame on one quiet core of this
+            project's CPU, 13-16 ms on a loaded one, plus a device-to-host synchronisation on a GPU); integer images need no scan.
+            `validate=False` skips it for float images that are known to be in range (decoded by `load_image`,
+            produced by this package, or checked by the caller): they are converted to float32 and passed on
+            unchecked and unclamped. Rank, channels and dtype are always checked (free).
 
     Raises:
-        ValueError: wrong rank or channel count, bool/other integer dtype, or float values that are
-            not finite or outside [0, 1] (the range found is in the message). Values at most
+        ValueError: wrong rank or channel count, bool/other integer dtype, or (with `validate`) float values
+            that are not finite or outside [0, 1] (the range found is in the message). Values at most
             :data:`FLOAT_TOLERANCE` outside [0, 1] (float rounding of a resize) are clamped instead.
     """
     tensor = _as_chw_tensor(image)
@@ -180,7 +186,7 @@ def to_float_image(image: ImageLike) -> Tensor:
 
     if tensor.dtype.is_floating_point:
         out = tensor.to(torch.float32)
-        if out.numel():
+        if validate and out.numel():
             lo_t, hi_t = torch.aminmax(out)  # one pass; NaN propagates and fails the range test below
             lo, hi = float(lo_t), float(hi_t)
             if not (lo >= -FLOAT_TOLERANCE and hi <= 1.0 + FLOAT_TOLERANCE):

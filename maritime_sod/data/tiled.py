@@ -23,6 +23,7 @@ from maritime_sod.data.image import save_image
 from maritime_sod.tiling.boxes import box_area, xyxy_to_xywh
 from maritime_sod.tiling.grid import tile_grid
 from maritime_sod.utils.progress import progress
+from maritime_sod.validation import check_fraction
 
 __all__ = ["grid_windows", "tile_windows", "crop_boxes", "tile_coco_dataset", "split_dataset", "SPLIT_NAMES"]
 
@@ -111,12 +112,6 @@ def crop_boxes(boxes: Tensor, windows: Tensor, min_visibility: float = 0.3) -> T
     return local, keep, visibility
 
 
-def _check_fraction(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-        raise ValueError(f"{name}: expected a float in [0, 1], got {value!r}")
-    return float(value)
-
-
 def tile_coco_dataset(
     ann_file: PathLike,
     image_dir: Optional[PathLike],
@@ -164,8 +159,8 @@ def tile_coco_dataset(
         ``boxes_in``, ``boxes_out``, ``fragments_dropped`` (box parts below ``min_visibility``), and the
         reader's ``clipped`` / ``dropped_zero_area`` counts).
     """
-    min_visibility = _check_fraction("min_visibility", min_visibility)
-    empty_fraction = _check_fraction("empty_fraction", empty_fraction)
+    min_visibility = check_fraction("min_visibility", min_visibility)
+    empty_fraction = check_fraction("empty_fraction", empty_fraction)
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise ValueError(f"seed: expected an int, got {seed!r}")
     if image_ext is not None and not (isinstance(image_ext, str) and image_ext.startswith(".")):
@@ -173,7 +168,7 @@ def tile_coco_dataset(
     if grid is not None and crop_size is not None:
         raise ValueError(f"grid, crop_size: expected one of them, got grid={grid!r} and crop_size={crop_size!r}")
     if empty_share is not None:
-        empty_share = _check_fraction("empty_share", empty_share)
+        empty_share = check_fraction("empty_share", empty_share)
         if empty_share >= 1.0:
             raise ValueError(f"empty_share: expected a share in [0, 1), got {empty_share!r}")
     from maritime_sod.tiling.scaling import ScalePolicy, dss_policy

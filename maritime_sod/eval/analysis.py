@@ -52,7 +52,7 @@ import torch
 from maritime_sod.classes import CLASS_NAMES
 from maritime_sod.tiling.boxes import box_area, box_ios, box_iou, xywh_to_xyxy
 
-from .coco_eval import PathLike, _category_ids, _coco_pair, _load_inputs, _mean_defined, _quiet
+from .coco_eval import PathLike, coco_category_ids, coco_pair, load_inputs, mean_defined, quiet_pycocotools
 from .matching import FALSE_POSITIVE, IGNORED, TRUE_POSITIVE, coco_match
 
 __all__ = ["ERROR_TYPES", "AREAS", "ErrorAnalysis", "analyze_errors", "false_positive_causes", "FP_CAUSES",
@@ -107,7 +107,7 @@ class ErrorAnalysis:
         class); -1 when none has ground truth in that area range."""
         t, a, k = self._index(error_type, area, category)
         p = self.precision[t, :, :, a] if k is None else self.precision[t, :, k:k + 1, a]
-        return _mean_defined(p)
+        return mean_defined(p)
 
     def curve(self, error_type: str, area: str = "all", category: Optional[int] = None) -> np.ndarray:
         """Precision at each recall threshold, ndarray[R] (mean over the classes with ground truth; all -1 if none)."""
@@ -136,12 +136,12 @@ def _precision(data: Dict[str, Any], results: Sequence[Mapping[str, Any]], cat_i
     """COCOeval precision [T, R, K, A] at maxDets 100 and the recall thresholds."""
     from pycocotools.cocoeval import COCOeval
 
-    coco_gt, coco_dt = _coco_pair(data, results)
+    coco_gt, coco_dt = coco_pair(data, results)
     E = COCOeval(coco_gt, coco_dt, "bbox")
     E.params.catIds = list(cat_ids)
     E.params.iouThrs = np.array(iou_thresholds, dtype=np.float64)
     E.params.maxDets = [100]
-    with _quiet(False):
+    with quiet_pycocotools(False):
         E.evaluate()
         E.accumulate()
     return E.eval["precision"][..., 0], np.asarray(E.params.recThrs)
@@ -183,9 +183,9 @@ def analyze_errors(
     Raises:
         ValueError: invalid inputs (see evaluate_coco).
     """
-    data, results, _ = _load_inputs(gt, predictions)
+    data, results, _ = load_inputs(gt, predictions)
     names = {c["id"]: str(c.get("name", c["id"])) for c in data["categories"]}
-    cat_ids = _category_ids(names, "coco", categories)
+    cat_ids = coco_category_ids(names, "coco", categories)
     supercat = {int(c["id"]): str(c.get("supercategory", "") or "") for c in data["categories"]}
     present = {a["category_id"] for a in data["annotations"]}
     sim_group = {k: {c for c in present if supercat.get(c) and supercat.get(c) == supercat.get(k)} for k in cat_ids}

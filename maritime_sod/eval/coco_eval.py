@@ -58,11 +58,10 @@ from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from maritime_sod.classes import CLASS_NAMES, TARGET_CLASS_IDS
-from maritime_sod.data.coco import (  # the private helpers are shared input checks of the COCO format
-    _check_bbox,
-    _is_int,
-    _is_number,
-    _read_json,
+from maritime_sod.validation import is_int, is_number
+from maritime_sod.data.coco import (  # check_bbox, read_json: the shared input checks of the COCO format
+    check_bbox,
+    read_json,
     load_coco,
     predictions_to_coco_results,
     read_altitude,
@@ -97,7 +96,7 @@ _PER_CLASS_KEYS: Tuple[str, ...] = ("AP", "AP50", "AP75", "AR100", "AP50_small",
 
 
 @contextlib.contextmanager
-def _quiet(verbose: bool) -> Iterator[None]:
+def quiet_pycocotools(verbose: bool) -> Iterator[None]:
     """Swallow pycocotools' printing unless ``verbose``."""
     if verbose:
         yield
@@ -106,7 +105,7 @@ def _quiet(verbose: bool) -> Iterator[None]:
             yield
 
 
-def _mean_defined(values: np.ndarray) -> float:
+def mean_defined(values: np.ndarray) -> float:
     defined = values[values > -1]
     return float(np.mean(defined)) if defined.size else -1.0
 
@@ -126,7 +125,7 @@ def load_predictions(predictions: Union[PathLike, Sequence[Mapping[str, Any]]]) 
     source = "predictions"
     if isinstance(predictions, (str, os.PathLike)):
         source = str(predictions)
-        predictions = _read_json(predictions, what="predictions file")
+        predictions = read_json(predictions, what="predictions file")
     if isinstance(predictions, Mapping) and "annotations" in predictions:
         raise ValueError(f"{source}: expected a COCO results list, got a ground-truth style object")
     if not isinstance(predictions, (list, tuple)):
@@ -139,10 +138,10 @@ def load_predictions(predictions: Union[PathLike, Sequence[Mapping[str, Any]]]) 
         if not isinstance(det, Mapping):
             raise ValueError(f"{where}: expected an object, got {type(det).__name__}")
         for key in ("image_id", "category_id"):
-            if not _is_int(det.get(key)):
+            if not is_int(det.get(key)):
                 raise ValueError(f"{where}.{key}: expected an int, got {det.get(key)!r}")
-        _check_bbox(det.get("bbox"), where)
-        if not _is_number(det.get("score")):
+        check_bbox(det.get("bbox"), where)
+        if not is_number(det.get("score")):
             raise ValueError(f"{where}.score: expected a finite number, got {det.get('score')!r}")
         out.append(det)
     return out
@@ -171,14 +170,14 @@ def _gt_copy(gt: Mapping[str, Any]) -> Dict[str, Any]:
 def _coco(dataset: Dict[str, Any]):
     from pycocotools.coco import COCO
 
-    with _quiet(False):
+    with quiet_pycocotools(False):
         coco = COCO()
         coco.dataset = dataset
         coco.createIndex()
     return coco
 
 
-def _load_inputs(gt: Union[PathLike, Mapping[str, Any]], predictions: Union[PathLike, Sequence[Mapping[str, Any]]]
+def load_inputs(gt: Union[PathLike, Mapping[str, Any]], predictions: Union[PathLike, Sequence[Mapping[str, Any]]]
                  ) -> Tuple[Dict[str, Any], List[Dict[str, Any]], str]:
     """Validated GT copy (see `_gt_copy`), COCO results list and the GT's name for messages.
 
@@ -203,7 +202,7 @@ def _load_inputs(gt: Union[PathLike, Mapping[str, Any]], predictions: Union[Path
     return data, results, gt_name
 
 
-def _category_ids(names: Dict[int, str], protocol: str, categories: Optional[Sequence[int]]) -> List[int]:
+def coco_category_ids(names: Dict[int, str], protocol: str, categories: Optional[Sequence[int]]) -> List[int]:
     """The evaluated category ids (default: every GT category but 0 for "coco", 1..5 for "seadronessee");
     adds a name to ``names`` for any id it lacks."""
     if categories is None:
@@ -217,7 +216,7 @@ def _category_ids(names: Dict[int, str], protocol: str, categories: Optional[Seq
     return cat_ids
 
 
-def _coco_pair(data: Dict[str, Any], results: Sequence[Mapping[str, Any]]):
+def coco_pair(data: Dict[str, Any], results: Sequence[Mapping[str, Any]]):
     """pycocotools COCO objects of a `_gt_copy` and a results list; detection ``k`` of ``results`` gets id k + 1."""
     dets = []
     for i, det in enumerate(results, start=1):
@@ -293,18 +292,18 @@ def _stats(precision: np.ndarray, recall: np.ndarray, params) -> Dict[str, float
     t75 = int(np.flatnonzero(np.isclose(params.iouThrs, 0.75))[0])
     a_all = area["all"]
     out = {
-        "AP": _mean_defined(precision[:, :, :, a_all, m_last]),
-        "AP50": _mean_defined(precision[t50, :, :, a_all, m_last]),
-        "AP75": _mean_defined(precision[t75, :, :, a_all, m_last]),
+        "AP": mean_defined(precision[:, :, :, a_all, m_last]),
+        "AP50": mean_defined(precision[t50, :, :, a_all, m_last]),
+        "AP75": mean_defined(precision[t75, :, :, a_all, m_last]),
     }
     for name in ("small", "medium", "large"):
-        out[f"AP_{name}"] = _mean_defined(precision[:, :, :, area[name], m_last])
+        out[f"AP_{name}"] = mean_defined(precision[:, :, :, area[name], m_last])
     for m, det in enumerate(max_dets):
-        out[f"AR{det}"] = _mean_defined(recall[:, :, a_all, m])
+        out[f"AR{det}"] = mean_defined(recall[:, :, a_all, m])
     for name in ("small", "medium", "large"):
-        out[f"AR_{name}"] = _mean_defined(recall[:, :, area[name], m_last])
+        out[f"AR_{name}"] = mean_defined(recall[:, :, area[name], m_last])
     for name in ("small", "medium", "large"):
-        out[f"AP50_{name}"] = _mean_defined(precision[t50, :, :, area[name], m_last])
+        out[f"AP50_{name}"] = mean_defined(precision[t50, :, :, area[name], m_last])
     return out
 
 
@@ -315,7 +314,7 @@ def _metrics(E, protocol: str, cat_ids: Sequence[int], names: Mapping[int, str],
     ``official``: for the "seadronessee" protocol, average AP/AP50/AP75/AR1/AR10 over all categories with
     -1 for those without ground truth, as the organisers' script; otherwise over the defined values only.
     """
-    with _quiet(verbose):
+    with quiet_pycocotools(verbose):
         E.accumulate()
         if verbose:
             E.summarize()
@@ -327,7 +326,7 @@ def _metrics(E, protocol: str, cat_ids: Sequence[int], names: Mapping[int, str],
         result = {}
         for key in METRIC_KEYS:
             values = np.array([s[key] for s in per_cat], dtype=np.float64)
-            result[key] = float(values.mean()) if official and key in _OFFICIAL_KEYS else _mean_defined(values)
+            result[key] = float(values.mean()) if official and key in _OFFICIAL_KEYS else mean_defined(values)
     result["per_class"] = {
         names[c]: {**{key: s[key] for key in _PER_CLASS_KEYS}, "num_gt": int(num_gt.get(c, 0))}
         for c, s in zip(cat_ids, per_cat)
@@ -383,21 +382,21 @@ def evaluate_coco(
     """
     from pycocotools.cocoeval import COCOeval
 
-    from .rescue import SWIMMER_ID, _check_max_fppi, _rescue_block, rescue_key
+    from .rescue import SWIMMER_ID, check_max_fppi, rescue_block, rescue_key
 
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {list(PROTOCOLS)}, got {protocol!r}")
-    max_fppi = _check_max_fppi(max_fppi)
+    max_fppi = check_max_fppi(max_fppi)
     edges = _altitude_edges(by_altitude)
-    data, results, gt_name = _load_inputs(gt, predictions)
+    data, results, gt_name = load_inputs(gt, predictions)
     image_ids = {im["id"] for im in data["images"]}
     names = {c["id"]: str(c.get("name", c["id"])) for c in data["categories"]}
-    cat_ids = _category_ids(names, protocol, categories)
+    cat_ids = coco_category_ids(names, protocol, categories)
 
-    coco_gt, coco_dt = _coco_pair(data, results)
+    coco_gt, coco_dt = coco_pair(data, results)
     E = COCOeval(coco_gt, coco_dt, "bbox")
     E.params.catIds = cat_ids
-    with _quiet(verbose):
+    with quiet_pycocotools(verbose):
         E.evaluate()
 
     wanted = set(cat_ids)
@@ -427,7 +426,7 @@ def evaluate_coco(
     }
     result.update(overall)
     if SWIMMER_ID in cat_ids:
-        rescue = _rescue_block(data, results, max_fppi)
+        rescue = rescue_block(data, results, max_fppi)
         result[rescue_key(max_fppi)] = rescue["recall"]
         result["rescue"] = rescue
 

@@ -16,7 +16,8 @@ from typing import Any, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
-from .coco_eval import PathLike, _category_ids, _coco_pair, _load_inputs, _quiet
+from .coco_eval import PathLike, coco_category_ids, coco_pair, load_inputs, quiet_pycocotools
+from ..validation import check_number
 
 __all__ = ["MatchResult", "coco_match", "TRUE_POSITIVE", "FALSE_POSITIVE", "IGNORED", "NOT_EVALUATED"]
 
@@ -57,10 +58,9 @@ class MatchResult:
         return len(self.data["images"])
 
 
-def _check_iou(iou: Any) -> float:
-    if isinstance(iou, bool) or not isinstance(iou, (int, float, np.floating)) or not 0.0 < float(iou) <= 1.0:
-        raise ValueError(f"iou: expected a number in (0, 1], got {iou!r}")
-    return float(iou)
+def check_iou(iou: Any) -> float:
+    """An IoU threshold in (0, 1], as a float."""
+    return check_number("iou", iou, 0.0, 1.0, low_open=True)
 
 
 def coco_match(
@@ -85,10 +85,10 @@ def coco_match(
     """
     from pycocotools.cocoeval import COCOeval
 
-    iou = _check_iou(iou)
-    data, results, _ = _load_inputs(gt, predictions)
+    iou = check_iou(iou)
+    data, results, _ = load_inputs(gt, predictions)
     names = {c["id"]: str(c.get("name", c["id"])) for c in data["categories"]}
-    cat_ids = _category_ids(names, "coco", categories)
+    cat_ids = coco_category_ids(names, "coco", categories)
     wanted = set(cat_ids)
     n = len(results)
     scores = np.array([float(d["score"]) for d in results], dtype=np.float64)
@@ -103,14 +103,14 @@ def coco_match(
     evaluated = np.isin(labels, np.array(cat_ids, dtype=np.int64)) if n else np.zeros(0, dtype=bool)
     if evaluated.any():
         per_image = np.bincount(np.unique(image_ids[evaluated], return_inverse=True)[1]) if n else [0]
-        coco_gt, coco_dt = _coco_pair(data, results)
+        coco_gt, coco_dt = coco_pair(data, results)
         E = COCOeval(coco_gt, coco_dt, "bbox")
         E.params.catIds = cat_ids
         E.params.iouThrs = np.array([iou])
         E.params.areaRng = [[0.0, float("inf")]]
         E.params.areaRngLbl = ["all"]
         E.params.maxDets = [int(max(per_image.max(), 1))]  # no cap: every detection is judged
-        with _quiet(False):
+        with quiet_pycocotools(False):
             E.evaluate()
         row_of_gt = {a["id"]: i for i, a in enumerate(data["annotations"])}
         for e in E.evalImgs:

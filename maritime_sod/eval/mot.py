@@ -48,7 +48,7 @@ import torch
 from torch import Tensor
 
 from maritime_sod.tiling.boxes import box_iou, xywh_to_xyxy, xyxy_to_xywh
-from maritime_sod.tracking import _assign_sparse, linear_assignment
+from maritime_sod.tracking import assign_sparse, linear_assignment
 
 __all__ = ["evaluate_mot", "read_mot", "write_mot", "MOT_KEYS"]
 
@@ -196,7 +196,7 @@ def evaluate_mot(
     if pair_codes:
         codes, counts = np.unique(np.concatenate(pair_codes), return_counts=True)
         rows, cols = codes // nh_ids, codes % nh_ids
-        mr, mc = _assign_sparse(rows, cols, -counts.astype(np.float64))
+        mr, mc = assign_sparse(rows, cols, -counts.astype(np.float64))
         lookup = dict(zip(codes.tolist(), counts.tolist()))
         idtp = int(sum(lookup[int(a) * nh_ids + int(b)] for a, b in zip(mr.tolist(), mc.tolist())))
     idfp, idfn = num_hyp - idtp, num_gt - idtp

@@ -23,7 +23,6 @@ alerts an operator reads separately ("person in water" against "vessel"); their 
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Dict, Mapping, Sequence, Union
 
 import numpy as np
@@ -31,7 +30,8 @@ import numpy as np
 from maritime_sod.classes import CLASS_IDS
 
 from .coco_eval import PathLike
-from .matching import FALSE_POSITIVE, TRUE_POSITIVE, MatchResult, _check_iou, coco_match
+from ..validation import check_number
+from .matching import FALSE_POSITIVE, TRUE_POSITIVE, MatchResult, check_iou, coco_match
 
 __all__ = ["recall_at_fppi", "rescue_key", "SWIMMER_ID"]
 
@@ -44,11 +44,9 @@ def rescue_key(max_fppi: float = 1.0, category_name: str = "swimmer") -> str:
     return f"{category_name}_recall_at_{max_fppi:g}fppi"
 
 
-def _check_max_fppi(max_fppi: Any) -> float:
-    if isinstance(max_fppi, bool) or not isinstance(max_fppi, (int, float, np.floating)) \
-            or not math.isfinite(float(max_fppi)) or float(max_fppi) < 0:
-        raise ValueError(f"max_fppi: expected a finite number >= 0 (false alarms per image), got {max_fppi!r}")
-    return float(max_fppi)
+def check_max_fppi(max_fppi: Any) -> float:
+    """A false-alarm budget per image: a finite number >= 0, as a float."""
+    return check_number("max_fppi", max_fppi, 0.0, what="a finite number >= 0 (false alarms per image)")
 
 
 def _operating_point(scores: np.ndarray, is_tp: np.ndarray, is_fa: np.ndarray, num_gt: int, num_images: int,
@@ -113,14 +111,14 @@ def recall_at_fppi(
     """
     if isinstance(category_id, bool) or not isinstance(category_id, (int, np.integer)):
         raise ValueError(f"category_id: expected an int class id, got {category_id!r}")
-    max_fppi = _check_max_fppi(max_fppi)
-    iou = _check_iou(iou)
+    max_fppi = check_max_fppi(max_fppi)
+    iou = check_iou(iou)
     m = coco_match(gt, predictions, categories=[int(category_id)], iou=iou)
     return {**_from_matches(m, int(category_id), max_fppi), "category_id": int(category_id), "max_fppi": max_fppi,
             "iou": iou}
 
 
-def _rescue_block(data: dict, results: list, max_fppi: float) -> Dict[str, Any]:
+def rescue_block(data: dict, results: list, max_fppi: float) -> Dict[str, Any]:
     """The swimmer metric for evaluate_coco from its already validated inputs."""
     m = coco_match(data, results, categories=[SWIMMER_ID], iou=0.5)
     return {**_from_matches(m, SWIMMER_ID, max_fppi), "category_id": SWIMMER_ID, "max_fppi": max_fppi, "iou": 0.5}

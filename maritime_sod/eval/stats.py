@@ -33,7 +33,8 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .coco_eval import PathLike, _category_ids, _coco_pair, _load_inputs, _quiet
+from .coco_eval import PathLike, coco_category_ids, coco_pair, load_inputs, quiet_pycocotools
+from ..validation import check_int
 
 __all__ = ["bootstrap_indices", "percentile_interval", "resample_coco", "MatchTable", "CocoAP", "paired_bootstrap",
            "COCO_AP_KEYS"]
@@ -43,12 +44,6 @@ COCO_AP_KEYS: Dict[str, Tuple[float, str]] = {
     "AP50": (0.5, "all"), "AP75": (0.75, "all"),
     "AP50_small": (0.5, "small"), "AP50_medium": (0.5, "medium"), "AP50_large": (0.5, "large"),
 }
-
-
-def _check_count(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name}: expected an int >= {minimum}, got {value!r}")
-    return int(value)
 
 
 def bootstrap_indices(num_images: int, num_samples: int, seed: int = 0) -> np.ndarray:
@@ -62,8 +57,8 @@ def bootstrap_indices(num_images: int, num_samples: int, seed: int = 0) -> np.nd
     Returns:
         ndarray[B, n] int64 of positions in 0..n-1.
     """
-    n = _check_count("num_images", num_images, 1)
-    b = _check_count("num_samples", num_samples, 1)
+    n = check_int("num_images", num_images, 1)
+    b = check_int("num_samples", num_samples, 1)
     return np.random.default_rng(seed).integers(0, n, size=(b, n), dtype=np.int64)
 
 
@@ -145,17 +140,17 @@ class MatchTable:
         thresholds = [float(t) for t in iou_thresholds]
         if not thresholds or not all(0.0 < t <= 1.0 for t in thresholds):
             raise ValueError(f"iou_thresholds: expected numbers in (0, 1], got {list(iou_thresholds)!r}")
-        data, results, _ = _load_inputs(gt, predictions)
+        data, results, _ = load_inputs(gt, predictions)
         names = {c["id"]: str(c.get("name", c["id"])) for c in data["categories"]}
-        self.categories = _category_ids(names, "coco", categories)
+        self.categories = coco_category_ids(names, "coco", categories)
         self.image_ids = _image_order(data)
         self.iou_thresholds = thresholds
-        coco_gt, coco_dt = _coco_pair(data, results)
+        coco_gt, coco_dt = coco_pair(data, results)
         E = COCOeval(coco_gt, coco_dt, "bbox")
         E.params.catIds = list(self.categories)
         E.params.iouThrs = np.array(thresholds)
         E.params.maxDets = [100]
-        with _quiet(False):
+        with quiet_pycocotools(False):
             E.evaluate()
         self.recall_thresholds = np.asarray(E.params.recThrs, dtype=np.float64)
         assert list(E.params.areaRngLbl) == list(self.AREAS)
@@ -315,10 +310,10 @@ def paired_bootstrap(
     Raises:
         ValueError: bad inputs, `num_samples` < 1, `level` outside (0, 1), a ground truth without images.
     """
-    _check_count("num_samples", num_samples, 1)
+    check_int("num_samples", num_samples, 1)
     percentile_interval([], level)  # checks level
-    data, results_a, _ = _load_inputs(gt, preds_a)
-    _, results_b, _ = _load_inputs(data, preds_b)
+    data, results_a, _ = load_inputs(gt, preds_a)
+    _, results_b, _ = load_inputs(data, preds_b)
     image_ids = _image_order(data)
     if not image_ids:
         raise ValueError("gt: expected at least one image to resample, got none")

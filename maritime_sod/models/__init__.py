@@ -1,8 +1,8 @@
-"""Detectors: a small-object FCOS factory, sliced and altitude-aware inference, checkpoints, training.
+"""Detectors: a small-object FCOS factory, sliced, altitude-aware and two-stage inference, checkpoints, training.
 
-Any model following torchvision's detection interface (``model(list of Tensor[3, h, w] in [0, 1])`` in eval
-mode returns ``list[dict(boxes, scores, labels)]``) plugs into :class:`SlicedDetector` and
-:class:`AltitudeAwareDetector`.
+Any model following torchvision's detection interface (`model(list of Tensor[3, h, w] in [0, 1])` in eval
+mode returns `list[dict(boxes, scores, labels)]`) plugs into `SlicedDetector`, `AltitudeAwareDetector` and
+`TwoStageDetector`, thin compositions of the inference core `maritime_sod.models.core`.
 """
 from .factory import (DEFAULT_PRESET, DETECTOR_PRESETS, DetectorConfig, NativeScaleTransform, build_detector,
                       get_detector_config)

@@ -40,6 +40,8 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
+from ..validation import check_int
+
 __all__ = [
     "ExportableTileDetector",
     "export_onnx",
@@ -253,12 +255,6 @@ def _example_inputs(wrapper: ExportableTileDetector, batch: int) -> Tuple[Tensor
     return images, sizes
 
 
-def _check_batch(batch_size: Optional[int]) -> None:
-    if batch_size is not None and (not isinstance(batch_size, int) or isinstance(batch_size, bool)
-                                   or batch_size < 1):
-        raise ValueError(f"batch_size: expected None (dynamic) or an int >= 1, got {batch_size!r}")
-
-
 def export_onnx(model: nn.Module, path: PathLike, tile_size: int = 640, batch_size: Optional[int] = None,
                 opset: int = DEFAULT_OPSET) -> Path:
     """Export the tile detector of `model` to an ONNX file (written atomically).
@@ -275,7 +271,7 @@ def export_onnx(model: nn.Module, path: PathLike, tile_size: int = 640, batch_si
     symbolic; the torch.export-based exporter would need the onnxscript package, not a dependency. Needs the onnx
     package (for the metadata). The modules of `model` keep their train/eval modes.
     """
-    _check_batch(batch_size)
+    check_int("batch_size", batch_size, 1, allow_none=True, what="None (dynamic) or an int >= 1")
     if not isinstance(opset, int) or opset < 17:
         raise ValueError(f"opset: expected an int >= 17, got {opset!r}")
     onnx = _require("onnx")
@@ -306,7 +302,7 @@ def export_torchscript(model: nn.Module, path: PathLike, tile_size: int = 640,
     The module is traced in eval mode on the device of `model`'s weights and runs there; the modules of `model`
     keep their train/eval modes.
     """
-    _check_batch(batch_size)
+    check_int("batch_size", batch_size, 1, allow_none=True, what="None (dynamic) or an int >= 1")
     with _exportable(model, tile_size) as wrapper, warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer warnings (the candidate counts are constants of T)
         traced = torch.jit.trace(wrapper, _example_inputs(wrapper, batch_size or 2), check_trace=False)

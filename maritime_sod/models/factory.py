@@ -29,6 +29,7 @@ from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork
 
 from ..classes import NUM_CLASSES
+from ..registry import Registry
 
 __all__ = [
     "DetectorConfig",
@@ -94,7 +95,7 @@ class DetectorConfig:
 #: Named presets. ``fcos_tiny`` is the CPU default (<= 60 ms per 640 x 640 tile on 2 cores, see
 #: ``python -m benchmarks.bench_detector``); ``fcos_small`` trades speed for capacity; ``fcos_resnet18``
 #: is meant for GPUs.
-DETECTOR_PRESETS: Dict[str, DetectorConfig] = {
+DETECTOR_PRESETS: Registry = Registry("detector preset", arg="name", items={
     "fcos_tiny": DetectorConfig(),
     "fcos_small": DetectorConfig(
         widths=(24, 48, 96, 160, 192), depths=(0, 1, 2, 2, 1), fpn_channels=48, head_convs=2,
@@ -103,7 +104,7 @@ DETECTOR_PRESETS: Dict[str, DetectorConfig] = {
     "fcos_resnet18": DetectorConfig(
         backbone="resnet18", strides=(4, 8, 16, 32), fpn_channels=128, head_convs=3, head_norm_groups=32,
     ),
-}
+})
 
 
 def get_detector_config(name: str, **overrides: Any) -> DetectorConfig:
@@ -112,8 +113,7 @@ def get_detector_config(name: str, **overrides: Any) -> DetectorConfig:
     Raises:
         ValueError: unknown preset name (the message lists the known ones) or unknown override field.
     """
-    if name not in DETECTOR_PRESETS:
-        raise ValueError(f"name: expected one of {sorted(DETECTOR_PRESETS)}, got {name!r}")
+    DETECTOR_PRESETS.check(name)
     known = {f.name for f in fields(DetectorConfig)}
     unknown = sorted(set(overrides) - known)
     if unknown:

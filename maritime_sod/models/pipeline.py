@@ -24,7 +24,7 @@ __all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "store
            "predict_frames", "calibrate_operating_threshold"]
 
 #: Score threshold when a checkpoint stores no operating threshold (the thesis's confidence for sliced inference
-#: was 0.4; REFERENCE section 3).
+#: was 0.4: the setting of its Approach 1 experiments, thesis sections 3.4 and 4.1).
 FALLBACK_THRESHOLD: float = 0.4
 
 

@@ -1,117 +1,27 @@
 """Sliced inference (tiles in batches, merged back) and altitude-aware (DSS) rescaling around it.
 
-Both wrappers take any model that follows torchvision's detection interface: in eval mode,
-``model(list of Tensor[3, h, w] float in [0, 1]) -> list of dict(boxes Tensor[K, 4], scores Tensor[K],
-labels LongTensor[K])`` with boxes x1, y1, x2, y2 in absolute pixels of each input.
+Both are thin compositions of the inference core (`maritime_sod.models.core`): `SlicedDetector` = tiles (+ the
+full-frame pass) -> model on batches of tiles -> boxes shifted and clipped -> merged per image;
+`AltitudeAwareDetector` = frame geometry -> policy size -> resize -> `SlicedDetector.detect` -> boxes mapped back
+-> size prior. Both take any model that follows torchvision's detection interface: in eval mode,
+`model(list of Tensor[3, h, w] float in [0, 1]) -> list of dict(boxes Tensor[K, 4], scores Tensor[K],
+labels LongTensor[K])` with boxes x1, y1, x2, y2 in absolute pixels of each input.
 """
 from __future__ import annotations
 
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..data.image import to_float_image, to_uint8_image
-from ..meta import SOURCE_KEY, check_altitude, resolve_altitude, resolve_camera, resolve_gimbal_pitch
-from ..tiling.boxes import clip_boxes
-from ..tiling.camera import Camera, camera_for_image, get_camera
-from ..tiling.grid import iter_tile_views
-from ..tiling.merge import merge_predictions
-from ..tiling.scaling import dss_policy, resize_image, unscale_boxes
+from ..meta import FrameGeometry, frame_geometry
+from ..tiling.scaling import target_sizes
+from ..validation import check_int, check_number
+from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
+                   images_for_resize, merge_per_image, model_device, prepare_images, rescale, resolve_camera_arg,
+                   resolve_policy, resolve_size_prior, unscale_results)
 
-__all__ = ["SlicedDetector", "AltitudeAwareDetector", "prepare_images", "model_device"]
-
-ImagesLike = Union[Tensor, Sequence[Any]]
-_MERGE_METHODS = ("greedy_nmm", "nmm", "nms", "none")
-_METRICS = ("iou", "ios")
-
-
-def model_device(model: nn.Module) -> torch.device:
-    """Device of the first parameter or buffer of ``model`` (CPU for a model without any)."""
-    for t in model.parameters():
-        return t.device
-    for t in model.buffers():
-        return t.device
-    return torch.device("cpu")
-
-
-def _image_sequence(images: ImagesLike) -> Sequence[Any]:
-    """``images`` (a Tensor[B, C, H, W], a Tensor[C, H, W] or a list) as a non-empty sequence of images."""
-    if isinstance(images, Tensor):
-        if images.dim() == 4:
-            seq: Sequence[Any] = list(images.unbind(0))
-        elif images.dim() == 3:
-            seq = [images]
-        else:
-            raise ValueError(
-                f"images: expected a Tensor[B, C, H, W], a Tensor[C, H, W] or a list of images, "
-                f"got a tensor of shape {tuple(images.shape)}"
-            )
-    elif isinstance(images, (list, tuple)):
-        seq = images
-    else:
-        raise ValueError(f"images: expected a tensor or a list of images, got {type(images).__name__}")
-    if len(seq) == 0:
-        raise ValueError("images: expected at least one image, got an empty batch")
-    return seq
-
-
-def _uint8_image(img: Any, device: Optional[torch.device]) -> Optional[Tensor]:
-    """A uint8 image (tensor or numpy) as Tensor[3, H, W] uint8 on ``device`` (the compact pixels travel, not
-    their float32 copy); ``None`` for any other input."""
-    if (isinstance(img, Tensor) and img.dtype == torch.uint8) or (isinstance(img, np.ndarray) and img.dtype == np.uint8):
-        t = to_uint8_image(img)
-        return t if device is None else t.to(device, non_blocking=True)
-    return None
-
-
-def prepare_images(images: ImagesLike, device: Optional[torch.device] = None) -> List[Tensor]:
-    """Check and convert a batch of images to a list of Tensor[3, H, W] float in [0, 1] on ``device``.
-
-    Args:
-        images: a Tensor[B, C, H, W], a Tensor[C, H, W] (one image), or a list/tuple of images in any form
-            :func:`maritime_sod.data.image.to_float_image` accepts (numpy or tensor, HWC or CHW, grayscale,
-            RGBA, uint8, uint16, float in [0, 1]). uint8 images are moved to ``device`` before conversion.
-        device: target device (default: keep).
-
-    Raises:
-        ValueError: empty batch, wrong rank, floats outside [0, 1], NaN/inf (from ``to_float_image``).
-    """
-    out = []
-    for img in _image_sequence(images):
-        u = _uint8_image(img, device)
-        t = to_float_image(u if u is not None else img)  # float32 [3, H, W] in [0, 1]: one check, no copy
-        if device is not None:
-            t = t.to(device, non_blocking=True)
-        out.append(t)
-    return out
-
-
-def images_for_resize(images: ImagesLike, device: Optional[torch.device] = None) -> List[Tensor]:
-    """Like :func:`prepare_images`, but uint8 images bound for the CPU stay Tensor[3, H, W] uint8.
-
-    For pipelines that resize before detecting (:class:`AltitudeAwareDetector`, the two-stage detector):
-    :func:`maritime_sod.tiling.scaling.resize_image` is several times faster on uint8 than on float32 on CPU,
-    and the float copy is then made of the smaller image (convert the resized image with
-    :func:`maritime_sod.data.image.to_float_image`). On other devices every image is float32 (uint8 resizing is
-    CPU-only), converted after the move.
-    """
-    out = []
-    for img in _image_sequence(images):
-        u = _uint8_image(img, device)
-        if u is not None and u.device.type != "cpu":
-            u = to_float_image(u)
-        out.append(u if u is not None else prepare_images([img], device)[0])
-    return out
-
-
-def _clip_to_windows(boxes: Tensor, windows: Tensor) -> Tensor:
-    """Clip boxes (Tensor[N, 4]) to per-box windows (Tensor[N, 4], x1, y1, x2, y2); batched, no loops."""
-    w = windows.to(boxes.dtype)
-    lo = w[:, :2].repeat(1, 2)
-    hi = w[:, 2:].repeat(1, 2)
-    return torch.maximum(torch.minimum(boxes, hi), lo)
+__all__ = ["SlicedDetector", "AltitudeAwareDetector", "prepare_images", "images_for_resize", "model_device"]
 
 
 class SlicedDetector(nn.Module):
@@ -121,12 +31,12 @@ class SlicedDetector(nn.Module):
         model: a torchvision-style detector (see module docstring); it is put in eval mode.
         tile_size: tile side in pixels (int or (h, w)); an image smaller than a tile along an axis is passed
             whole along that axis (the model pads its inputs to its stride itself).
-        overlap: overlap ratio in [0, 1) (or int pixels), as :func:`maritime_sod.tiling.grid.tile_grid`.
+        overlap: overlap ratio in [0, 1) (or int pixels), as `maritime_sod.tiling.grid.tile_grid`.
         batch_size: tiles per model call.
-        merge: ``"greedy_nmm"``, ``"nmm"``, ``"nms"`` or ``"none"``
-            (:func:`maritime_sod.tiling.merge.merge_predictions`). For COCO AP at low score thresholds use
-            ``"nms"`` with ``"iou"``: greedy NMM/IoS unions of low-score boxes swallow the good ones.
-        match_metric: ``"ios"`` or ``"iou"`` for merging.
+        merge: `"greedy_nmm"`, `"nmm"`, `"nms"` or `"none"`
+            (`maritime_sod.tiling.merge.merge_predictions`). For COCO AP at low score thresholds use
+            `"nms"` with `"iou"`: greedy NMM/IoS unions of low-score boxes swallow the good ones.
+        match_metric: `"ios"` or `"iou"` for merging.
         match_threshold: overlap above which two predictions are merged / suppressed.
         class_agnostic: merge across classes.
         full_image_pass: also run the model once on each whole image *resized to the tile size* (longest side
@@ -134,11 +44,17 @@ class SlicedDetector(nn.Module):
             boxes, mapped back to the image's pixels, with the tiles'. It finds objects larger than a tile that
             the tiles only see in fragments. Images that fit in one tile are skipped (their one tile is the whole
             image already).
-        score_threshold: drop predictions below this score before merging (``None``: keep what the model
+        score_threshold: drop predictions below this score before merging (`None`: keep what the model
             returns).
+        validate: scan float images for values outside [0, 1] or NaN (`maritime_sod.data.image.to_float_image`:
+            one pass over every pixel, 7-16 ms per 3840 x 2160 float frame on one CPU core, and a device sync
+            on a GPU). False skips the scan for float frames known to be in range (from `load_image`, a decoder's
+            uint8 divided by 255, this package's own resizes); uint8 frames never need it.
 
-    ``forward(images) -> list[dict(boxes Tensor[K, 4], scores Tensor[K], labels LongTensor[K])]``, boxes in
-    original image pixels, on the model's device. ``images``: see :func:`prepare_images`.
+    `forward(images) -> list[dict(boxes Tensor[K, 4], scores Tensor[K], labels LongTensor[K])]`, boxes in
+    original image pixels, on the model's device. `images`: see `prepare_images`. `detect(images)` is the same
+    for images that are already float Tensor[3, H, W] on the model's device (no conversion, no checks), and
+    `detections(images)` gives the unmerged boxes (`maritime_sod.models.core.Detections`).
 
     Every tile box is clipped to its tile window (a model returning boxes outside its tile is not trusted) and
     to the image; boxes that become empty are dropped.
@@ -156,32 +72,38 @@ class SlicedDetector(nn.Module):
         class_agnostic: bool = False,
         full_image_pass: bool = False,
         score_threshold: Optional[float] = None,
+        validate: bool = True,
     ) -> None:
         super().__init__()
         if not isinstance(model, nn.Module):
             raise ValueError(f"model: expected a torch.nn.Module, got {type(model).__name__}")
-        if not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
-        if merge not in _MERGE_METHODS:
-            raise ValueError(f"merge: expected one of {list(_MERGE_METHODS)}, got {merge!r}")
-        if match_metric not in _METRICS:
-            raise ValueError(f"match_metric: expected one of {list(_METRICS)}, got {match_metric!r}")
-        if not 0.0 <= float(match_threshold) <= 1.0:
-            raise ValueError(f"match_threshold: expected a float in [0, 1], got {match_threshold!r}")
-        if score_threshold is not None and not 0.0 <= float(score_threshold) <= 1.0:
-            raise ValueError(f"score_threshold: expected None or a float in [0, 1], got {score_threshold!r}")
+        check_int("batch_size", batch_size, minimum=1)
+        self.merge_spec = MergeSpec(merge, match_metric, match_threshold, class_agnostic)  # checks the three
+        check_number("score_threshold", score_threshold, 0.0, 1.0, allow_none=True, what="None or a float in [0, 1]")
         if isinstance(overlap, float) and not 0.0 <= overlap < 1.0:
             raise ValueError(f"overlap: expected a float in [0, 1), got {overlap!r}")
         self.model = model.eval()
         self.tile_size = tile_size
         self.overlap = overlap
         self.batch_size = batch_size
-        self.merge = merge
-        self.match_metric = match_metric
-        self.match_threshold = float(match_threshold)
-        self.class_agnostic = bool(class_agnostic)
         self.full_image_pass = bool(full_image_pass)
         self.score_threshold = None if score_threshold is None else float(score_threshold)
+        self.validate = bool(validate)
+
+    # The merge settings live in `merge_spec` (a frozen MergeSpec, checked); these read and replace them.
+    merge = property(lambda self: self.merge_spec.merge,
+                     lambda self, v: self._set_merge(merge=v), doc="Merge method name.")
+    match_metric = property(lambda self: self.merge_spec.match_metric,
+                            lambda self, v: self._set_merge(match_metric=v), doc="Match metric of merging.")
+    match_threshold = property(lambda self: self.merge_spec.match_threshold,
+                               lambda self, v: self._set_merge(match_threshold=v), doc="Merge threshold.")
+    class_agnostic = property(lambda self: self.merge_spec.class_agnostic,
+                              lambda self, v: self._set_merge(class_agnostic=v), doc="Merge across classes.")
+
+    def _set_merge(self, **change: Any) -> None:
+        from dataclasses import replace
+
+        self.merge_spec = replace(self.merge_spec, **change)
 
     def extra_repr(self) -> str:
         return (f"tile_size={self.tile_size}, overlap={self.overlap}, batch_size={self.batch_size}, "
@@ -195,191 +117,81 @@ class SlicedDetector(nn.Module):
         self.model.eval()
         return self
 
-    def _run_model(self, inputs: List[Tensor]) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Model call on a list of images -> concatenated (boxes, scores, labels, index of the input)."""
-        outs = self.model(inputs)
-        device = inputs[0].device
-        counts = torch.tensor([o["boxes"].shape[0] for o in outs], device=device)
-        boxes = torch.cat([o["boxes"].to(device).float().reshape(-1, 4) for o in outs])
-        scores = torch.cat([o["scores"].to(device).float().reshape(-1) for o in outs])
-        labels = torch.cat([o["labels"].to(device).long().reshape(-1) for o in outs])
-        index = torch.repeat_interleave(torch.arange(len(outs), device=device), counts)
-        return boxes, scores, labels, index
-
     @torch.inference_mode()
     def forward(self, images: ImagesLike) -> List[Dict[str, Tensor]]:
-        device = model_device(self.model)
-        imgs = prepare_images(images, device)
-        sizes = torch.tensor([[im.shape[-1], im.shape[-2]] for im in imgs], device=device, dtype=torch.float32)
-        all_boxes, all_scores, all_labels, all_index = [], [], [], []
-        # Tiles are zero-copy views (the model normalises and batches its inputs anyway: a gather into a
-        # tile tensor first would only add a copy of every pixel).
-        for batch in iter_tile_views(imgs, tile_size=self.tile_size, overlap=self.overlap,
-                                     batch_size=self.batch_size):
-            boxes, scores, labels, tile_idx = self._run_model(batch.tiles)
-            windows = batch.windows[tile_idx]
-            offsets = batch.offsets.to(dtype=boxes.dtype)[tile_idx]
-            boxes = _clip_to_windows(boxes + offsets.repeat(1, 2), windows)
-            all_boxes.append(boxes)
-            all_scores.append(scores)
-            all_labels.append(labels)
-            all_index.append(batch.image_index[tile_idx])
+        return self.detect(prepare_images(images, model_device(self.model), validate=self.validate))
+
+    @torch.inference_mode()
+    def detect(self, images: Sequence[Tensor]) -> List[Dict[str, Tensor]]:
+        """`forward` for float Tensor[3, H, W] images already on the model's device (no conversion, no checks):
+        tiles (+ the full-frame pass) -> merged boxes per image."""
+        return merge_per_image(self.detections(images), image_sizes(images), self.merge_spec, self.score_threshold)
+
+    @torch.inference_mode()
+    def detections(self, images: Sequence[Tensor]) -> Detections:
+        """The unmerged boxes of every tile (and of the full-frame pass), in image pixels, clipped to their tile."""
+        parts = [detect_tiles(self.model, images, self.tile_size, self.overlap, self.batch_size)]
         if self.full_image_pass:
-            tile = self.tile_size if isinstance(self.tile_size, int) else max(self.tile_size)
-            big = [i for i, im in enumerate(imgs) if max(im.shape[-2:]) > tile]
-            small, factors = [], []
-            for i in big:
-                h, w = imgs[i].shape[-2:]
-                f = tile / max(h, w)
-                resized, scale = resize_image(imgs[i], (max(1, round(h * f)), max(1, round(w * f))))
-                small.append(resized)
-                factors.append(scale.flip(0).repeat(2))  # (sy, sx) -> (sx, sy, sx, sy)
-            for start in range(0, len(small), self.batch_size):
-                chunk = small[start:start + self.batch_size]
-                boxes, scores, labels, idx = self._run_model(chunk)
-                boxes = boxes / torch.stack(factors[start:start + self.batch_size])[idx]
-                image_idx = torch.tensor(big[start:start + self.batch_size], device=device)[idx]
-                all_boxes.append(boxes)
-                all_scores.append(scores)
-                all_labels.append(labels)
-                all_index.append(image_idx)
-        boxes = torch.cat(all_boxes)
-        scores = torch.cat(all_scores)
-        labels = torch.cat(all_labels)
-        index = torch.cat(all_index)
-        # Clip to the image too (windows are inside it unless a tiler pads), drop empty boxes and low scores.
-        boxes = _clip_to_windows(boxes, torch.cat([torch.zeros_like(sizes), sizes], dim=1)[index])
-        keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-        if self.score_threshold is not None:
-            keep &= scores >= self.score_threshold
-        boxes, scores, labels, index = boxes[keep], scores[keep], labels[keep], index[keep]
-        results = []
-        for i in range(len(imgs)):
-            m = index == i
-            b, s, l = merge_predictions(boxes[m], scores[m], labels[m], method=self.merge, metric=self.match_metric,
-                                        threshold=self.match_threshold, class_agnostic=self.class_agnostic)
-            results.append({"boxes": b, "scores": s, "labels": l})
-        return results
+            parts.append(detect_resized(self.model, images, self.tile_size, self.batch_size))
+        return Detections.cat(parts)
 
 
 class AltitudeAwareDetector(nn.Module):
     """Dynamic Sliced Scaling: rescale each image by a DSS policy for its altitude, slice, detect, map back.
 
     Args:
-        sliced: the :class:`SlicedDetector` (or any callable ``list of Tensor[3, h, w] -> list of dicts``).
-        policy: a :class:`maritime_sod.tiling.scaling.ScalePolicy` or a policy name for
-            :func:`maritime_sod.tiling.scaling.dss_policy`; ``None``: ``dss_policy("dss_v2")``.
-        camera: a :class:`maritime_sod.tiling.camera.Camera` or preset name used for every image; ``None``:
-            the meta's ``camera`` name, else :func:`maritime_sod.tiling.camera.camera_for_image` from the
-            image size and meta ``source``.
+        sliced: the `SlicedDetector` (or any callable `list of Tensor[3, h, w] -> list of dicts`).
+        policy: a `maritime_sod.tiling.scaling.ScalePolicy` or a policy name for
+            `maritime_sod.tiling.scaling.dss_policy`; `None`: `dss_policy("dss_v2")`.
+        camera: a `maritime_sod.tiling.camera.Camera` or preset name used for every image; `None`:
+            the meta's `camera` name, else `maritime_sod.tiling.camera.camera_for_image` from the
+            image size and meta `source`.
         size_prior: a `maritime_sod.models.SizePrior` applied to every image whose altitude and camera are known
             (boxes whose long side in metres, at the GSD of the box's position — oblique geometry when the meta
             has a `gimbal_pitch` — no object of their class has are dropped or down-weighted); "default" (the
             default): `SizePrior()`; None: off.
 
-    ``forward(images, altitudes=None, metas=None)``: ``images`` as :func:`prepare_images` takes them (uint8
-    images are resized before their conversion to float, which is cheaper on CPU); ``altitudes`` is a list of
+    `forward(images, altitudes=None, metas=None)`: `images` as `prepare_images` takes them (uint8
+    images are resized before their conversion to float, which is cheaper on CPU); `altitudes` is a list of
     metres (or `None` per image); without it the altitude is read from `metas[i]` (dataset meta dicts of
     `maritime_sod.data.coco.CocoDetection` or raw SeaDronesSee meta: the keys of `maritime_sod.meta`,
     `altitude_m`, `height_above_takeoff(meter)`, `altitude`; an unknown `camera` name is an error). Returns the
     sliced detector's dicts with boxes mapped back to the input resolution with the exact scale factors of the resize
-    (:func:`maritime_sod.tiling.scaling.unscale_boxes`).
+    (`maritime_sod.tiling.scaling.unscale_boxes`).
     """
 
     def __init__(self, sliced: nn.Module, policy: Any = None, camera: Any = None,
                  size_prior: Any = "default") -> None:
         super().__init__()
-        from .size_prior import SizePrior
-
-        if isinstance(size_prior, str) and size_prior == "default":
-            size_prior = SizePrior()
-        elif size_prior is not None and not isinstance(size_prior, SizePrior):
-            raise ValueError(f"size_prior: expected 'default', None or a SizePrior, got {size_prior!r}")
-        self.size_prior = size_prior
-        if policy is None:
-            policy = dss_policy("dss_v2")
-        elif isinstance(policy, str):
-            policy = dss_policy(policy)
-        if not hasattr(policy, "target_size"):
-            raise ValueError(f"policy: expected None, a policy name or a ScalePolicy, got {type(policy).__name__}")
-        if isinstance(camera, str):
-            camera = get_camera(camera)
-        elif camera is not None and not isinstance(camera, Camera):
-            raise ValueError(f"camera: expected None, a preset name or a Camera, got {type(camera).__name__}")
+        self.size_prior = resolve_size_prior(size_prior)
+        self.policy = resolve_policy(policy)
+        self.camera = resolve_camera_arg(camera)
         self.sliced = sliced
-        self.policy = policy
-        self.camera = camera
 
-    def _camera_for(self, height: int, width: int, meta: Optional[Mapping[str, Any]], where: str = "meta"):
-        if self.camera is not None:
-            return self.camera
-        cam = resolve_camera(meta, where)  # maritime_sod.meta: an unknown camera name is an error
-        if cam is not None:
-            return cam
-        return camera_for_image(width, height, source=(meta or {}).get(SOURCE_KEY))
+    def frame_geometry(self, images: Sequence[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
+                       metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None) -> List[FrameGeometry]:
+        """(altitude_m, camera, gimbal_pitch) per image (`maritime_sod.meta.frame_geometry`): the altitude from
+        `altitudes[i]`, else the meta's; the camera as documented in the class; the gimbal pitch from the meta."""
+        return frame_geometry(image_sizes(images), altitudes, metas, camera=self.camera)
 
-    def target_sizes(self, images: List[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
+    def target_sizes(self, images: Sequence[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
                      metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None) -> List[Tuple[int, int]]:
         """(new_h, new_w) per image from the policy (images: list of Tensor[C, H, W])."""
-        n = len(images)
-        if altitudes is not None and len(altitudes) != n:
-            raise ValueError(f"altitudes: expected {n} values (one per image), got {len(altitudes)}")
-        if metas is not None and len(metas) != n:
-            raise ValueError(f"metas: expected {n} dicts (one per image), got {len(metas)}")
-        return [self.policy.target_size(int(img.shape[-2]), int(img.shape[-1]), altitude_m=alt, camera=cam)
-                for img, (alt, cam, _) in zip(images, self.frame_geometry(images, altitudes, metas))]
-
-    def frame_geometry(self, images: List[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
-                       metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None
-                       ) -> List[Tuple[Optional[float], Optional[Camera], Optional[float]]]:
-        """(altitude_m, camera, gimbal_pitch) per image: the altitude from `altitudes[i]`, else the meta's
-        `altitude_m`; the camera as documented in the class; the gimbal pitch from the meta's `gimbal_pitch`."""
-        n = len(images)
-        if altitudes is not None and len(altitudes) != n:
-            raise ValueError(f"altitudes: expected {n} values (one per image), got {len(altitudes)}")
-        if metas is not None and len(metas) != n:
-            raise ValueError(f"metas: expected {n} dicts (one per image), got {len(metas)}")
-        out = []
-        for i, img in enumerate(images):
-            h, w = int(img.shape[-2]), int(img.shape[-1])
-            meta = metas[i] if metas is not None else None
-            alt = check_altitude(altitudes[i], f"altitudes[{i}]") if altitudes is not None else None
-            if alt is None:  # maritime_sod.meta: altitude_m, height_above_takeoff(meter) or altitude
-                alt = resolve_altitude(meta, f"metas[{i}]")
-            pitch = resolve_gimbal_pitch(meta, f"metas[{i}]")
-            out.append((alt, self._camera_for(h, w, meta, f"metas[{i}]"), pitch))
-        return out
+        geometry = self.frame_geometry(images, altitudes, metas)
+        return target_sizes(self.policy, image_sizes(images), [g[0] for g in geometry], [g[1] for g in geometry])
 
     @torch.inference_mode()
     def forward(self, images: ImagesLike, altitudes: Optional[Sequence[Optional[float]]] = None,
                 metas: Optional[Sequence[Optional[Mapping[str, Any]]]] = None) -> List[Dict[str, Tensor]]:
+        sliced = self.sliced if isinstance(self.sliced, SlicedDetector) else None
         model = getattr(self.sliced, "model", self.sliced)
         device = model_device(model) if isinstance(model, nn.Module) else None
         # uint8 input stays uint8 through the resize on CPU (torch's uint8 kernels are several times faster than
         # float32 ones, and the float copy is then made of the smaller image); everything else as prepare_images.
-        imgs = images_for_resize(images, device)
+        imgs = images_for_resize(images, device, validate=getattr(self.sliced, "validate", True))
+        sizes = image_sizes(imgs)
         geometry = self.frame_geometry(imgs, altitudes, metas)
-        sizes = [self.policy.target_size(int(img.shape[-2]), int(img.shape[-1]), altitude_m=alt, camera=cam)
-                 for img, (alt, cam, _) in zip(imgs, geometry)]
-        scaled, scales = [], []
-        for img, (nh, nw) in zip(imgs, sizes):
-            if (nh, nw) == tuple(img.shape[-2:]):
-                out, scale = img, None
-            else:
-                out, scale = resize_image(img, (nh, nw))
-            scaled.append(to_float_image(out) if out.dtype == torch.uint8 else out)
-            scales.append(scale)
-        results = self.sliced(scaled)
-        mapped = []
-        for img, res, scale, (alt, cam, pitch) in zip(imgs, results, scales, geometry):
-            boxes = res["boxes"]
-            if scale is not None:
-                boxes = clip_boxes(unscale_boxes(boxes, scale), int(img.shape[-2]), int(img.shape[-1]))
-            out = {**res, "boxes": boxes}
-            if self.size_prior is not None and alt is not None and cam is not None:
-                from .size_prior import frame_box_gsd
-
-                gsd = frame_box_gsd(boxes, int(img.shape[-2]), int(img.shape[-1]), cam, alt, pitch)
-                out = self.size_prior.apply(out, gsd)
-            mapped.append(out)
-        return mapped
+        targets = target_sizes(self.policy, sizes, [g[0] for g in geometry], [g[1] for g in geometry])
+        scaled, scales = rescale(imgs, targets)
+        results = sliced.detect(scaled) if sliced is not None else self.sliced(scaled)
+        return apply_size_prior(unscale_results(results, scales, sizes), geometry, sizes, self.size_prior)

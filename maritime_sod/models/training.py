@@ -1,24 +1,25 @@
-"""Detector training: time-bounded, resumable, deterministic (``TrainConfig`` + ``train(config)``).
+"""Detector training: time-bounded, resumable, deterministic (`TrainConfig` + `train(config)`).
 
-* data: COCO files (tiled training sets of :mod:`maritime_sod.data.tiled`) read with
-  :class:`maritime_sod.data.coco.CocoDetection`; augmentation of :mod:`maritime_sod.models.augment`;
+* loop: `maritime_sod.trainer.TrainingLoop`, the one shared with the VAE (stopping rules, the time budget of this
+  invocation, resume mid-epoch, progress bar, loss lines on stderr, threads restored after training);
+* data: COCO files (tiled training sets of `maritime_sod.data.tiled`) read with
+  `maritime_sod.data.coco.CocoDetection`; augmentation of `maritime_sod.models.augment`;
 * optimisation: AdamW, linear warm-up then cosine decay; AMP on CUDA; gradient clipping;
-* validation: COCO AP of the model on the validation set (:func:`maritime_sod.eval.evaluate_coco`);
-* checkpoints (:func:`maritime_sod.models.save_checkpoint`) hold model, optimizer, schedule, epoch, step and
-  RNG states, so ``resume=`` continues where a run stopped (``max_minutes`` stops cleanly, saves, validates).
+* validation: COCO AP of the model on the validation set (`maritime_sod.eval.evaluate_coco`);
+* checkpoints (`maritime_sod.models.save_checkpoint`) hold model, optimizer, schedule, epoch, step and
+  RNG states, so `resume=` continues where a run stopped (`max_minutes` stops cleanly, validates, saves).
 
-Runs are deterministic for a fixed seed and no ``max_minutes`` (the time bound makes the schedule depend on
-speed); on CPU torch kernels are deterministic.
+Runs are deterministic for a fixed seed and no `max_minutes` (the time bound makes the schedule depend on
+speed); on CPU torch kernels are deterministic. The synthetic training sets of the shipped weights
+(`prepare_synthetic_data`) are made by `maritime_sod.data.synthetic.prepare` (re-exported here).
 """
 from __future__ import annotations
 
-import json
 import math
 import random
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+from typing import Any, Callable, Dict, List, Optional, Union
 
 import numpy as np
 import torch
@@ -28,6 +29,8 @@ from ..classes import CLASS_NAMES, NUM_CLASSES, TARGET_CLASS_IDS
 from .augment import AugmentConfig, augment
 from .checkpoint import load_checkpoint, save_checkpoint
 from .factory import DEFAULT_PRESET, build_detector
+from ..trainer import TrainingLoop, log_line, torch_threads
+from ..validation import check_int, check_number
 from .sliced import model_device
 
 __all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "prepare_synthetic_data"]
@@ -45,7 +48,10 @@ class TrainConfig:
         out: checkpoint written at the end (and at every validation; ``<out>.last.pt`` is not used).
         preset, overrides: model of :func:`build_detector`.
         epochs: passes over the training set (upper bound when ``max_minutes`` is set).
-        max_minutes: wall-clock budget; training stops cleanly when it is spent, then saves and validates.
+        max_minutes: wall-clock budget of this invocation in minutes: a run resumed with `max_minutes=0.5`
+            trains half a minute more, whatever the earlier runs took. Under a budget the learning-rate schedule
+            anneals over it, from where it stood at the start of the invocation. Training stops cleanly after
+            the step that spends it, then validates and saves.
         batch_size, lr, weight_decay, warmup_steps, min_lr_ratio, grad_clip: optimisation.
         augment: :class:`AugmentConfig` (``None``: no augmentation, full images).
         val_every: validate every this many epochs (and at the end).
@@ -55,12 +61,12 @@ class TrainConfig:
         seed: seeds torch, numpy, random and the augmentation generator.
         resume: checkpoint to continue from (same config expected).
         progress: show a progress bar (``None``: when stderr is a TTY).
-        log_every: print a loss line every this many steps (0: never).
+        log_every: a loss line on stderr every this many steps, terminal or not (0: one line per epoch only).
         max_steps: stop after this many optimisation steps in total (tests, smoke runs); unlike ``epochs`` it does
             not change the schedule, so a run stopped by it and resumed matches an uninterrupted one.
         meta: extra metadata stored in the checkpoint (e.g. the command line).
-        threads: ``torch.set_num_threads`` for the run (``None``: torch's default). On a CPU shared with other
-            jobs, 1 thread can be several times faster than 2 (no OpenMP barrier spinning).
+        threads: ``torch.set_num_threads`` for the run (``None``: torch's default), restored when training ends.
+            On a CPU shared with other jobs, 1 thread can be several times faster than 2 (no OpenMP spinning).
     """
 
     train: PathLike = ""
@@ -177,7 +183,7 @@ def predict_dataset(detector: Callable[[List[Tensor]], List[Dict[str, Tensor]]],
         One dict per image: ``image_id``, ``boxes``, ``scores``, ``labels`` (CPU tensors), for
         :func:`maritime_sod.data.coco.predictions_to_coco_results`.
     """
-    from ..utils.progress import progress as bar
+    from ..progress import progress as bar
 
     n = len(dataset) if max_images is None else min(len(dataset), max_images)
     module = detector if isinstance(detector, nn.Module) else None
@@ -245,33 +251,42 @@ def _load_sample(dataset: Any, index: int, aug: Optional[AugmentConfig], g: torc
 
 
 def _log(msg: str) -> None:
-    print(time.strftime("%H:%M:%S ") + msg, flush=True)
+    log_line(msg)
 
 
 def train(config: TrainConfig) -> Dict[str, Any]:
     """Train a detector as configured; returns a summary (``checkpoint``, ``steps``, ``epochs``, ``history``,
     ``val`` metrics of the last validation, ``minutes``, ``stopped``).
 
+    Under torchrun (`WORLD_SIZE` > 1) every rank trains with DistributedDataParallel instead
+    (`maritime_sod.models.ddp.train_ddp`: `batch_size` per rank, rank 0 validates and saves).
+
     Raises:
         ValueError: bad settings (messages name the field).
         FileNotFoundError: a missing annotation or image file.
     """
-    from ..data.coco import CocoDetection
-    from ..utils.progress import progress as bar
+    from ..distributed import world_size
 
+    if world_size() > 1:  # issue 16: one rank of a torchrun job
+        from .ddp import train_ddp
+
+        return train_ddp(config)
     cfg = config
     if not cfg.train:
         raise ValueError("train: expected a COCO annotation file, got an empty path")
-    if cfg.epochs < 1:
-        raise ValueError(f"epochs: expected an int >= 1, got {cfg.epochs!r}")
-    if cfg.batch_size < 1:
-        raise ValueError(f"batch_size: expected an int >= 1, got {cfg.batch_size!r}")
-    if cfg.max_minutes is not None and not cfg.max_minutes > 0:
-        raise ValueError(f"max_minutes: expected a positive number or None, got {cfg.max_minutes!r}")
-    if cfg.threads is not None:
-        if cfg.threads < 1:
-            raise ValueError(f"threads: expected None or an int >= 1, got {cfg.threads!r}")
-        torch.set_num_threads(cfg.threads)
+    check_int("epochs", cfg.epochs, 1)
+    check_int("batch_size", cfg.batch_size, 1)
+    check_number("max_minutes", cfg.max_minutes, 0.0, low_open=True, allow_none=True,
+                 what="a positive number or None")
+    check_int("threads", cfg.threads, 1, allow_none=True, what="None or an int >= 1")
+    with torch_threads(cfg.threads):  # restored after training
+        return _train(cfg)
+
+
+def _train(cfg: TrainConfig) -> Dict[str, Any]:
+    """`train` after the checks, inside its thread setting: setup, `maritime_sod.trainer.TrainingLoop`, save."""
+    from ..data.coco import CocoDetection
+
     device = torch.device(cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     g = _seed_everything(cfg.seed)
     dataset = CocoDetection(cfg.train, image_dir=cfg.images)
@@ -304,29 +319,30 @@ def train(config: TrainConfig) -> Dict[str, Any]:
             _set_rng_state(ck["rng"], g)
         _log(f"resumed from {cfg.resume} at epoch {epoch}, step {step}")
 
-    budget_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
-    t0 = time.perf_counter() - elapsed_before
-    show = cfg.progress
-    stopped = "epochs"
+    loop = TrainingLoop(cfg.epochs, steps_per_epoch, max_steps=cfg.max_steps, max_minutes=cfg.max_minutes,
+                        progress=cfg.progress, log_every=cfg.log_every)
+    # Under a time budget the schedule anneals over the budget of this invocation, from where it stood.
+    progress_at_start = float(schedule.progress)
     last_val: Dict[str, Any] = {}
+    state = {"epoch": epoch, "step": step}
 
-    def elapsed() -> float:
-        return time.perf_counter() - t0
+    def minutes() -> float:
+        return (elapsed_before + loop.elapsed()) / 60.0
 
     def progress_fraction() -> float:
-        p = step / max(total_steps, 1)
-        if budget_s is not None:
-            p = max(p, elapsed() / budget_s)
+        p = state["step"] / max(total_steps, 1)
+        if cfg.max_minutes is not None:
+            p = max(p, progress_at_start + (1.0 - progress_at_start) * loop.time_fraction())
         return p
 
     def save(path: PathLike) -> None:
         meta = {
-            "train_config": cfg.to_dict(), "epoch": epoch, "step": step, "minutes": elapsed() / 60.0,
+            "train_config": cfg.to_dict(), "epoch": state["epoch"], "step": state["step"], "minutes": minutes(),
             "device": str(device), "torch": torch.__version__, "val": _summary(last_val), **cfg.meta,
         }
         save_checkpoint(path, model, meta=meta, optimizer=optimizer.state_dict(), scheduler=schedule.state_dict(),
-                        scaler=scaler.state_dict() if use_amp else None, epoch=epoch, step=step,
-                        elapsed_s=elapsed(), history=history, rng=_rng_state(g))
+                        scaler=scaler.state_dict() if use_amp else None, epoch=state["epoch"], step=state["step"],
+                        elapsed_s=elapsed_before + loop.elapsed(), history=history, rng=_rng_state(g))
 
     def validate() -> Dict[str, Any]:
         if not cfg.val:
@@ -335,61 +351,57 @@ def train(config: TrainConfig) -> Dict[str, Any]:
         m = evaluate_detector(model, cfg.val, image_dir=cfg.val_images, batch_size=4,
                               max_images=cfg.val_max_images, progress=False)
         model.train()
-        history.append({"epoch": epoch, "step": step, "minutes": round(elapsed() / 60.0, 2), **_summary(m)})
-        _log(f"val epoch {epoch} step {step}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
+        history.append({"epoch": state["epoch"], "step": state["step"], "minutes": round(minutes(), 2),
+                        **_summary(m)})
+        _log(f"val epoch {state['epoch']} step {state['step']}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
              f"AP50_small {m.get('AP50_small', float('nan')):.4f}")
         return m
 
-    _log(f"training {cfg.preset} on {len(dataset)} images ({steps_per_epoch} steps/epoch, schedule of {total_steps} "
-         f"steps{'' if budget_s is None else f', at most {cfg.max_minutes:g} min'}) on {device}")
-    model.train()
-    running: List[float] = []
-    while epoch < cfg.epochs and stopped == "epochs":
+    orders: Dict[int, Tensor] = {}
+
+    def step_fn(ep: int, b: int) -> Dict[str, float]:
         # the order of an epoch depends on (seed, epoch) only, so a mid-epoch resume sees the same order
-        perm = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
-        done_in_epoch = step - epoch * steps_per_epoch  # > 0 only right after a mid-epoch resume
-        batches = range(max(done_in_epoch, 0), steps_per_epoch)
-        it = bar(batches, total=len(batches), desc=f"epoch {epoch + 1}/{cfg.epochs}", force=bool(show)) \
-            if show is not False else batches
-        for b in it:
-            idx = perm[b * cfg.batch_size:(b + 1) * cfg.batch_size]
-            samples = [_load_sample(dataset, int(i), cfg.augment, g) for i in idx]
-            images = [s[0].to(device, non_blocking=True) for s in samples]
-            targets = [{k: v.to(device) for k, v in s[1].items()} for s in samples]
-            with torch.autocast(device.type, enabled=use_amp):
-                losses = model(images, targets)
-                loss = sum(losses.values())
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.unscale_(optimizer)
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            scaler.step(optimizer)
-            scaler.update()
-            step += 1
-            schedule.step(progress_fraction())
-            running.append(float(loss.detach()))
-            if cfg.log_every and step % cfg.log_every == 0:
-                parts = " ".join(f"{k} {float(v.detach()):.3f}" for k, v in losses.items())
-                _log(f"step {step} epoch {epoch + 1} loss {np.mean(running[-cfg.log_every:]):.4f} ({parts}) "
-                     f"lr {optimizer.param_groups[0]['lr']:.2e} {elapsed() / 60:.1f} min")
-            if cfg.max_steps is not None and step >= cfg.max_steps:
-                stopped = "max_steps"
-                break
-            if budget_s is not None and elapsed() >= budget_s:
-                stopped = "max_minutes"
-                break
-        else:
-            epoch += 1
-            if cfg.val and cfg.val_every and epoch % cfg.val_every == 0 and epoch < cfg.epochs:
-                last_val = validate()
-            save(cfg.out)
-            continue
-        break
+        if ep not in orders:
+            orders.clear()
+            orders[ep] = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(cfg.seed * 100003 + ep))
+        idx = orders[ep][b * cfg.batch_size:(b + 1) * cfg.batch_size]
+        samples = [_load_sample(dataset, int(i), cfg.augment, g) for i in idx]
+        images = [s[0].to(device, non_blocking=True) for s in samples]
+        targets = [{k: v.to(device) for k, v in s[1].items()} for s in samples]
+        with torch.autocast(device.type, enabled=use_amp):
+            losses = model(images, targets)
+            loss = sum(losses.values())
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)
+        nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        scaler.step(optimizer)
+        scaler.update()
+        state["step"] += 1
+        schedule.step(progress_fraction())
+        return {k: float(v.detach()) for k, v in losses.items()}
+
+    def on_epoch_end(done: int, complete: bool) -> None:
+        nonlocal last_val
+        if not complete:
+            return
+        state["epoch"] = done
+        if cfg.val and cfg.val_every and done % cfg.val_every == 0 and done < cfg.epochs:
+            last_val = validate()
+        save(cfg.out)
+
+    budget = "" if cfg.max_minutes is None else f", at most {cfg.max_minutes:g} min in this run"
+    _log(f"training {cfg.preset} on {len(dataset)} images ({steps_per_epoch} steps/epoch, schedule of {total_steps} "
+         f"steps{budget}) on {device}")
+    model.train()
+    result = loop.run(step_fn, start_epoch=epoch, start_step=step, on_epoch_end=on_epoch_end)
+    state["epoch"], state["step"] = result.epoch, result.step
     last_val = validate()
     save(cfg.out)
-    _log(f"stopped ({stopped}) after {step} steps, {elapsed() / 60:.1f} min; wrote {cfg.out}")
-    return {"checkpoint": str(cfg.out), "steps": step, "epochs": epoch, "history": history,
-            "val": last_val, "minutes": elapsed() / 60.0, "stopped": stopped, "losses": running}
+    _log(f"stopped ({result.stopped}) after {result.step} steps, {minutes():.1f} min; wrote {cfg.out}")
+    return {"checkpoint": str(cfg.out), "steps": result.step, "epochs": result.epoch, "history": history,
+            "val": last_val, "minutes": minutes(), "minutes_this_run": result.seconds / 60.0,
+            "stopped": result.stopped, "losses": result.losses}
 
 
 def _summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
@@ -405,53 +417,11 @@ def _summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
     return conv(metrics)
 
 
-def prepare_synthetic_data(root: PathLike, seed: int = 0, num_train: Optional[int] = None,
-                           num_test: Optional[int] = None, tile_size: int = 640, val_fraction: float = 0.1,
-                           empty_fraction: float = 0.15, workers: int = 2, test_seed: int = 2023,
-                           show_progress: bool = True, scales: Sequence[str] = ("none",),
-                           empty_share: Optional[float] = None) -> Dict[str, Path]:
-    """Generate (once) the synthetic sets used for the shipped weights under ``root``.
+def __getattr__(name: str) -> Any:
+    """`prepare_synthetic_data` moved to `maritime_sod.data.synthetic.prepare` (imported on first use here, so
+    that importing the trainer does not import the renderer)."""
+    if name == "prepare_synthetic_data":
+        from ..data.synthetic.prepare import prepare_synthetic_data
 
-    * ``root/train_full``: :func:`maritime_sod.data.synthetic.generate_dataset` recipe ``"train"`` (``seed``,
-      ``num_train`` images, default the recipe's 400);
-    * ``root/splits/{train,val}.json``: a split by image (``val_fraction`` held out,
-      :func:`maritime_sod.data.tiled.split_dataset`);
-    * ``root/tiles_{train,val}``: ``tile_size`` crops, 20 % overlap, of every frame at each scale of ``scales``
-      (scale policy names: ``"none"`` native, ``"dss_v2"`` the size altitude-aware inference gives the frame:
-      scale-matched training), tiles with objects plus ``empty_fraction`` of the empty ones, or with
-      ``empty_share`` empty tiles up to that share of the set, hard negatives (tiles showing a distractor)
-      first (:func:`maritime_sod.data.tiled.tile_coco_dataset`);
-    * ``root/test``: recipe ``"default"`` with ``test_seed`` (full frames, for sliced evaluation; 2023 is the
-      project's benchmark test set, as in ``benchmarks/fps_vs_map.py``).
-
-    Existing outputs are reused (each step writes its ``annotations.json`` last). Returns paths ``train``,
-    ``val`` (tiled), ``val_full``, ``test``.
-    """
-    from ..data.synthetic import generate_dataset
-    from ..data.tiled import split_dataset, tile_coco_dataset
-
-    root = Path(root)
-    full = root / "train_full" / "annotations.json"
-    if not full.is_file():
-        _log(f"generating the synthetic 'train' recipe under {full.parent}")
-        generate_dataset(full.parent, recipe="train", seed=seed, num_images=num_train, workers=workers,
-                         show_progress=show_progress)
-    split_dir = root / "splits"
-    if not (split_dir / "train.json").is_file() or not (split_dir / "val.json").is_file():
-        split_dataset(full, split_dir, fractions=(1.0 - val_fraction, val_fraction), seed=seed)
-    out: Dict[str, Path] = {"val_full": split_dir / "val.json"}
-    for name in ("train", "val"):
-        tiles = root / f"tiles_{name}" / "annotations.json"
-        if not tiles.is_file():
-            _log(f"tiling the {name} split into {tile_size} px crops under {tiles.parent}")
-            tile_coco_dataset(split_dir / f"{name}.json", full.parent / "images", tiles.parent,
-                              crop_size=tile_size, overlap=0.2, empty_fraction=empty_fraction, seed=seed,
-                              show_progress=show_progress, scale_policy=list(scales), empty_share=empty_share)
-        out[name] = tiles
-    test = root / "test" / "annotations.json"
-    if not test.is_file():
-        _log(f"generating the synthetic 'default' recipe (test) under {test.parent}")
-        generate_dataset(test.parent, recipe="default", seed=test_seed, num_images=num_test, workers=workers,
-                         show_progress=show_progress)
-    out["test"] = test
-    return out
+        return prepare_synthetic_data
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

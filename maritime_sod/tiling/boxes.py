@@ -17,10 +17,10 @@ COCO ``x, y, w, h`` conversion lives here only (:func:`xywh_to_xyxy`, :func:`xyx
 """
 from __future__ import annotations
 
-from typing import Tuple
-
 import torch
 from torch import Tensor
+
+from ..registry import Registry
 
 __all__ = [
     "box_area",
@@ -28,14 +28,18 @@ __all__ = [
     "box_ios",
     "box_pair_metric",
     "clip_boxes",
+    "clip_to_windows",
     "check_boxes",
+    "broadcast_metric",
+    "upcast_boxes",
     "xywh_to_xyxy",
     "xyxy_to_xywh",
     "BOX_METRICS",
 ]
 
-#: Names of the pairwise match metrics understood by :func:`box_pair_metric` and the merging functions.
-BOX_METRICS: Tuple[str, ...] = ("iou", "ios")
+#: The pairwise match metrics understood by `box_pair_metric` and the merging functions (a
+#: `maritime_sod.registry.Registry`; the entries are `broadcast_metric`'s metric names).
+BOX_METRICS: Registry = Registry("box metric", {"iou": "iou", "ios": "ios"}, arg="metric")
 
 
 def _check_shape(boxes: Tensor, name: str) -> None:
@@ -77,8 +81,9 @@ def check_boxes(boxes: Tensor, name: str = "boxes") -> Tensor:
     return boxes
 
 
-def _upcast(t: Tensor) -> Tensor:
-    """Half-precision boxes are computed in float32 (as torchvision does) to avoid overflow of areas."""
+def upcast_boxes(t: Tensor) -> Tensor:
+    """Half-precision boxes as float32 (as torchvision computes them, to avoid overflow of areas); other dtypes
+    unchanged."""
     if t.dtype in (torch.float16, torch.bfloat16):
         return t.float()
     return t
@@ -94,14 +99,19 @@ def box_area(boxes: Tensor) -> Tensor:
         Tensor[N]: ``(x2 - x1) * (y2 - y1)`` (float32 for half inputs, else the input dtype).
     """
     _check_shape(boxes, "boxes")
-    boxes = _upcast(boxes)
+    boxes = upcast_boxes(boxes)
     return (boxes[..., 2] - boxes[..., 0]) * (boxes[..., 3] - boxes[..., 1])
 
 
-def _metric(a: Tensor, b: Tensor, metric: str) -> Tensor:
-    """IoU or IoS of broadcastable box tensors ``a[..., 4]`` and ``b[..., 4]`` (one arithmetic path)."""
-    a = _upcast(a)
-    b = _upcast(b)
+def broadcast_metric(a: Tensor, b: Tensor, metric: str) -> Tensor:
+    """IoU or IoS of broadcastable box tensors `a (Tensor[..., 4])` and `b (Tensor[..., 4])`: the one arithmetic
+    path behind `box_iou`, `box_ios`, `box_pair_metric` and the merging code (no shape checks: callers check).
+
+    Returns:
+        Tensor[...]: the metric of each broadcast pair; 0 where the denominator is 0.
+    """
+    a = upcast_boxes(a)
+    b = upcast_boxes(b)
     area_a = (a[..., 2] - a[..., 0]) * (a[..., 3] - a[..., 1])
     area_b = (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1])
     lt = torch.max(a[..., :2], b[..., :2])
@@ -113,7 +123,7 @@ def _metric(a: Tensor, b: Tensor, metric: str) -> Tensor:
     elif metric == "ios":
         denom = torch.min(area_a, area_b)
     else:
-        raise ValueError(f"metric: expected one of {list(BOX_METRICS)}, got {metric!r}")
+        raise BOX_METRICS.error(metric)
     positive = denom > 0
     return torch.where(positive, inter / torch.where(positive, denom, torch.ones_like(denom)), torch.zeros_like(inter))
 
@@ -130,7 +140,7 @@ def box_iou(boxes1: Tensor, boxes2: Tensor) -> Tensor:
     """
     _check_shape(boxes1, "boxes1")
     _check_shape(boxes2, "boxes2")
-    return _metric(boxes1[:, None, :], boxes2[None, :, :], "iou")
+    return broadcast_metric(boxes1[:, None, :], boxes2[None, :, :], "iou")
 
 
 def box_ios(boxes1: Tensor, boxes2: Tensor) -> Tensor:
@@ -145,7 +155,7 @@ def box_ios(boxes1: Tensor, boxes2: Tensor) -> Tensor:
     """
     _check_shape(boxes1, "boxes1")
     _check_shape(boxes2, "boxes2")
-    return _metric(boxes1[:, None, :], boxes2[None, :, :], "ios")
+    return broadcast_metric(boxes1[:, None, :], boxes2[None, :, :], "ios")
 
 
 def box_pair_metric(boxes1: Tensor, boxes2: Tensor, metric: str = "iou") -> Tensor:
@@ -165,7 +175,7 @@ def box_pair_metric(boxes1: Tensor, boxes2: Tensor, metric: str = "iou") -> Tens
         raise ValueError(
             f"boxes2: expected {boxes1.shape[0]} rows like boxes1, got {boxes2.shape[0]}"
         )
-    return _metric(boxes1, boxes2, metric)
+    return broadcast_metric(boxes1, boxes2, metric)
 
 
 def clip_boxes(boxes: Tensor, height: int, width: int) -> Tensor:
@@ -186,6 +196,24 @@ def clip_boxes(boxes: Tensor, height: int, width: int) -> Tensor:
     x = boxes[:, 0::2].clamp(min=0, max=width)
     y = boxes[:, 1::2].clamp(min=0, max=height)
     return torch.stack((x[:, 0], y[:, 0], x[:, 1], y[:, 1]), dim=1)
+
+
+def clip_to_windows(boxes: Tensor, windows: Tensor) -> Tensor:
+    """Clip each box to its own window (batched, no loop, no value checks: pure tensor code).
+
+    Args:
+        boxes (Tensor[N, 4]): x1, y1, x2, y2.
+        windows (Tensor[N, 4]): x1, y1, x2, y2 of the window of each box (e.g. the tile or crop it was found in),
+            any real dtype; broadcastable (a Tensor[4] clips every box to one window).
+
+    Returns:
+        Tensor[N, 4]: a new tensor, x clamped to `[wx1, wx2]` and y to `[wy1, wy2]` (boxes' dtype).
+    """
+    _check_shape(boxes, "boxes")
+    w = windows.to(boxes.dtype)
+    lo = torch.cat((w[..., :2], w[..., :2]), dim=-1)
+    hi = torch.cat((w[..., 2:], w[..., 2:]), dim=-1)
+    return torch.maximum(torch.minimum(boxes, hi), lo)
 
 
 def xywh_to_xyxy(boxes: Tensor) -> Tensor:

@@ -36,13 +36,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Dict, Optional, Tuple, Union
 
 import torch
 from torch import Tensor
+
+from ..registry import Registry
+from ..validation import check_fov_deg, check_positive, check_positive_int
 
 __all__ = [
     "Camera",
@@ -83,40 +85,6 @@ _SIZE_TOLERANCE = 0.05
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def _check_positive(name: str, value: Any) -> Number:
-    """Return ``value`` if it is a positive finite number (or a tensor of them); raise ValueError naming it."""
-    if isinstance(value, Tensor):
-        if value.is_complex() or not (value.is_floating_point() or value.dtype in _INT_DTYPES):
-            raise ValueError(f"{name}: expected a real-valued tensor, got dtype {value.dtype}")
-        bad = ~(torch.isfinite(value) & (value > 0)) if value.is_floating_point() else ~(value > 0)
-        if bool(bad.any()):
-            first = value[bad].flatten()[0].item()
-            raise ValueError(f"{name}: expected positive finite values, got {first}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    return value
-
-
-_INT_DTYPES = (torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)
-
-
-def _check_fov(name: str, value: Any) -> float:
-    """Return ``value`` as a float if it is a finite angle in (0, 180) degrees."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (0 < value < 180):
-        raise ValueError(f"{name}: expected a field of view in degrees in (0, 180), got {value!r}")
-    return float(value)
-
-
-def _check_size(name: str, value: Any) -> int:
-    """Return ``value`` as an int if it is a positive integer (Python or numpy)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value <= 0:
-        raise ValueError(f"{name}: expected a positive int, got {value!r}")
-    return int(value)
-
-
 def _tan_half(fov_deg: float) -> float:
     return math.tan(math.radians(fov_deg) / 2.0)
 
@@ -136,8 +104,8 @@ def ground_footprint(altitude_m: Number, fov_deg: float) -> Number:
     Returns:
         float or Tensor[N]: footprint length in metres (same type and device as ``altitude_m``).
     """
-    _check_positive("altitude_m", altitude_m)
-    fov_deg = _check_fov("fov_deg", fov_deg)
+    check_positive("altitude_m", altitude_m)
+    fov_deg = check_fov_deg("fov_deg", fov_deg)
     return altitude_m * (2.0 * _tan_half(fov_deg))
 
 
@@ -155,7 +123,7 @@ def gsd(altitude_m: Number, fov_deg: float, image_width: Union[int, float]) -> N
     Returns:
         float or Tensor[N]: metres per pixel.
     """
-    _check_positive("image_width", image_width)
+    check_positive("image_width", image_width)
     return ground_footprint(altitude_m, fov_deg) / image_width
 
 
@@ -176,7 +144,7 @@ def pixel_print(
     Returns:
         float or Tensor[N]: pixel print in px².
     """
-    _check_positive("object_area_m2", object_area_m2)
+    check_positive("object_area_m2", object_area_m2)
     g = gsd(altitude_m, fov_deg, image_width)
     return object_area_m2 / (g * g)
 
@@ -200,17 +168,17 @@ def max_altitude(
     Returns:
         float: altitude in metres.
     """
-    fov_deg = _check_fov("fov_deg", fov_deg)
-    _check_positive("image_width", image_width)
-    _check_positive("object_area_m2", object_area_m2)
-    _check_positive("rec_px2", rec_px2)
+    fov_deg = check_fov_deg("fov_deg", fov_deg)
+    check_positive("image_width", image_width)
+    check_positive("object_area_m2", object_area_m2)
+    check_positive("rec_px2", rec_px2)
     return image_width * math.sqrt(object_area_m2 / rec_px2) / (2.0 * _tan_half(fov_deg))
 
 
 def _min_width(altitude_m: Number, fov_deg: float, object_area_m2: float, rec_px2: float) -> Number:
     """Eq. 3.3 without the floor (checked inputs): ``2 h tan(fov / 2) sqrt(rec / obj)``."""
-    _check_positive("object_area_m2", object_area_m2)
-    _check_positive("rec_px2", rec_px2)
+    check_positive("object_area_m2", object_area_m2)
+    check_positive("rec_px2", rec_px2)
     return ground_footprint(altitude_m, fov_deg) * math.sqrt(rec_px2 / object_area_m2)
 
 
@@ -274,14 +242,14 @@ class Camera:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"name: expected a non-empty str, got {self.name!r}")
-        object.__setattr__(self, "width", _check_size("width", self.width))
-        object.__setattr__(self, "height", _check_size("height", self.height))
-        object.__setattr__(self, "hfov_deg", _check_fov("hfov_deg", self.hfov_deg))
+        object.__setattr__(self, "width", check_positive_int("width", self.width))
+        object.__setattr__(self, "height", check_positive_int("height", self.height))
+        object.__setattr__(self, "hfov_deg", check_fov_deg("hfov_deg", self.hfov_deg))
         sw, fl = self.sensor_width_mm, self.focal_length_mm
         if sw is not None:
-            sw = float(_check_positive("sensor_width_mm", sw))
+            sw = float(check_positive("sensor_width_mm", sw))
         if fl is not None:
-            fl = float(_check_positive("focal_length_mm", fl))
+            fl = float(check_positive("focal_length_mm", fl))
         t = _tan_half(self.hfov_deg)
         if sw is not None and fl is not None:
             implied = math.degrees(2.0 * math.atan(sw / (2.0 * fl)))
@@ -302,8 +270,8 @@ class Camera:
         cls, name: str, width: int, height: int, sensor_width_mm: float, focal_length_mm: float
     ) -> "Camera":
         """A camera whose horizontal FOV is derived from its sensor width and focal length: ``2 atan(sw / 2f)``."""
-        _check_positive("sensor_width_mm", sensor_width_mm)
-        _check_positive("focal_length_mm", focal_length_mm)
+        check_positive("sensor_width_mm", sensor_width_mm)
+        check_positive("focal_length_mm", focal_length_mm)
         hfov = math.degrees(2.0 * math.atan(sensor_width_mm / (2.0 * focal_length_mm)))
         return cls(name, width, height, hfov, float(sensor_width_mm), float(focal_length_mm))
 
@@ -322,7 +290,7 @@ class Camera:
     def _width(self, image_width: Optional[Union[int, float]]) -> Union[int, float]:
         if image_width is None:
             return self.width
-        return _check_positive("image_width", image_width)
+        return check_positive("image_width", image_width)
 
     def gsd(self, altitude_m: Number, image_width: Optional[Union[int, float]] = None) -> Number:
         """Ground sampling distance (m/px) at nadir for an image of ``image_width`` px (default: native width).
@@ -380,8 +348,8 @@ class Camera:
         :meth:`rotated`, so ``hfov_deg`` stays the FOV along the new image width. The field of view is otherwise
         kept: a resized image covers the same ground. Returns ``self`` when the size is unchanged.
         """
-        width = _check_size("width", width)
-        height = _check_size("height", height)
+        width = check_positive_int("width", width)
+        height = check_positive_int("height", height)
         if (width, height) == (self.width, self.height):
             return self
         cam = self
@@ -396,8 +364,8 @@ class Camera:
 # Registry
 # ---------------------------------------------------------------------------------------------------------------
 
-#: Camera presets by name. Add yours with :func:`register_camera`.
-CAMERAS: Dict[str, Camera] = {}
+#: Camera presets by name (a `maritime_sod.registry.Registry`). Add yours with `register_camera`.
+CAMERAS: Registry = Registry("camera", arg="name")
 
 # SeaDronesSee ``source`` (``image["source"]["drone"]``) -> the cameras it may have used, in preference order.
 _SOURCE_CAMERAS: Dict[str, Tuple[str, ...]] = {
@@ -418,9 +386,7 @@ def register_camera(camera: Camera, overwrite: bool = False, sources: Tuple[str,
     """
     if not isinstance(camera, Camera):
         raise ValueError(f"camera: expected a Camera, got {type(camera).__name__}")
-    if camera.name in CAMERAS and not overwrite:
-        raise ValueError(f"camera: a camera named {camera.name!r} is already registered (pass overwrite=True)")
-    CAMERAS[camera.name] = camera
+    CAMERAS.register(camera.name, camera, overwrite=overwrite)
     for src in sources:
         key = str(src).lower()
         names = _SOURCE_CAMERAS.get(key, ())
@@ -433,10 +399,7 @@ def get_camera(name: str) -> Camera:
     """The preset called ``name`` (a :class:`Camera` passes through); ValueError listing the known names otherwise."""
     if isinstance(name, Camera):
         return name
-    try:
-        return CAMERAS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"name: expected one of {sorted(CAMERAS)}, got {name!r}") from None
+    return CAMERAS.get(name)
 
 
 def _source_key(source: Any) -> Optional[str]:
@@ -486,8 +449,8 @@ def camera_for_image(width: int, height: int, source: Any = None) -> Optional[Ca
         >>> round(camera_for_image(3632, 5456).hfov_deg, 2)  # portrait Trinity 20 MP: the camera's vertical FOV
         52.45
     """
-    width = _check_size("width", width)
-    height = _check_size("height", height)
+    width = check_positive_int("width", width)
+    height = check_positive_int("height", height)
     key = _source_key(source)
     preferred = _SOURCE_CAMERAS.get(key, ()) if key is not None else ()
     best: Optional[Tuple[float, int, int, Camera]] = None

@@ -18,7 +18,7 @@ the cap): more raise `TileLimitError` (a `ValueError` naming tile size and overl
 allocated, since `overlap=0.99` (a 7 px step for 640 px tiles) or `tile_size=1` on a 4K frame would ask for
 10^5 to 10^7 tiles. The overlap is always below the tile side, so the step is at least 1 px.
 
-Example (REFERENCE.md section 4): a 1080 x 1920 image with 512-px tiles at 20 % overlap has 3 x 5 = 15 tiles,
+Example (the thesis's section 3.4 slicing, as the common tools cut): a 1080 x 1920 image with 512-px tiles at 20 % overlap has 3 x 5 = 15 tiles,
 x starts 0, 410, 820, 1230, 1408 and y starts 0, 410, 568.
 """
 from __future__ import annotations
@@ -31,6 +31,8 @@ from typing import Iterator, List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor
 
+from ..validation import check_int, check_positive_int, is_int
+
 __all__ = [
     "TileBatch",
     "tile_grid",
@@ -41,6 +43,7 @@ __all__ = [
     "TileViews",
     "iter_tile_views",
     "shift_boxes",
+    "gather_windows",
     "DEFAULT_MAX_TILES",
     "TileLimitError",
     "check_tile_count",
@@ -60,19 +63,15 @@ class TileLimitError(ValueError):
     `height`, `width`)."""
 
 
-def _is_int(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
 def _tile_hw(tile_size: SizeArg) -> Tuple[int, int]:
     """``tile_size`` as ``(tile_h, tile_w)`` positive ints."""
-    if _is_int(tile_size):
+    if is_int(tile_size):
         pair = (tile_size, tile_size)
     elif isinstance(tile_size, (tuple, list)) and len(tile_size) == 2:
         pair = tuple(tile_size)
     else:
         pair = None
-    if pair is None or not all(_is_int(v) and v > 0 for v in pair):
+    if pair is None or not all(is_int(v) and v > 0 for v in pair):
         raise ValueError(
             f"tile_size: expected a positive int or a (height, width) pair of positive ints, got {tile_size!r}"
         )
@@ -81,7 +80,7 @@ def _tile_hw(tile_size: SizeArg) -> Tuple[int, int]:
 
 def _overlap_1d(value, tile: int) -> int:
     """One axis' overlap in pixels: int = pixels in [0, tile), float = ratio in [0, 1)."""
-    if _is_int(value):
+    if is_int(value):
         if not 0 <= value < tile:
             raise ValueError(f"overlap: expected pixels in [0, {tile}) for a {tile}-px tile, got {value!r}")
         return int(value)
@@ -114,12 +113,6 @@ def overlap_pixels(tile_size: SizeArg = 640, overlap: OverlapArg = 0.2) -> Tuple
     return _overlap_1d(oy, th), _overlap_1d(ox, tw)
 
 
-def _check_length(value, name: str) -> int:
-    if not _is_int(value) or value <= 0:
-        raise ValueError(f"{name}: expected a positive int, got {value!r}")
-    return int(value)
-
-
 def _axis_starts(length: int, tile: int, overlap_px: int) -> List[int]:
     """Tile start coordinates along one axis (see the module docstring)."""
     if length <= tile:
@@ -140,8 +133,8 @@ def grid_shape(height: int, width: int, tile_size: SizeArg = 640, overlap: Overl
 
     Args: as :func:`tile_grid`.
     """
-    height = _check_length(height, "height")
-    width = _check_length(width, "width")
+    height = check_positive_int("height", height)
+    width = check_positive_int("width", width)
     th, tw = _tile_hw(tile_size)
     oy, ox = overlap_pixels((th, tw), overlap)
     return _axis_count(height, th, oy), _axis_count(width, tw, ox)
@@ -154,14 +147,6 @@ def count_tiles(height: int, width: int, tile_size: SizeArg = 640, overlap: Over
     """
     rows, cols = grid_shape(height, width, tile_size, overlap)
     return rows * cols
-
-
-def _check_max_tiles(max_tiles) -> Optional[int]:
-    if max_tiles is None:
-        return None
-    if not _is_int(max_tiles) or max_tiles <= 0:
-        raise ValueError(f"max_tiles: expected a positive int or None, got {max_tiles!r}")
-    return int(max_tiles)
 
 
 def check_tile_count(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
@@ -179,7 +164,7 @@ def check_tile_count(height: int, width: int, tile_size: SizeArg = 640, overlap:
         TileLimitError: more than `max_tiles` tiles; the message names the tile size, the overlap, the step and
             the count, e.g. `overlap=0.99` on a 3840 x 2160 frame (step 7 px: about 100,000 tiles).
     """
-    max_tiles = _check_max_tiles(max_tiles)
+    max_tiles = check_positive_int("max_tiles", max_tiles, allow_none=True, what="a positive int or None")
     rows, cols = grid_shape(height, width, tile_size, overlap)
     n = rows * cols
     if max_tiles is not None and n > max_tiles:
@@ -225,8 +210,8 @@ def tile_grid(
     Raises:
         TileLimitError: more than `max_tiles` tiles (see `check_tile_count`).
     """
-    height = _check_length(height, "height")
-    width = _check_length(width, "width")
+    height = check_positive_int("height", height)
+    width = check_positive_int("width", width)
     th, tw = _tile_hw(tile_size)
     oy, ox = overlap_pixels((th, tw), overlap)
     check_tile_count(height, width, (th, tw), overlap, max_tiles)
@@ -327,6 +312,61 @@ def _window_view(source: Tensor, th: int, tw: int) -> Tensor:
     return source.as_strided((length, c, th, tw), (1, sc, sh, sw), source.storage_offset())
 
 
+def gather_windows(
+    image: Tensor,
+    windows: Tensor,
+    out: Optional[Tensor] = None,
+    pad_value: Union[float, str] = 0.0,
+) -> Tensor:
+    """Gather equally sized windows of one image into one tensor with one ``index_select`` (no Python loop).
+
+    The engine of `iter_tile_batches`, for any set of windows (regular tiles or planned crops). As tiles, windows
+    lie inside the image, except on an axis where the image is smaller than a window: there they start at 0 and
+    read `pad_value` beyond the image (0.0, black, or ``"mean"``).
+
+    Args:
+        image (Tensor[C, H, W]): any dtype, any device.
+        windows (LongTensor[n, 4]): x1, y1, x2, y2, all of one size ``(th, tw)`` (``x2 - x1 == tw``,
+            ``y2 - y1 == th``), inside ``[0, max(W, tw)] x [0, max(H, th)]``; checked when on the CPU (planners
+            build them there), used as given on another device.
+        out (Tensor[n, C, th, tw] | None): written in place when given (inference only: ``out=`` kernels record
+            no autograd graph), else a new tensor is returned.
+        pad_value: fill beyond the image (a number or ``"mean"``).
+
+    Returns:
+        Tensor[n, C, th, tw] in the image's dtype (or `out`'s), on the image's device.
+    """
+    if not isinstance(image, Tensor) or image.ndim != 3:
+        raise ValueError(f"image: expected a Tensor[C, H, W], got {getattr(image, 'shape', type(image).__name__)}")
+    if not isinstance(windows, Tensor) or windows.ndim != 2 or windows.shape[1] != 4:
+        what = tuple(windows.shape) if isinstance(windows, Tensor) else type(windows).__name__
+        raise ValueError(f"windows: expected a LongTensor[n, 4], got {what}")
+    c = image.shape[0]
+    if windows.shape[0] == 0:
+        return image.new_empty((0, c, 0, 0)) if out is None else out
+    th = int(windows[0, 3] - windows[0, 1])
+    tw = int(windows[0, 2] - windows[0, 0])
+    if th <= 0 or tw <= 0:
+        raise ValueError(f"windows: expected windows of positive size, got {windows[0].tolist()}")
+    h, w = int(image.shape[1]), int(image.shape[2])
+    if windows.device.type == "cpu":
+        size = torch.tensor([tw, th])
+        lo, hi = windows[:, :2], windows[:, 2:]
+        inside = (lo >= 0).all(1) & (hi <= torch.tensor([max(w, tw), max(h, th)])).all(1) & (hi - lo == size).all(1)
+        if not bool(inside.all()):
+            row = int((~inside).nonzero()[0, 0])
+            raise ValueError(f"windows: expected {th}x{tw} windows inside the {h}x{w} image (or starting at 0 where it "
+                             f"is smaller), got row {row} = {windows[row].tolist()}")
+    source = _padded(image, th, tw, pad_value)
+    sh, sw = source.stride()[1:]
+    lin = (windows[:, 1] * sh + windows[:, 0] * sw).to(image.device)
+    view = _window_view(source, th, tw)
+    if out is None:
+        return torch.index_select(view, 0, lin)
+    torch.index_select(view, 0, lin, out=out)
+    return out
+
+
 def iter_tile_batches(
     images: Union[Tensor, Sequence[Tensor]],
     tile_size: SizeArg = 640,
@@ -372,8 +412,7 @@ def iter_tile_batches(
     imgs = _as_image_list(images)
     th, tw = _tile_hw(tile_size)
     oy, ox = overlap_pixels((th, tw), overlap)
-    if not _is_int(batch_size) or batch_size <= 0:
-        raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
+    check_int("batch_size", batch_size, minimum=1, what="a positive int")
     if isinstance(pad_value, str):
         if pad_value != "mean":
             raise ValueError(f"pad_value: expected a number or 'mean', got {pad_value!r}")
@@ -406,7 +445,7 @@ def iter_tile_batches(
     # Host-side plan from Python ints only (image sizes are known on the host): no device sync.
     windows_list: List[Tensor] = []
     counts: List[int] = []
-    max_tiles = _check_max_tiles(max_tiles)
+    max_tiles = check_positive_int("max_tiles", max_tiles, allow_none=True, what="a positive int or None")
     for img in imgs:  # every image's count is checked before any grid is built
         check_tile_count(int(img.shape[1]), int(img.shape[2]), (th, tw), overlap, max_tiles)
     for img in imgs:
@@ -533,9 +572,8 @@ def iter_tile_views(
     imgs = _as_image_list(images)
     th, tw = _tile_hw(tile_size)
     oy, ox = overlap_pixels((th, tw), overlap)
-    if not _is_int(batch_size) or batch_size <= 0:
-        raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
-    max_tiles = _check_max_tiles(max_tiles)
+    check_int("batch_size", batch_size, minimum=1, what="a positive int")
+    max_tiles = check_positive_int("max_tiles", max_tiles, allow_none=True, what="a positive int or None")
     for img in imgs:  # every image's count is checked before any plan is built
         check_tile_count(int(img.shape[1]), int(img.shape[2]), (th, tw), overlap, max_tiles)
     plan: List[Tuple[int, int, int, int, int]] = []  # (image, x1, y1, x2, y2), windows clipped to the image

@@ -52,12 +52,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .boxes import BOX_METRICS, _metric, _upcast, check_boxes
+from ..registry import Registry
+from .boxes import BOX_METRICS, broadcast_metric, check_boxes, upcast_boxes
 
 __all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS", "class_consensus"]
 
-#: Methods understood by :func:`merge_predictions`.
-MERGE_METHODS: Tuple[str, ...] = ("greedy_nmm", "nmm", "nms", "none")
 
 # Upper bound on candidate pairs scored at once (memory: a few tens of bytes per pair).
 _PAIR_CHUNK = 1 << 20
@@ -78,9 +77,15 @@ def _check_inputs(
     threshold: float,
     metric: str,
     min_threshold_open: bool,
+    validate: bool = True,
 ) -> Tensor:
-    """Validate the common arguments; return ``labels`` (zeros when ``None``)."""
-    check_boxes(boxes, "boxes")
+    """Validate the common arguments; return ``labels`` (zeros when ``None``). Shapes, dtypes, devices and the
+    scalar arguments are always checked (free); the value checks (finite, ordered boxes, finite scores: one host
+    synchronisation) only with `validate`."""
+    if validate:
+        check_boxes(boxes, "boxes")
+    elif not isinstance(boxes, Tensor) or boxes.ndim != 2 or boxes.shape[-1] != 4:
+        raise ValueError(f"boxes: expected a Tensor[N, 4], got {getattr(boxes, 'shape', type(boxes).__name__)}")
     n = boxes.shape[0]
     if not isinstance(scores, Tensor) or scores.ndim != 1 or scores.shape[0] != n:
         what = tuple(scores.shape) if isinstance(scores, Tensor) else type(scores).__name__
@@ -89,7 +94,7 @@ def _check_inputs(
         raise ValueError(f"scores: expected a floating dtype, got {scores.dtype}")
     if scores.device != boxes.device:
         raise ValueError(f"scores: expected device {boxes.device} like boxes, got {scores.device}")
-    if n and not bool(torch.isfinite(scores).all()):
+    if validate and n and not bool(torch.isfinite(scores).all()):
         raise ValueError("scores: expected finite values, got NaN or inf")
     if labels is None:
         labels = torch.zeros(n, dtype=torch.int64, device=boxes.device)
@@ -100,8 +105,7 @@ def _check_inputs(
         raise ValueError(f"labels: expected an integer dtype, got {labels.dtype}")
     elif labels.device != boxes.device:
         raise ValueError(f"labels: expected device {boxes.device} like boxes, got {labels.device}")
-    if metric not in BOX_METRICS:
-        raise ValueError(f"metric: expected one of {list(BOX_METRICS)}, got {metric!r}")
+    BOX_METRICS.check(metric)
     ok = isinstance(threshold, numbers.Real) and not isinstance(threshold, bool) and math.isfinite(threshold)
     if ok:
         ok = (0.0 < threshold <= 1.0) if min_threshold_open else (0.0 <= threshold <= 1.0)
@@ -125,7 +129,7 @@ def _sweep_plan(boxes: Tensor, labels: Tensor, class_agnostic: bool) -> Optional
     candidate pairs, an int).
     """
     device = boxes.device
-    b = _upcast(boxes)
+    b = upcast_boxes(boxes)
     valid = ((b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])).nonzero().squeeze(1)  # zero-area boxes match nothing
     m = valid.numel()
     if m < 2:
@@ -231,7 +235,7 @@ def _match_pairs(
     out_i: List[Tensor] = []
     out_j: List[Tensor] = []
     for rows, cols in _candidate_chunks(plan, chunk):
-        value = _metric(sb[rows], sb[cols], metric).double()
+        value = broadcast_metric(sb[rows], sb[cols], metric).double()
         ok = (value > threshold if strict else value >= threshold).nonzero().squeeze(1)
         i = valid[perm[rows[ok]]]
         j = valid[perm[cols[ok]]]
@@ -263,7 +267,7 @@ def _greedy_blocked(boxes: Tensor, labels: Tensor, threshold: float, metric: str
     n = boxes.shape[0]
     device = boxes.device
     rep = torch.arange(n, device=device)
-    b = _upcast(boxes)
+    b = upcast_boxes(boxes)
     d = b.double()
     x1, y1, x2, y2 = d.unbind(1)
     pos = (x2 > x1) & (y2 > y1)  # zero-area boxes match nothing: keepers of their own
@@ -304,7 +308,7 @@ def _greedy_blocked(boxes: Tensor, labels: Tensor, threshold: float, metric: str
                      "csum": csum, "total": int(csum[-1])}
             for rows, cols in _candidate_chunks(cross, chunk):
                 qi, ki = q[rows], sk[cols]
-                value = _metric(b[ki], b[qi], metric).double()
+                value = broadcast_metric(b[ki], b[qi], metric).double()
                 ok = (value > threshold if strict else value >= threshold).nonzero().squeeze(1)
                 assign.scatter_reduce_(0, qi[ok] - b0, ki[ok], reduce="amin")
         free = (assign == n).nonzero().squeeze(1)
@@ -398,7 +402,7 @@ def _components_streamed(boxes: Tensor, labels: Tensor, threshold: float, metric
             pending = (rep[i] != rep[j]).nonzero().squeeze(1)
             if pending.numel() == 0:
                 continue
-            value = _metric(sb[rows[pending]], sb[cols[pending]], metric).double()
+            value = broadcast_metric(sb[rows[pending]], sb[cols[pending]], metric).double()
             ok = (value >= threshold).nonzero().squeeze(1)
             if ok.numel():
                 a, c = i[pending[ok]], j[pending[ok]]
@@ -420,7 +424,7 @@ def _torchvision_nms(boxes: Tensor, labels: Tensor, threshold: float, class_agno
     """
     import torchvision
 
-    b = _upcast(boxes)
+    b = upcast_boxes(boxes)
     n = b.shape[0]
     fake = -torch.arange(n, device=b.device).to(b.dtype)
     keep = torch.zeros(n, dtype=torch.bool, device=b.device)
@@ -562,6 +566,7 @@ def nms(
     threshold: float = 0.5,
     metric: str = "iou",
     class_agnostic: bool = False,
+    validate: bool = True,
 ) -> Tensor:
     """Greedy non-maximum suppression.
 
@@ -575,11 +580,13 @@ def nms(
         threshold: in ``[0, 1]``.
         metric: ``"iou"`` or ``"ios"``.
         class_agnostic: let boxes of different labels suppress each other.
+        validate: check the values of `boxes` and `scores` (finite, x2 >= x1, y2 >= y1; one host synchronisation).
+            False is for callers that hold checked tensors (the inference core); shapes are always checked.
 
     Returns:
         LongTensor[K]: indices of the kept boxes, by descending score (ties: input order).
     """
-    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=False)
+    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=False, validate=validate)
     n = boxes.shape[0]
     if n == 0:
         return torch.empty(0, dtype=torch.int64, device=boxes.device)
@@ -602,6 +609,7 @@ def greedy_nmm(
     threshold: float = 0.5,
     metric: str = "ios",
     class_agnostic: bool = False,
+    validate: bool = True,
 ) -> Tuple[Tensor, Tensor, Tensor]:
     """Greedy non-maximum merging (the common sliced-inference tools' default merge).
 
@@ -616,11 +624,12 @@ def greedy_nmm(
         threshold: in ``(0, 1]``.
         metric: ``"ios"`` (default) or ``"iou"``.
         class_agnostic: let boxes of different labels merge (the keeper's label wins).
+        validate: as in `nms`.
 
     Returns:
         (Tensor[K, 4], Tensor[K], Tensor[K]): merged boxes, scores and labels, by descending score.
     """
-    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=True)
+    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=True, validate=validate)
     return _group(boxes, scores, labels, threshold, metric, class_agnostic, transitive=False)
 
 
@@ -631,6 +640,7 @@ def nmm(
     threshold: float = 0.5,
     metric: str = "ios",
     class_agnostic: bool = False,
+    validate: bool = True,
 ) -> Tuple[Tensor, Tensor, Tensor]:
     """Transitive non-maximum merging.
 
@@ -640,8 +650,34 @@ def nmm(
 
     Args and returns: as :func:`greedy_nmm`.
     """
-    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=True)
+    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=True, validate=validate)
     return _group(boxes, scores, labels, threshold, metric, class_agnostic, transitive=True)
+
+
+def _keep_all(boxes: Tensor, scores: Tensor, labels: Optional[Tensor], threshold: float = 0.5,
+              metric: str = "iou", class_agnostic: bool = False, validate: bool = True
+              ) -> Tuple[Tensor, Tensor, Tensor]:
+    """`merge_predictions(method="none")`: the inputs, checked, unchanged."""
+    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=False, validate=validate)
+    return boxes, scores, labels
+
+
+def _nms_merge(boxes: Tensor, scores: Tensor, labels: Optional[Tensor], threshold: float = 0.5,
+               metric: str = "iou", class_agnostic: bool = False, validate: bool = True
+               ) -> Tuple[Tensor, Tensor, Tensor]:
+    """`merge_predictions(method="nms")`: the boxes `nms` keeps."""
+    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=False, validate=validate)
+    keep = nms(boxes, scores, labels, threshold, metric, class_agnostic, validate=False)
+    return boxes[keep], scores[keep], labels[keep]
+
+
+#: Merge methods of `merge_predictions` (a `maritime_sod.registry.Registry` of functions
+#: `fn(boxes, scores, labels, threshold, metric, class_agnostic, validate) -> (boxes, scores, labels)`; register
+#: your own with `MERGE_METHODS.register(name, fn)`).
+MERGE_METHODS: Registry = Registry("merge method", {"greedy_nmm": greedy_nmm, "nmm": nmm, "nms": _nms_merge,
+                                                    "none": _keep_all}, arg="method")
+#: Default match metric per method when `metric=None` (others: "ios").
+_DEFAULT_METRIC = {"nms": "iou", "none": "iou"}
 
 
 def merge_predictions(
@@ -652,33 +688,26 @@ def merge_predictions(
     metric: Optional[str] = None,
     threshold: float = 0.5,
     class_agnostic: bool = False,
+    validate: bool = True,
 ) -> Tuple[Tensor, Tensor, Tensor]:
-    """Merge predictions with one of :data:`MERGE_METHODS`.
+    """Merge predictions with one of `MERGE_METHODS`.
 
     Args:
         boxes (Tensor[N, 4]), scores (Tensor[N]), labels (Tensor[N] | None): predictions in image coordinates.
-        method: ``"greedy_nmm"`` (default), ``"nmm"``, ``"nms"`` or ``"none"`` (inputs returned unchanged).
+        method: ``"greedy_nmm"`` (default), ``"nmm"``, ``"nms"`` or ``"none"`` (inputs returned unchanged), or a
+            method registered in `MERGE_METHODS`.
         metric: ``"iou"`` or ``"ios"``; default ``"ios"`` for the merging methods and ``"iou"`` for NMS.
         threshold: match threshold (see each method).
         class_agnostic: let boxes of different labels match.
+        validate: check the values of `boxes` and `scores` (see `nms`).
 
     Returns:
         (Tensor[K, 4], Tensor[K], Tensor[K]): boxes, scores, labels.
     """
-    if method not in MERGE_METHODS:
-        raise ValueError(f"method: expected one of {list(MERGE_METHODS)}, got {method!r}")
+    fn = MERGE_METHODS.get(method)
     if metric is None:
-        metric = "iou" if method == "nms" else "ios"
-    if method == "greedy_nmm":
-        return greedy_nmm(boxes, scores, labels, threshold, metric, class_agnostic)
-    if method == "nmm":
-        return nmm(boxes, scores, labels, threshold, metric, class_agnostic)
-    if method == "nms":
-        labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=False)
-        keep = nms(boxes, scores, labels, threshold, metric, class_agnostic)
-        return boxes[keep], scores[keep], labels[keep]
-    labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=False)
-    return boxes, scores, labels
+        metric = _DEFAULT_METRIC.get(method, "ios")
+    return fn(boxes, scores, labels, threshold, metric, class_agnostic, validate=validate)
 
 
 def class_consensus(boxes: Tensor, scores: Tensor, labels: Tensor, num_classes: int, threshold: float = 0.5,

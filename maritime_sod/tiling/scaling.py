@@ -9,7 +9,7 @@ Policies (:data:`SCALE_POLICIES`, built with :func:`dss_policy`):
 - ``"none"``: the size is unchanged.
 - ``"longest_side"``: the longest side becomes ``size`` (default 640), aspect ratio kept (the thesis's "resized
   to 640" baseline).
-- ``"dss_v1"``, ``"dss_v2"``: the thesis's altitude bins per camera (Table 3.2, REFERENCE.md section 2), stored
+- ``"dss_v1"``, ``"dss_v2"``: the thesis's altitude bins per camera (thesis section 3.4, Table 3.2), stored
   as data in :data:`DSS_TABLES`. See :class:`DSSPolicy` for the documented edge cases.
 - ``"formula"``: Eq. 3.3 for the image's altitude and camera, snapped up to the tile ladder
   ``tile + k (tile - overlap_px)`` (640, 1152, 1664, ... for 640 px tiles at 20 %), height by aspect ratio.
@@ -27,12 +27,14 @@ import math
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Optional, Sequence, Tuple, Union
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from ..registry import Registry
+from ..validation import check_positive, check_positive_int, is_int
 from .boxes import check_boxes
 from .grid import overlap_pixels
 from .camera import (
@@ -40,8 +42,6 @@ from .camera import (
     DEFAULT_REC_PX2,
     CAMERAS,
     Camera,
-    _check_positive,
-    _check_size,
     camera_for_image,
     get_camera,
     min_resolution,
@@ -59,6 +59,7 @@ __all__ = [
     "dss_policy",
     "register_dss_table",
     "register_scale_policy",
+    "target_sizes",
     "tile_ladder_width",
     "resize_image",
     "scale_boxes",
@@ -82,7 +83,7 @@ def _check_altitude(altitude_m: Any) -> Optional[float]:
         return None
     if isinstance(altitude_m, Tensor):
         raise ValueError(f"altitude_m: expected a positive finite number or None, got a Tensor {altitude_m!r}")
-    return float(_check_positive("altitude_m", altitude_m))
+    return float(check_positive("altitude_m", altitude_m))
 
 
 def _resolve_camera(camera: CameraLike, height: int, width: int) -> Optional[Camera]:
@@ -98,7 +99,7 @@ def _resolve_camera(camera: CameraLike, height: int, width: int) -> Optional[Cam
 
 
 def _check_request(height: Any, width: Any, altitude_m: Any) -> Tuple[int, int, Optional[float]]:
-    return _check_size("height", height), _check_size("width", width), _check_altitude(altitude_m)
+    return check_positive_int("height", height), check_positive_int("width", width), _check_altitude(altitude_m)
 
 
 def _height_for_width(new_width: int, height: int, width: int) -> int:
@@ -106,14 +107,10 @@ def _height_for_width(new_width: int, height: int, width: int) -> int:
     return max(1, int(math.floor(new_width * height / width + 0.5)))
 
 
-def _check_optional_size(name: str, value: Any) -> Optional[int]:
-    return None if value is None else _check_size(name, value)
-
-
 def tile_ladder_width(min_width: int, tile_size: int = 640, overlap: Union[float, int] = 0.2) -> int:
     """Smallest width ``tile + k * (tile - overlap_px)``, ``k >= 0``, that is >= ``min_width``.
 
-    Such a width is cut into ``k + 1`` tile columns with no remainder (REFERENCE.md section 4 semantics).
+    Such a width is cut into ``k + 1`` tile columns with no remainder (the slicing of thesis section 3.4, as the common tools cut).
     ``overlap_px`` is :func:`~maritime_sod.tiling.grid.overlap_pixels`: ``floor(overlap * tile)`` for a float
     ratio in [0, 1), or ``overlap`` itself for an int.
 
@@ -202,7 +199,7 @@ class LongestSidePolicy(ScalePolicy):
     allow_upscale: bool = True
 
     def __post_init__(self) -> None:
-        _check_size("size", self.size)
+        check_positive_int("size", self.size)
         if not isinstance(self.allow_upscale, bool):
             raise ValueError(f"allow_upscale: expected a bool, got {self.allow_upscale!r}")
 
@@ -256,17 +253,17 @@ class FormulaScalePolicy(ScalePolicy):
     missing_camera: str = "unchanged"
 
     def __post_init__(self) -> None:
-        _check_positive("object_area_m2", self.object_area_m2)
-        _check_positive("rec_px2", self.rec_px2)
+        check_positive("object_area_m2", self.object_area_m2)
+        check_positive("rec_px2", self.rec_px2)
         _ladder_step(self.tile_size, self.overlap)
         if not isinstance(self.allow_upscale, bool):
             raise ValueError(f"allow_upscale: expected a bool, got {self.allow_upscale!r}")
-        lo = _check_optional_size("min_size", self.min_size)
-        hi = _check_optional_size("max_size", self.max_size)
+        lo = check_positive_int("min_size", self.min_size, allow_none=True)
+        hi = check_positive_int("max_size", self.max_size, allow_none=True)
         if lo is not None and hi is not None and lo > hi:
             raise ValueError(f"max_size: expected >= min_size={lo}, got {hi}")
         m = self.missing_altitude
-        if not (m in ("unchanged", "error") if isinstance(m, str) else _is_pos_int(m)):
+        if not (m in ("unchanged", "error") if isinstance(m, str) else (is_int(m) and m > 0)):
             raise ValueError(f"missing_altitude: expected 'unchanged', 'error' or a positive int width, got {m!r}")
         if self.missing_camera not in ("unchanged", "error"):
             raise ValueError(f"missing_camera: expected 'unchanged' or 'error', got {self.missing_camera!r}")
@@ -289,9 +286,11 @@ class FormulaScalePolicy(ScalePolicy):
     def target_size(self, height, width, altitude_m=None, camera=None):
         height, width, altitude_m = _check_request(height, width, altitude_m)
         cam = _resolve_camera(camera, height, width)
-        return self._target(height, width, altitude_m, cam)
+        return self.target_for_camera(height, width, altitude_m, cam)
 
-    def _target(self, height: int, width: int, altitude_m: Optional[float], cam: Optional[Camera]):
+    def target_for_camera(self, height: int, width: int, altitude_m: Optional[float], cam: Optional[Camera]
+                          ) -> Tuple[int, int]:
+        """`target_size` for checked arguments and a camera already resolved for the image (None: unknown)."""
         if altitude_m is None:
             if self.missing_altitude == "unchanged":
                 return height, width
@@ -306,10 +305,6 @@ class FormulaScalePolicy(ScalePolicy):
                 )
             return height, width
         return self._finish(self.width_for(altitude_m, cam), height, width)
-
-
-def _is_pos_int(v: Any) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool) and v > 0
 
 
 @dataclass(frozen=True)
@@ -335,7 +330,7 @@ class AltitudeBins:
     def __post_init__(self) -> None:
         edges = tuple(self.edges)
         for i, e in enumerate(edges):
-            _check_positive(f"edges[{i}]", e)
+            check_positive(f"edges[{i}]", e)
             if i and not edges[i - 1] < e:
                 raise ValueError(f"edges: expected strictly increasing values, got {edges}")
         sizes = tuple(_check_size_spec(f"sizes[{i}]", s) for i, s in enumerate(self.sizes))
@@ -357,13 +352,13 @@ def _check_size_spec(name: str, spec: Any) -> SizeSpec:
         if spec not in _SIZE_WORDS:
             raise ValueError(f"{name}: expected (width, height) or one of {_SIZE_WORDS}, got {spec!r}")
         return spec
-    if isinstance(spec, Sequence) and len(spec) == 2 and all(_is_pos_int(v) for v in spec):
+    if isinstance(spec, Sequence) and len(spec) == 2 and all(is_int(v) and v > 0 for v in spec):
         return int(spec[0]), int(spec[1])
     raise ValueError(f"{name}: expected (width, height) or one of {_SIZE_WORDS}, got {spec!r}")
 
 
-#: DSS bin tables: table name -> camera name -> :class:`AltitudeBins`. Thesis Table 3.2 / REFERENCE.md section 2.
-DSS_TABLES: Dict[str, Dict[str, AltitudeBins]] = {
+#: DSS bin tables: table name -> camera name -> :class:`AltitudeBins`. Thesis section 3.4, Table 3.2.
+DSS_TABLES: Registry = Registry("dss table", arg="table", items={
     "dss_v1": {
         "dji_mavic_4k": AltitudeBins(
             edges=(50, 90, 110, 130, 150),
@@ -380,14 +375,14 @@ DSS_TABLES: Dict[str, Dict[str, AltitudeBins]] = {
         "trinity_multispectral": AltitudeBins(edges=(150,), sizes=((1152, 864), (1664, 1248))),
         "trinity_20mp": AltitudeBins(sizes=("formula",), missing=(4224, 2816)),
     },
-}
+})
 
 
 @dataclass(frozen=True)
 class DSSPolicy(ScalePolicy):
     """Binned dynamic spatial scaling: the size is looked up in a :data:`DSS_TABLES` table by camera and altitude.
 
-    ``"dss_v1"`` / ``"dss_v2"`` are the thesis's Table 3.2 (REFERENCE.md section 2):
+    ``"dss_v1"`` / ``"dss_v2"`` are the thesis's Table 3.2 (section 3.4):
 
     - DJI Mavic 4K: v1 ``[0, 50)`` 640x360, ``[50, 90)`` 1152x648, ``[90, 110)`` 1664x936, ``[110, 130)``
       2176x1224, ``[130, 150)`` 2688x1512, ``>= 150`` unchanged; v2 the same sizes at edges 30, 60, 90, 120, 150.
@@ -430,8 +425,7 @@ class DSSPolicy(ScalePolicy):
     formula: FormulaScalePolicy = field(default_factory=FormulaScalePolicy)
 
     def __post_init__(self) -> None:
-        if self.table not in DSS_TABLES:
-            raise ValueError(f"table: expected one of {sorted(DSS_TABLES)}, got {self.table!r}")
+        DSS_TABLES.check(self.table)
         if self.fallback not in ("gsd", "unchanged", "formula"):
             raise ValueError(f"fallback: expected 'gsd', 'unchanged' or 'formula', got {self.fallback!r}")
         if not isinstance(self.reference, str) or self.reference not in CAMERAS:
@@ -456,7 +450,7 @@ class DSSPolicy(ScalePolicy):
         if spec == "unchanged":
             return height, width
         if spec == "formula":
-            return self.formula._target(height, width, altitude_m, cam)
+            return self.formula.target_for_camera(height, width, altitude_m, cam)
         tw, th = spec
         if (tw < th) != (width < height) and tw != th and width != height:
             tw, th = th, tw
@@ -471,7 +465,7 @@ class DSSPolicy(ScalePolicy):
         ref = get_camera(self.reference)
         spec = DSS_TABLES[self.table][self.reference].lookup(altitude_m)
         if spec == "formula":
-            return self.formula._target(height, width, altitude_m, cam)
+            return self.formula.target_for_camera(height, width, altitude_m, cam)
         ref_width = max(ref.width, ref.height) if spec == "unchanged" else max(spec)
         ref_fov = ref.hfov_deg if ref.width >= ref.height else ref.rotated().hfov_deg
         needed = ref_width * math.tan(math.radians(cam.hfov_deg) / 2) / math.tan(math.radians(ref_fov) / 2)
@@ -485,25 +479,25 @@ class DSSPolicy(ScalePolicy):
 # Registries
 # ---------------------------------------------------------------------------------------------------------------
 
-#: Policy factories by name; ``dss_policy(name, **options)`` calls ``SCALE_POLICIES[name](**options)``.
-SCALE_POLICIES: Dict[str, Callable[..., ScalePolicy]] = {
+def _check_factory(name: str, factory: Any) -> None:
+    if not callable(factory):
+        raise ValueError(f"factory: expected a callable returning a ScalePolicy, got {factory!r}")
+
+
+#: Policy factories by name (a `maritime_sod.registry.Registry`); `dss_policy(name, **options)` calls
+#: `SCALE_POLICIES[name](**options)`.
+SCALE_POLICIES: Registry = Registry("scale policy", arg="name", check=_check_factory, items={
     "none": NoScalePolicy,
     "longest_side": LongestSidePolicy,
     "formula": FormulaScalePolicy,
     "dss_v1": functools.partial(DSSPolicy, table="dss_v1"),
     "dss_v2": functools.partial(DSSPolicy, table="dss_v2"),
-}
+})
 
 
 def register_scale_policy(name: str, factory: Callable[..., ScalePolicy], overwrite: bool = False) -> None:
     """Add a policy factory (a ScalePolicy class or any callable returning one) to :data:`SCALE_POLICIES`."""
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"name: expected a non-empty str, got {name!r}")
-    if name in SCALE_POLICIES and not overwrite:
-        raise ValueError(f"name: a scale policy named {name!r} is already registered (pass overwrite=True)")
-    if not callable(factory):
-        raise ValueError(f"factory: expected a callable returning a ScalePolicy, got {factory!r}")
-    SCALE_POLICIES[name] = factory
+    SCALE_POLICIES.register(name, factory, overwrite=overwrite)
 
 
 def register_dss_table(name: str, bins: Mapping, overwrite: bool = False) -> None:
@@ -522,8 +516,8 @@ def register_dss_table(name: str, bins: Mapping, overwrite: bool = False) -> Non
         isinstance(k, str) and isinstance(v, AltitudeBins) for k, v in bins.items()
     ):
         raise ValueError(f"bins: expected a mapping of camera name -> AltitudeBins, got {bins!r}")
-    DSS_TABLES[name] = dict(bins)
-    SCALE_POLICIES[name] = functools.partial(DSSPolicy, table=name)
+    DSS_TABLES.register(name, dict(bins), overwrite=True)
+    SCALE_POLICIES.register(name, functools.partial(DSSPolicy, table=name), overwrite=True)
 
 
 def dss_policy(name: str, **options: Any) -> ScalePolicy:
@@ -535,9 +529,7 @@ def dss_policy(name: str, **options: Any) -> ScalePolicy:
         >>> dss_policy("formula", allow_upscale=True).target_size(930, 1230, altitude_m=250.0, camera="trinity_multispectral")
         (2420, 3200)
     """
-    if name not in SCALE_POLICIES:
-        raise ValueError(f"name: expected one of {sorted(SCALE_POLICIES)}, got {name!r}")
-    factory = SCALE_POLICIES[name]
+    factory = SCALE_POLICIES.get(name)
     target = getattr(factory, "func", factory)
     if dataclasses.is_dataclass(target):
         known = {f.name for f in dataclasses.fields(target) if f.init} - set(getattr(factory, "keywords", {}))
@@ -545,6 +537,43 @@ def dss_policy(name: str, **options: Any) -> ScalePolicy:
         if unknown:
             raise ValueError(f"options: expected some of {sorted(known)} for policy {name!r}, got {unknown}")
     return factory(**options)
+
+
+def target_sizes(
+    policy: Union[ScalePolicy, str],
+    sizes: Sequence[Tuple[int, int]],
+    altitudes: Optional[Sequence[Optional[float]]] = None,
+    cameras: Optional[Sequence[CameraLike]] = None,
+) -> list:
+    """The scale step of every pipeline: `(new_h, new_w)` per image from a policy (pure, no tensors).
+
+    Args:
+        policy: a `ScalePolicy` or a name of `SCALE_POLICIES`.
+        sizes: `(height, width)` of each image in pixels.
+        altitudes: metres (or None) per image; None: unknown for every image.
+        cameras: a Camera, preset name or None per image; None: guessed from each size (see
+            `ScalePolicy.target_size`).
+
+    Returns:
+        list of (int, int): the target size per image.
+
+    Example:
+        >>> target_sizes("dss_v2", [(2160, 3840), (2160, 3840)], altitudes=[45.0, None])
+        [(648, 1152), (2160, 3840)]
+    """
+    if isinstance(policy, str):
+        policy = dss_policy(policy)
+    if not hasattr(policy, "target_size"):
+        raise ValueError(f"policy: expected a policy name or a ScalePolicy, got {type(policy).__name__}")
+    n = len(sizes)
+    if altitudes is not None and len(altitudes) != n:
+        raise ValueError(f"altitudes: expected {n} values (one per image), got {len(altitudes)}")
+    if cameras is not None and len(cameras) != n:
+        raise ValueError(f"cameras: expected {n} cameras (one per image), got {len(cameras)}")
+    return [tuple(int(v) for v in policy.target_size(int(h), int(w),
+                                                     altitude_m=None if altitudes is None else altitudes[i],
+                                                     camera=None if cameras is None else cameras[i]))
+            for i, (h, w) in enumerate(sizes)]
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -586,8 +615,8 @@ def resize_image(image: Tensor, size: Sequence[int]) -> Tuple[Tensor, Tensor]:
         )
     if isinstance(size, (str, bytes)) or not isinstance(size, Sequence) or len(size) != 2:
         raise ValueError(f"size: expected (new_h, new_w), got {size!r}")
-    new_h = _check_size("size[0]", size[0])
-    new_w = _check_size("size[1]", size[1])
+    new_h = check_positive_int("size[0]", size[0])
+    new_w = check_positive_int("size[1]", size[1])
     old_h, old_w = int(image.shape[-2]), int(image.shape[-1])
     if old_h == 0 or old_w == 0:
         raise ValueError(f"image: expected a non-empty image, got shape {tuple(image.shape)}")
@@ -606,7 +635,7 @@ def resize_image(image: Tensor, size: Sequence[int]) -> Tuple[Tensor, Tensor]:
     return (out if image.ndim == 4 else out.squeeze(0)), scale
 
 
-def _box_factors(boxes: Tensor, scale: Any) -> Tensor:
+def _box_factors(boxes: Tensor, scale: Any, validate: bool = True) -> Tensor:
     """``[sx, sy, sx, sy]`` in the boxes' dtype and device from a scale Tensor[2] (sy, sx), a pair or a number."""
     if isinstance(scale, Tensor):
         if scale.numel() == 1:
@@ -614,42 +643,47 @@ def _box_factors(boxes: Tensor, scale: Any) -> Tensor:
         if scale.shape != (2,) or scale.is_complex() or scale.dtype == torch.bool:
             raise ValueError(f"scale: expected a Tensor[2] (sy, sx) or a number, got {_describe(scale)}")
         s = scale.to(device=boxes.device, dtype=boxes.dtype)
-        if bool((~(torch.isfinite(s) & (s > 0))).any()):
+        if validate and bool((~(torch.isfinite(s) & (s > 0))).any()):
             raise ValueError(f"scale: expected positive finite factors, got {scale.tolist()}")
     else:
         pair = (scale, scale) if isinstance(scale, numbers.Real) else scale
         if isinstance(pair, (str, bytes)) or not isinstance(pair, Sequence) or len(pair) != 2:
             raise ValueError(f"scale: expected a Tensor[2] (sy, sx), a pair (sy, sx) or a number, got {scale!r}")
-        sy = _check_positive("scale", pair[0])
-        sx = _check_positive("scale", pair[1])
+        sy = check_positive("scale", pair[0])
+        sx = check_positive("scale", pair[1])
         s = torch.tensor([float(sy), float(sx)], dtype=boxes.dtype, device=boxes.device)
     return s.flip(0).repeat(2)
 
 
-def scale_boxes(boxes: Tensor, scale: Union[Tensor, Tuple[float, float], float]) -> Tensor:
+def scale_boxes(boxes: Tensor, scale: Union[Tensor, Tuple[float, float], float], validate: bool = True) -> Tensor:
     """Multiply boxes by a scale: ``x * sx``, ``y * sy``.
 
     Args:
         boxes (Tensor[N, 4]): x1, y1, x2, y2 in absolute pixels (floating dtype).
         scale (Tensor[2] | (sy, sx) | float): as returned by :func:`resize_image` (maps boxes of the original image
             onto the resized one); use ``1 / scale`` or :func:`unscale_boxes` to map back.
+        validate: check the values of `boxes` and of a tensor `scale` (one host synchronisation); False for
+            callers holding checked tensors (the inference core).
 
     Returns:
         Tensor[N, 4]: new tensor, same dtype and device.
     """
-    check_boxes(boxes, "boxes")
-    return boxes * _box_factors(boxes, scale)
+    if validate:
+        check_boxes(boxes, "boxes")
+    return boxes * _box_factors(boxes, scale, validate)
 
 
-def unscale_boxes(boxes: Tensor, scale: Union[Tensor, Tuple[float, float], float]) -> Tensor:
+def unscale_boxes(boxes: Tensor, scale: Union[Tensor, Tuple[float, float], float], validate: bool = True) -> Tensor:
     """Divide boxes by a scale (the inverse of :func:`scale_boxes`): predictions on a resized image -> original.
 
     Args:
         boxes (Tensor[N, 4]): x1, y1, x2, y2 in absolute pixels of the resized image.
         scale (Tensor[2] | (sy, sx) | float): the scale :func:`resize_image` returned.
+        validate: as in `scale_boxes`.
 
     Returns:
         Tensor[N, 4]: boxes in the original image's pixels.
     """
-    check_boxes(boxes, "boxes")
-    return boxes / _box_factors(boxes, scale)
+    if validate:
+        check_boxes(boxes, "boxes")
+    return boxes / _box_factors(boxes, scale, validate)

@@ -1,0 +1,1 @@
+"""Deprecated package kept for compatibility: `maritime_sod.utils.progress` is `maritime_sod.progress`."""

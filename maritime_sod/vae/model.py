@@ -24,10 +24,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
-from typing import Dict, Tuple
+from typing import Tuple
 
 import torch
 from torch import Tensor, nn
+
+from ..registry import Registry
 
 __all__ = ["VAEConfig", "VAE_PRESETS", "get_vae_preset", "ConvVAE", "vae_loss", "kl_divergence"]
 
@@ -98,7 +100,7 @@ class VAEConfig:
         return cls(**d)
 
 
-VAE_PRESETS: Dict[str, VAEConfig] = {
+VAE_PRESETS: Registry = Registry("vae preset", arg="preset", items={
     "paper": VAEConfig(),
     "compact": VAEConfig(
         enc_channels=(32, 64, 128, 128),
@@ -107,14 +109,12 @@ VAE_PRESETS: Dict[str, VAEConfig] = {
         dec_channels=(128, 64, 32),
         dec_start_channels=128,
     ),
-}
+})
 
 
 def get_vae_preset(name: str) -> VAEConfig:
     """The :class:`VAEConfig` registered as ``name`` in :data:`VAE_PRESETS`."""
-    if name not in VAE_PRESETS:
-        raise ValueError(f"preset: expected one of {sorted(VAE_PRESETS)}, got {name!r}")
-    return VAE_PRESETS[name]
+    return VAE_PRESETS.get(name)
 
 
 class ConvVAE(nn.Module):

@@ -1,88 +1,70 @@
-"""Region proposers: the VAE anomaly proposer and the thesis's OpenCV Otsu baseline.
+"""The VAE anomaly ROI proposer (`RoiProposer`).
 
-The proposer interface (:class:`Proposer`) is the first stage of a two-stage detector: it takes a list of images
-``Tensor[3, H, W]`` (float in [0, 1], or anything :func:`maritime_sod.data.image.to_float_image` accepts: grayscale,
-RGBA, uint8, HWC numpy) and returns one dict per image with at least ``boxes (Tensor[K, 4])`` (x1, y1, x2, y2 in
-original-image pixels) and ``scores (Tensor[K])``; both proposers here also return ``heatmap (Tensor[H, W])``.
+The proposer interface (`Proposer`), the thesis's OpenCV Otsu baseline (`OtsuProposer`) and the registry of named
+proposers live in `maritime_sod.proposers` (they are no VAE things); they are re-exported here for compatibility.
+The interface: a list of images `Tensor[3, H, W]` (float in [0, 1], or anything
+`maritime_sod.data.image.to_float_image` accepts: grayscale, RGBA, uint8, HWC numpy) in, one dict per image with at
+least `boxes (Tensor[K, 4])` (x1, y1, x2, y2 in original-image pixels) and `scores (Tensor[K])` out; `RoiProposer`
+also returns `heatmap (Tensor[H, W])`.
 
-:class:`RoiProposer` pipeline per image: Table 3.3 scaling and 64x64 patches (:func:`patchify`) -> per-pixel
-feature score with ``samples`` reconstructions (:func:`feature_score`, all patches of all images batched together)
--> :func:`unpatchify` -> block max pooling (``pool``: one value per ``pool x pool`` block) -> smoothing of the
+`RoiProposer` pipeline per image: Table 3.3 scaling and 64x64 patches (`patchify`) -> per-pixel
+feature score with `samples` reconstructions (`feature_score`, all patches of all images batched together)
+-> `unpatchify` -> block max pooling (`pool`: one value per `pool x pool` block) -> smoothing of the
 block map (None by default, "knn" or "median"; a 3x3 window covers 3x3 blocks) -> threshold -> connected components of blocks
 -> boxes scaled to the original image; the returned heat map is the block map expanded to the scaled size and resized
 (bilinearly) to the original size.
 
 Threshold: "yen", "otsu", "triangle" (per image, on the 8-bit map), "percentile" (the checkpoint's mixed-set
-threshold, absolute), "background" (absolute: the ``background_quantile`` percentile of post-processed block
-scores on held-out background patches, from the checkpoint's calibration; it flags about ``100 - q`` % of a clean
-sea and does not depend on what else is in the image) or a float (absolute). Every threshold is raised to ``min_score``, an *absolute* floor that
-defaults to the checkpoint's calibrated ``min_score`` (the 90th percentile of post-processed block scores on held-out
-background patches of all sea conditions; see :mod:`maritime_sod.vae.train`): a histogram threshold splits any map
+threshold, absolute), "background" (absolute: the `background_quantile` percentile of post-processed block
+scores on held-out background patches, from the checkpoint's calibration; it flags about `100 - q` % of a clean
+sea and does not depend on what else is in the image) or a float (absolute). Every threshold is raised to `min_score`, an *absolute* floor that
+defaults to the checkpoint's calibrated `min_score` (the 90th percentile of post-processed block scores on held-out
+background patches of all sea conditions; see `maritime_sod.vae.train`): a histogram threshold splits any map
 in two, so without the floor a clean sea would still give ROIs; with it, a calm or clean sea gives none. Whitecaps,
 sun glitter and floating debris are anomalies to the VAE too: a rough background sea still gives some ROIs unless
-the floor is raised (``min_score``), at a cost in recall (measured in maritime_sod/weights/VAE_README.md).
+the floor is raised (`min_score`), at a cost in recall (measured in maritime_sod/weights/VAE_README.md).
 """
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Protocol, Sequence, Union, runtime_checkable
+from typing import Dict, List, Optional, Sequence, Union
 
-import cv2
-import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..proposers import OtsuProposer, Proposer, grayscale, proposer_images
 from .patches import patchify, unpatchify
 from .roi import expand_blocks, extract_rois, max_pool_heatmap, smooth_heatmap
 from .scores import feature_score
 from .thresholds import HISTOGRAM_THRESHOLDS
 
-__all__ = ["Proposer", "RoiProposer", "OtsuProposer", "THRESHOLD_MODES"]
+__all__ = ["Proposer", "RoiProposer", "OtsuProposer", "THRESHOLD_MODES", "grayscale"]
 
-THRESHOLD_MODES = tuple(sorted(HISTOGRAM_THRESHOLDS)) + ("percentile", "background")
-
-
-@runtime_checkable
-class Proposer(Protocol):
-    """Images -> ROIs: ``proposer(images) -> list of dict(boxes Tensor[K, 4] xyxy pixels, scores Tensor[K], ...)``."""
-
-    def __call__(self, images: Sequence[Tensor]) -> List[Dict[str, Tensor]]:
-        ...
-
-
-def _to_images(images) -> List[Tensor]:
-    from maritime_sod.data.image import to_float_image
-
-    if isinstance(images, Tensor) and images.ndim == 4:
-        images = list(images)
-    if not isinstance(images, (list, tuple)):
-        raise ValueError(f"images: expected a list of Tensor[3, H, W] (or a Tensor[B, 3, H, W]), got "
-                         f"{type(images).__name__}")
-    return [to_float_image(im) for im in images]
+THRESHOLD_MODES = tuple(HISTOGRAM_THRESHOLDS.names()) + ("percentile", "background")
 
 
 class RoiProposer(nn.Module):
-    """VAE anomaly ROI proposer (thesis 3.5 / 4.2.3), an ``nn.Module``.
+    """VAE anomaly ROI proposer (thesis 3.5 / 4.2.3), an `nn.Module`.
 
     Args:
-        vae: a :class:`~maritime_sod.vae.ConvVAE`; None loads the shipped compact checkpoint (:func:`load_vae`).
+        vae: a `maritime_sod.vae.ConvVAE`; None loads the shipped compact checkpoint (`load_vae`).
         threshold: "yen" (default), "otsu", "triangle", "percentile", "background" or a float (module doc).
-        background_quantile: percentile used by ``threshold="background"`` (a key of the checkpoint's
-            ``calibration["block_quantiles"]``).
+        background_quantile: percentile used by `threshold="background"` (a key of the checkpoint's
+            `calibration["block_quantiles"]`).
         pool: block max-pooling size in scaled-image pixels (1 = off); ROIs are unions of such blocks.
         smoothing: None (default: max pooling alone, the thesis's ROI method), "knn" or "median" (on the block map).
-        smoothing_kwargs: passed to the smoothing function (``k``/``window`` or ``kernel``).
+        smoothing_kwargs: passed to the smoothing function (`k`/`window` or `kernel`).
         samples: stochastic reconstructions averaged per patch.
         batch_size: patches per VAE forward pass.
-        min_score: absolute floor of the threshold; None: ``vae.calibration["min_score"]`` if the VAE has one, else
+        min_score: absolute floor of the threshold; None: `vae.calibration["min_score"]` if the VAE has one, else
             0 (no floor).
-        min_peak: ROIs whose peak heat is ``<= min_peak`` are dropped (hysteresis; default None: off). Use it with
-            ``min_score=0`` to draw ROIs at the histogram threshold but keep only those with a calibrated peak.
+        min_peak: ROIs whose peak heat is `<= min_peak` are dropped (hysteresis; default None: off). Use it with
+            `min_score=0` to draw ROIs at the histogram threshold but keep only those with a calibrated peak.
         min_area: smallest component, in blocks.
         score: ROI score, "max" or "mean" heat inside the component.
-        scaling: patch scaling (:func:`patchify`), default the thesis's Table 3.3.
+        scaling: patch scaling (`patchify`), default the thesis's Table 3.3.
 
-    ``forward(images)`` -> list of ``dict(boxes Tensor[K, 4], scores Tensor[K], heatmap Tensor[H, W],
-    threshold Tensor[])`` in original-image pixels.
+    `forward(images)` -> list of `dict(boxes Tensor[K, 4], scores Tensor[K], heatmap Tensor[H, W],
+    threshold Tensor[])` in original-image pixels.
     """
 
     def __init__(self, vae: Optional[nn.Module] = None, threshold: Union[str, float] = "yen", pool: int = 4,
@@ -134,12 +116,12 @@ class RoiProposer(nn.Module):
 
     @torch.no_grad()
     def heatmaps(self, images: Sequence[Tensor]) -> List[Dict[str, object]]:
-        """Post-processed block maps: list of ``dict(map Tensor[h, w], layout)``.
+        """Post-processed block maps: list of `dict(map Tensor[h, w], layout)`.
 
-        ``map`` is the block-max-pooled (``pool``) and smoothed feature-score map of the scaled image: one value
-        per ``pool x pool`` block, ``h = ceil(H' / pool)``.
+        `map` is the block-max-pooled (`pool`) and smoothed feature-score map of the scaled image: one value
+        per `pool x pool` block, `h = ceil(H' / pool)`.
         """
-        ims = _to_images(images)
+        ims = proposer_images(images)
         device = next(self.vae.parameters()).device
         layouts, chunks = [], []
         for im in ims:
@@ -172,51 +154,4 @@ class RoiProposer(nn.Module):
             heat = expand_blocks(m, self.pool, (h, w))
             heat = heat[:H, :W] if layout.padded else layout.to_original(heat)
             results.append({"boxes": boxes, "scores": rois["scores"], "heatmap": heat, "threshold": rois["threshold"]})
-        return results
-
-
-def grayscale(image: Tensor) -> Tensor:
-    """``image (Tensor[3, H, W])`` in [0, 1] -> ``Tensor[H, W]`` luma (ITU-R BT.601, as ``cv2.COLOR_RGB2GRAY``)."""
-    w = image.new_tensor([0.299, 0.587, 0.114]).reshape(3, 1, 1)
-    return (image * w).sum(0)
-
-
-class OtsuProposer(nn.Module):
-    """The thesis's baseline (Figure 4.6): OpenCV Otsu threshold on the grayscale image.
-
-    The grayscale image is quantised to 8 bit (``round(255 * gray)``, as a uint8 photo would be), optionally
-    Gaussian-blurred (``blur`` odd kernel, 0 = off, the thesis used none), and thresholded with
-    ``cv2.THRESH_OTSU``. Otsu splits into a bright and a dark class; the *smaller* class is taken as foreground
-    (objects are the minority of a sea image), which decides the polarity. The heat map is the grayscale image in
-    that polarity (``gray`` or ``1 - gray``), so its pixel AUROC is what thresholding it at any level can reach; ROI
-    scores are the mean heat inside each component.
-
-    ``forward(images)`` -> list of ``dict(boxes Tensor[K, 4], scores Tensor[K], heatmap Tensor[H, W],
-    threshold Tensor[])`` (threshold in heat-map units).
-    """
-
-    def __init__(self, blur: int = 0, min_area: int = 1) -> None:
-        super().__init__()
-        if not isinstance(blur, int) or blur < 0 or (blur and blur % 2 == 0):
-            raise ValueError(f"blur: expected 0 or an odd int, got {blur!r}")
-        self.blur = blur
-        self.min_area = min_area
-
-    @torch.no_grad()
-    def forward(self, images: Sequence[Tensor]) -> List[Dict[str, Tensor]]:
-        results = []
-        for im in _to_images(images):
-            gray = grayscale(im.float())
-            g8 = (gray.clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
-            if self.blur:
-                g8 = cv2.GaussianBlur(g8, (self.blur, self.blur), 0)
-            t8, _ = cv2.threshold(g8, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-            g = torch.from_numpy(g8.astype(np.float32) / 255.0).to(im.device)
-            invert = bool((g8 > t8).mean() > 0.5)
-            heat = 1.0 - g if invert else g
-            # levels are 1/255 apart: a half-level offset makes ``heat > thr`` exactly the Otsu class
-            thr = 1.0 - (t8 + 0.5) / 255.0 if invert else (t8 + 0.5) / 255.0
-            rois = extract_rois(heat, float(thr), method="mean", min_area=self.min_area)
-            results.append({"boxes": rois["boxes"], "scores": rois["scores"], "heatmap": heat,
-                            "threshold": rois["threshold"]})
         return results

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from ..registry import Registry
+from ..validation import check_int
 from .thresholds import HISTOGRAM_THRESHOLDS, histogram_threshold
 
 __all__ = ["max_pool_heatmap", "expand_blocks", "median_blur", "knn_smooth", "smooth_heatmap", "SMOOTHING", "extract_rois"]
@@ -50,8 +52,9 @@ def _restore(h: Tensor, nd: int) -> Tensor:
 
 
 def _check_kernel(k: int, name: str, odd: bool) -> None:
-    if not isinstance(k, int) or isinstance(k, bool) or k < 1 or (odd and k % 2 == 0):
-        raise ValueError(f"{name}: expected a{'n odd' if odd else ''} int >= 1, got {k!r}")
+    check_int(name, k, 1, what="an odd int >= 1" if odd else "an int >= 1")
+    if odd and k % 2 == 0:
+        raise ValueError(f"{name}: expected an odd int >= 1, got {k!r}")
 
 
 def max_pool_heatmap(heatmap: Tensor, kernel: int = 4, expand: bool = True) -> Tensor:
@@ -115,16 +118,15 @@ def knn_smooth(heatmap: Tensor, k: int = 5, window: int = 3) -> Tensor:
     return _restore(nb.gather(2, idx).mean(2), nd)
 
 
-SMOOTHING = {"none": None, "median": median_blur, "knn": knn_smooth}
+#: Smoothing filters of heat maps by name (a `maritime_sod.registry.Registry`; "none" is no filter).
+SMOOTHING: Registry = Registry("smoothing", {"none": None, "median": median_blur, "knn": knn_smooth})
 
 
 def smooth_heatmap(heatmap: Tensor, method: Optional[str] = "knn", **kwargs) -> Tensor:
     """Apply the smoothing ``method`` in :data:`SMOOTHING` ("none"/None, "median", "knn") with its kwargs."""
     if method is None or method == "none":
         return heatmap
-    if method not in SMOOTHING:
-        raise ValueError(f"smoothing: expected one of {sorted(SMOOTHING)} or None, got {method!r}")
-    return SMOOTHING[method](heatmap, **kwargs)
+    return SMOOTHING.get(method)(heatmap, **kwargs)
 
 
 def extract_rois(
@@ -169,7 +171,7 @@ def extract_rois(
     h = heatmap.float()
     if isinstance(threshold, str):
         if threshold not in HISTOGRAM_THRESHOLDS:
-            raise ValueError(f"threshold: expected a float or one of {sorted(HISTOGRAM_THRESHOLDS)}, got {threshold!r}")
+            raise ValueError(f"threshold: expected a float or one of {HISTOGRAM_THRESHOLDS.names()}, got {threshold!r}")
         t = histogram_threshold(h, threshold) if h.numel() else h.new_tensor(float("inf"))
     else:
         t = torch.as_tensor(threshold, dtype=torch.float32, device=device).reshape(())

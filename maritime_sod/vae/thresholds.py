@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..registry import Registry
+
 __all__ = ["to_uint8", "otsu_threshold", "triangle_threshold", "yen_threshold", "yen_level", "histogram_threshold",
            "HISTOGRAM_THRESHOLDS"]
 
@@ -114,12 +116,12 @@ def yen_threshold(heatmap: Tensor, vmin: Optional[float] = None, vmax: Optional[
     return _level_to_value(yen_level(hist), lo, hi)
 
 
-HISTOGRAM_THRESHOLDS = {"otsu": otsu_threshold, "triangle": triangle_threshold, "yen": yen_threshold}
+#: Histogram thresholds by name (a `maritime_sod.registry.Registry` of `fn(heatmap, vmin, vmax) -> Tensor[]`).
+HISTOGRAM_THRESHOLDS: Registry = Registry("histogram threshold", {"otsu": otsu_threshold, "triangle": triangle_threshold,
+                                                                  "yen": yen_threshold}, arg="method")
 
 
 def histogram_threshold(heatmap: Tensor, method: str = "yen", vmin: Optional[float] = None,
                         vmax: Optional[float] = None) -> Tensor:
     """Dispatch to ``method`` in :data:`HISTOGRAM_THRESHOLDS` ("otsu", "triangle", "yen")."""
-    if method not in HISTOGRAM_THRESHOLDS:
-        raise ValueError(f"method: expected one of {sorted(HISTOGRAM_THRESHOLDS)}, got {method!r}")
-    return HISTOGRAM_THRESHOLDS[method](heatmap, vmin, vmax)
+    return HISTOGRAM_THRESHOLDS.get(method)(heatmap, vmin, vmax)

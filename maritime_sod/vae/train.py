@@ -36,6 +36,8 @@ from typing import Dict, List, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor
 
+from ..trainer import TrainingLoop, log_line, torch_threads
+from ..validation import check_choice, check_int, check_number
 from .data import PatchDataset, build_mixed_set
 from .model import ConvVAE, get_vae_preset, vae_loss
 from .roi import max_pool_heatmap, smooth_heatmap
@@ -69,13 +71,19 @@ class TrainConfig:
         val_fraction: share of images held out for validation and calibration (at least one image).
         max_patches: cap on training patches (seeded subset).
         flip: random horizontal/vertical flips (the sea has no preferred orientation).
-        num_threads: ``torch.set_num_threads`` (None: leave as is).
+        threads: ``torch.set_num_threads`` for the run (None: leave as is), restored when training ends.
         mixed_data: optional COCO file(s) with objects for the mixed-set percentile threshold.
         mixed_ratio, threshold_perc: the mixed set's inlier:outlier ratio and percentile (thesis: 200:75, 90).
         pool, smoothing, min_score_quantile: post-processing and quantile behind ``calibration["min_score"]``.
         margin, scaling: patching (see :func:`~maritime_sod.vae.data.image_patches`).
         seed: everything random.
-        show_progress: progress bars on stderr (forced even without a TTY).
+        progress: progress bars on stderr (None: when stderr is a terminal; True: always).
+        log_every: a loss line on stderr every this many steps (0, the default: one line per epoch).
+        num_threads, show_progress: deprecated aliases of `threads` and `progress` (a DeprecationWarning; the
+            new name wins when both are given).
+
+    The loop is `maritime_sod.trainer.TrainingLoop`, shared with the detector: `max_minutes` is the budget of
+    this call, checked after every step; an epoch cut short by it is still validated and saved.
     """
 
     data: Union[str, Sequence[str]]
@@ -92,7 +100,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     max_patches: Optional[int] = None
     flip: bool = True
-    num_threads: Optional[int] = None
+    threads: Optional[int] = None
     mixed_data: Optional[Union[str, Sequence[str]]] = None
     mixed_ratio: Tuple[int, int] = (200, 75)
     threshold_perc: float = 90.0
@@ -102,21 +110,28 @@ class TrainConfig:
     margin: float = 4.0
     scaling: Union[str, int, None] = "thesis"
     seed: int = 0
-    show_progress: bool = True
+    progress: Optional[bool] = None
+    log_every: int = 0
+    num_threads: Optional[int] = None  # deprecated: threads
+    show_progress: Optional[bool] = None  # deprecated: progress
 
     def __post_init__(self) -> None:
-        if not isinstance(self.epochs, int) or self.epochs < 1:
-            raise ValueError(f"epochs: expected an int >= 1, got {self.epochs!r}")
-        if self.max_minutes is not None and not self.max_minutes > 0:
-            raise ValueError(f"max_minutes: expected a float > 0 or None, got {self.max_minutes!r}")
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise ValueError(f"batch_size: expected an int >= 1, got {self.batch_size!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr: expected a float > 0, got {self.lr!r}")
-        if not 0 <= self.val_fraction < 1:
-            raise ValueError(f"val_fraction: expected a float in [0, 1), got {self.val_fraction!r}")
-        if self.min_score_quantile not in BLOCK_QUANTILES:
-            raise ValueError(f"min_score_quantile: expected one of {BLOCK_QUANTILES}, got {self.min_score_quantile}")
+        import warnings
+
+        for old, new in (("num_threads", "threads"), ("show_progress", "progress")):
+            if getattr(self, old) is not None:
+                warnings.warn(f"TrainConfig.{old} is deprecated, use {new}", DeprecationWarning, stacklevel=3)
+                if getattr(self, new) is None:
+                    setattr(self, new, getattr(self, old))
+        check_int("threads", self.threads, 1, allow_none=True, what="None or an int >= 1")
+        check_int("log_every", self.log_every, 0)
+        check_int("epochs", self.epochs, 1)
+        check_number("max_minutes", self.max_minutes, 0.0, low_open=True, allow_none=True,
+                     what="a float > 0 or None")
+        check_int("batch_size", self.batch_size, 1)
+        check_number("lr", self.lr, 0.0, low_open=True, what="a float > 0")
+        check_number("val_fraction", self.val_fraction, 0.0, 1.0, high_open=True, what="a float in [0, 1)")
+        check_choice("min_score_quantile", self.min_score_quantile, BLOCK_QUANTILES)
         get_vae_preset(self.preset)
 
 
@@ -281,17 +296,23 @@ def _split_by_image(ds: PatchDataset, val_fraction: float, seed: int) -> Tuple[T
 
 
 def train_vae(config: TrainConfig) -> Dict[str, object]:
-    """Train, calibrate and save a VAE (see the module doc). Returns the training metadata (also in the file)."""
-    if config.num_threads is not None:
-        torch.set_num_threads(int(config.num_threads))
+    """Train, calibrate and save a VAE (see the module doc). Returns the training metadata (also in the file).
+
+    `torch.set_num_threads` is set to `config.threads` for the call and restored after it."""
+    with torch_threads(config.threads):
+        return _train_vae(config)
+
+
+def _train_vae(config: TrainConfig) -> Dict[str, object]:
     torch.manual_seed(config.seed)
     data = _as_list(config.data)
     if not data:
         raise ValueError("data: expected at least one COCO annotation file, got none")
+    show = config.progress if config.progress is not None else (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
     t_start = time.perf_counter()
     cfg = get_vae_preset(config.preset)
     ds = PatchDataset(data, config.image_dir, kind="inlier", patch_size=cfg.input_size, scaling=config.scaling,
-                      margin=config.margin, show_progress=config.show_progress)
+                      margin=config.margin, show_progress=show)
     train_idx, val_idx = _split_by_image(ds, config.val_fraction, config.seed)
     if config.max_patches is not None and train_idx.numel() > config.max_patches:
         g = torch.Generator().manual_seed(config.seed + 2)
@@ -304,14 +325,14 @@ def train_vae(config: TrainConfig) -> Dict[str, object]:
     if config.mixed_data:
         outliers = PatchDataset(_as_list(config.mixed_data), config.image_dir, kind="outlier",
                                 patch_size=cfg.input_size, scaling=config.scaling, margin=0.0,
-                                show_progress=config.show_progress).patches
+                                show_progress=show).patches
     prep_s = time.perf_counter() - t_start
 
     model = ConvVAE(config.preset, beta=config.beta, likelihood_scale=config.likelihood_scale, **config.overrides)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     n = train_patches.shape[0]
-    steps_per_epoch = math.ceil(n / config.batch_size)
-    deadline = None if config.max_minutes is None else time.perf_counter() + 60.0 * config.max_minutes
+    loop = TrainingLoop(config.epochs, math.ceil(n / config.batch_size), max_minutes=config.max_minutes,
+                        progress=show, log_every=config.log_every)
     history: List[Dict[str, float]] = []
     g = torch.Generator().manual_seed(config.seed)
     meta: Dict[str, object] = {
@@ -319,47 +340,43 @@ def train_vae(config: TrainConfig) -> Dict[str, object]:
         "val_patches": int(val_patches.shape[0]), "images": ds.num_images, "config": _jsonable(asdict(config)),
         "torch": str(torch.__version__), "threads": torch.get_num_threads(), "prep_seconds": round(prep_s, 1),
     }
-    step = 0
-    stopped = "epochs"
-    t_train = time.perf_counter()
-    for epoch in range(config.epochs):
-        model.train()
-        perm = torch.randperm(n, generator=g)
-        batches = range(steps_per_epoch)
-        if config.show_progress:
-            from maritime_sod.utils.progress import progress
+    epoch_state = {"epoch": -1, "perm": None, "total": 0.0, "count": 0, "steps": 0}
 
-            batches = progress(batches, total=steps_per_epoch, desc=f"epoch {epoch + 1}/{config.epochs}", force=True,
-                               min_interval=10.0)
-        total, count = 0.0, 0
-        for b in batches:
-            x = train_patches[perm[b * config.batch_size:(b + 1) * config.batch_size]].float() / 255.0
-            if config.flip:
-                fh = torch.rand(x.shape[0], generator=g) < 0.5
-                fv = torch.rand(x.shape[0], generator=g) < 0.5
-                x = torch.where(fh[:, None, None, None], x.flip(3), x)
-                x = torch.where(fv[:, None, None, None], x.flip(2), x)
-            x_hat, mu, logvar = model(x)
-            loss, nll, kl = vae_loss(x, x_hat, mu, logvar, config.beta, config.likelihood_scale)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            total += float(loss.detach()) * x.shape[0]
-            count += x.shape[0]
-            if deadline is not None and time.perf_counter() > deadline:
-                stopped = "max_minutes"
-                break
+    def step(epoch: int, b: int) -> float:
+        if epoch != epoch_state["epoch"]:  # a new epoch: its order, fresh sums
+            model.train()
+            epoch_state.update(epoch=epoch, perm=torch.randperm(n, generator=g), total=0.0, count=0)
+        x = train_patches[epoch_state["perm"][b * config.batch_size:(b + 1) * config.batch_size]].float() / 255.0
+        if config.flip:
+            fh = torch.rand(x.shape[0], generator=g) < 0.5
+            fv = torch.rand(x.shape[0], generator=g) < 0.5
+            x = torch.where(fh[:, None, None, None], x.flip(3), x)
+            x = torch.where(fv[:, None, None, None], x.flip(2), x)
+        x_hat, mu, logvar = model(x)
+        loss, nll, kl = vae_loss(x, x_hat, mu, logvar, config.beta, config.likelihood_scale)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        epoch_state["steps"] += 1
+        value = float(loss.detach())
+        epoch_state["total"] += value * x.shape[0]
+        epoch_state["count"] += x.shape[0]
+        return value
+
+    def on_epoch_end(done: int, complete: bool) -> None:
+        number = done if complete else done + 1  # an epoch cut short by the budget is recorded and saved too
         val = _val_loss(model, val_patches, config)
-        history.append({"epoch": epoch + 1, "train_loss": total / max(count, 1), "val_loss": val,
-                        "minutes": round((time.perf_counter() - t_train) / 60.0, 2)})
-        print(f"epoch {epoch + 1}: train loss {total / max(count, 1):.1f}, val loss {val:.1f}, "
-              f"{history[-1]['minutes']:.1f} min", file=sys.stderr, flush=True)
-        meta.update(history=history, epochs=epoch + 1, steps=step, stopped=stopped,
-                    minutes=history[-1]["minutes"])
+        train_loss = epoch_state["total"] / max(epoch_state["count"], 1)
+        history.append({"epoch": number, "train_loss": train_loss, "val_loss": val,
+                        "minutes": round(loop.elapsed() / 60.0, 2)})
+        log_line(f"epoch {number}: train loss {train_loss:.1f}, val loss {val:.1f}, "
+                 f"{history[-1]['minutes']:.1f} min")
+        meta.update(history=history, epochs=number, steps=epoch_state["steps"],
+                    stopped="epochs" if complete else "max_minutes", minutes=history[-1]["minutes"])
         save_checkpoint(config.out, model, None, meta)
-        if stopped == "max_minutes":
-            break
+
+    result = loop.run(step, on_epoch_end=on_epoch_end)
+    meta["stopped"] = result.stopped
     model.eval()
     cal = calibrate(model, val_patches, outliers, pool=config.pool, smoothing=config.smoothing,
                     min_score_quantile=config.min_score_quantile, mixed_ratio=config.mixed_ratio,

@@ -34,11 +34,14 @@ def test_rows_json_and_table(tiny_setup, capsys):
                     "peak_memory_mb", "AP50_by_altitude"):
             assert key in r, key
         assert r["fps"] > 0
-    # Fixed slicing costs the grid of the native frame, computed here from the annotation's image sizes.
-    from maritime_sod.tiling import count_tiles
-
+    # Fixed slicing costs the grid of the native frame: 640 px tiles at 20 % overlap step 512 px, so a side of L
+    # > 640 px needs 1 + ceil((L - 640) / 512) tiles. By hand for the "quick" recipe's two cameras: 1920 x 1080
+    # (M210 1080p) 1 + ceil(2.5) = 4 columns x 1 + ceil(0.86) = 2 rows = 8 tiles; 1230 x 930 (multispectral;
+    # SeaDronesSee frames are 1231 x 933) 1 + ceil(1.15) = 3 columns x 1 + ceil(0.57) = 2 rows = 6 tiles.
+    by_hand = {(1080, 1920): 8, (930, 1230): 6, (933, 1231): 6}
     sizes = [(im["height"], im["width"]) for im in json.loads(ann.read_text())["images"]]
-    expected = sum(count_tiles(h, w, 640, 0.2) for h, w in sizes) / len(sizes)
+    assert set(sizes) <= set(by_hand), sizes
+    expected = sum(by_hand[s] for s in sizes) / len(sizes)
     assert by["sliced"]["tiles_per_image"] == pytest.approx(expected)
     assert by["full_res"]["tiles_per_image"] == 1 and by["resized_640"]["tiles_per_image"] == 1
     assert by["dss_v2"]["tiles_per_image"] <= by["sliced"]["tiles_per_image"]

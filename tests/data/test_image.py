@@ -219,3 +219,14 @@ def test_float_rounding_just_outside_the_range_is_clamped_not_refused():
     img[0, 0, 0] = 1.0 + 10 * FLOAT_TOLERANCE
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         to_float_image(img)
+
+
+def test_validate_false_skips_the_float_range_scan():
+    bad = torch.tensor([[[2.0, float("nan")]]])  # outside [0, 1] and NaN: refused when validated
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        to_float_image(bad)
+    out = to_float_image(bad, validate=False)  # converted (3 channels, float32) and passed on as it is
+    assert out.shape == (3, 1, 2) and out.dtype == torch.float32
+    assert out[0, 0, 0].item() == 2.0 and torch.isnan(out[0, 0, 1])
+    with pytest.raises(ValueError, match="image: expected a tensor"):  # shapes and dtypes are always checked
+        to_float_image(torch.zeros(2, 2, 2, 2), validate=False)

@@ -372,15 +372,16 @@ def test_box_gsd_above_horizon_is_nan_by_default_and_raises_on_request():
         box_gsd(boxes, **CAM, altitude_m=ALT, pitch_deg=-10.0, above_horizon="raise")
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-def test_box_gsd_on_cuda_without_host_sync():
-    boxes = torch.tensor([[1900.0, 1000.0, 1940.0, 1160.0]], device="cuda")
-    torch.cuda.synchronize()
-    torch.cuda.set_sync_debug_mode("error")  # any device-to-host synchronisation raises
+def test_box_gsd_on_every_device_without_host_sync(device):
+    boxes = torch.tensor([[1900.0, 1000.0, 1940.0, 1160.0]], device=device)
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+        torch.cuda.set_sync_debug_mode("error")  # any device-to-host synchronisation raises
     try:
         g = box_gsd(boxes, **CAM, altitude_m=ALT, pitch_deg=-45.0)
     finally:
-        torch.cuda.set_sync_debug_mode("default")
+        if device.type == "cuda":
+            torch.cuda.set_sync_debug_mode("default")
     assert g.device == boxes.device
     assert float(g[0]) == pytest.approx(ALT / F * 2**0.75, rel=1e-6)
 

@@ -41,10 +41,29 @@ def test_resume_continues_exactly(toy_coco, tmp_path):
         torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5)
 
 
-def test_time_budget_stops_cleanly(toy_coco, tmp_path):
-    out = train(_cfg(toy_coco, tmp_path, max_minutes=1e-4, val=None))
-    assert out["stopped"] == "max_minutes" and out["steps"] == 1
-    assert (tmp_path / "det.pt").is_file()
+def test_time_budget_stops_cleanly(toy_coco, tmp_path, fake_clock):
+    # the loop's clock advances one minute per reading: a 2.5 min budget gives exactly 3 steps
+    out = train(_cfg(toy_coco, tmp_path, max_minutes=2.5, val=None))
+    assert out["stopped"] == "max_minutes" and out["steps"] == 3
+    assert out["minutes_this_run"] == pytest.approx(3.0)
+    _, ckpt = load_checkpoint(tmp_path / "det.pt")
+    assert ckpt["step"] == 3 and ckpt["elapsed_s"] == pytest.approx(180.0)
+
+
+def test_resume_gets_the_budget_of_its_own_invocation(toy_coco, tmp_path, fake_clock):
+    first = train(_cfg(toy_coco, tmp_path, max_steps=2, val=None))  # 2 fake minutes of training
+    assert first["steps"] == 2 and first["minutes"] == pytest.approx(2.0)
+    # a 1.5 min budget for the resumed run: 2 more steps (1 min, then 2 min >= 1.5), although the earlier run
+    # already took 2 min; the total time goes on counting
+    again = train(_cfg(toy_coco, tmp_path, max_minutes=1.5, val=None, resume=str(tmp_path / "det.pt")))
+    assert again["stopped"] == "max_minutes" and again["steps"] == 4
+    assert again["minutes_this_run"] == pytest.approx(2.0) and again["minutes"] == pytest.approx(4.0)
+
+
+def test_threads_are_restored_after_training(toy_coco, tmp_path):
+    before = torch.get_num_threads()  # 1 here (tests/models/conftest.py)
+    train(_cfg(toy_coco, tmp_path, max_steps=1, val=None, threads=2))
+    assert torch.get_num_threads() == before
 
 
 def test_warmup_cosine_schedule():
@@ -54,8 +73,10 @@ def test_warmup_cosine_schedule():
     assert s.factor(3, 0.0) == pytest.approx(1.0)
     assert s.factor(10, 0.5) == pytest.approx(0.55)
     assert s.factor(10, 1.0) == pytest.approx(0.1)
-    s.step(0.5)
-    assert opt.param_groups[0]["lr"] == pytest.approx(s.factor(1, 0.5))
+    s.step(0.5)  # first step: warm-up 2/4 = 0.5, cosine at half way 0.1 + 0.9 * 0.5 = 0.55 -> lr 0.275
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.275)
+    s.step(1.0)  # warm-up 3/4, end of the cosine 0.1 -> lr 0.075
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.075)
 
 
 def test_bad_settings(toy_coco, tmp_path):
@@ -65,3 +86,5 @@ def test_bad_settings(toy_coco, tmp_path):
         train(_cfg(toy_coco, tmp_path, max_minutes=-1))
     with pytest.raises(ValueError, match="train: expected a COCO annotation file"):
         train(_cfg(toy_coco, tmp_path, train=""))
+    with pytest.raises(ValueError, match="threads: expected None or an int >= 1, got 0"):
+        train(_cfg(toy_coco, tmp_path, threads=0))

@@ -385,33 +385,6 @@ def test_bad_call_inputs():
         plan_crops(torch.zeros(0, 4), 10, 10, crop_size=-3)
 
 
-def test_cli_detect_two_stage(tmp_path, monkeypatch):
-    from maritime_sod.cli import main
-    from maritime_sod.data.image import save_image
-    from maritime_sod.models import DEFAULT_PRESET, build_detector, save_checkpoint
-
-    ckpt = tmp_path / "random.pt"
-    save_checkpoint(ckpt, build_detector(DEFAULT_PRESET))
-    sea = torch.full((3, 700, 900), 0.2)  # 2 x 2 tiles
-    sea[:, 100:110, 150:162] = 0.95
-    save_image(tmp_path / "sea.png", sea)
-    calls = []
-    forward = TwoStageDetector.forward
-
-    def spy(self, *args, **kwargs):
-        out = forward(self, *args, **kwargs)
-        st = self.last_stats
-        calls.append((type(self.proposer).__name__, st["rois"] > 0, st["crops"] + st["sliced_tiles"]))
-        return out
-
-    monkeypatch.setattr(TwoStageDetector, "forward", spy)
-    out = tmp_path / "out"
-    rc = main(["detect", str(tmp_path / "sea.png"), "--weights", str(ckpt), "--two-stage", "--proposer", "otsu",
-               "--altitude", "30", "--out", str(out), "--no-progress", "--no-draw"])
-    assert rc == 0 and (out / "detections.json").is_file()
-    assert calls == [("OtsuProposer", True, 1)]  # one crop instead of 4 tiles
-
-
 def test_benchmark_rows_report_crops_and_stage_times():
     from benchmarks.fps_vs_map import _two_stage_setup
 

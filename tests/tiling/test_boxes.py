@@ -150,9 +150,21 @@ def test_matrix_functions_check_shapes():
         clip_boxes(A, 0, 10)
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-def test_cuda_parity():
-    a = random_boxes(100, 11)
-    b = random_boxes(80, 12)
+def test_device_parity(device, float_dtype):
+    a = random_boxes(100, 11).to(float_dtype)
+    b = random_boxes(80, 12).to(float_dtype)
     for f in (box_iou, box_ios):
-        assert torch.allclose(f(a.cuda(), b.cuda()).cpu(), f(a, b))
+        out = f(a.to(device), b.to(device))
+        assert out.device.type == device.type and out.dtype == float_dtype
+        assert torch.allclose(out.cpu(), f(a, b))
+
+
+def test_clip_to_windows(float_dtype):
+    from maritime_sod.tiling import clip_to_windows
+
+    boxes = torch.tensor([[-5.0, 3.0, 50.0, 60.0], [10.0, 10.0, 20.0, 20.0]], dtype=float_dtype)
+    per_box = clip_to_windows(boxes, torch.tensor([[0, 0, 40, 40], [12, 0, 100, 15]]))
+    assert per_box.tolist() == [[0.0, 3.0, 40.0, 40.0], [12.0, 10.0, 20.0, 15.0]] and per_box.dtype == float_dtype
+    one = clip_to_windows(boxes, torch.tensor([0, 0, 40, 40]))
+    assert one.tolist() == [[0.0, 3.0, 40.0, 40.0], [10.0, 10.0, 20.0, 20.0]]
+    assert clip_to_windows(torch.zeros(0, 4), torch.zeros(0, 4)).shape == (0, 4)

@@ -33,7 +33,7 @@ TABLE_3_1 = {
 @pytest.fixture
 def clean_registry(monkeypatch):
     """Let a test register cameras without leaking them to other tests."""
-    monkeypatch.setattr(cam_mod, "CAMERAS", dict(cam_mod.CAMERAS))
+    monkeypatch.setattr(cam_mod, "CAMERAS", cam_mod.CAMERAS.copy())
     monkeypatch.setattr(cam_mod, "_SOURCE_CAMERAS", dict(cam_mod._SOURCE_CAMERAS))
 
 

@@ -367,14 +367,36 @@ def test_shift_boxes_bad_inputs():
         shift_boxes(torch.zeros(1, 4, dtype=torch.int64), torch.zeros(1, 2))
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-def test_cuda_parity():
+def test_device_parity(device):
     images = [torch.rand(3, 300, 500), torch.rand(3, 100, 90)]
     cpu = list(iter_tile_batches(images, 128, 0.2, batch_size=5))
-    gpu = list(iter_tile_batches([i.cuda() for i in images], 128, 0.2, batch_size=5))
-    assert len(cpu) == len(gpu)
-    for a, b in zip(cpu, gpu):
-        assert b.tiles.is_cuda and b.offsets.is_cuda and b.windows.is_cuda
+    moved = list(iter_tile_batches([i.to(device) for i in images], 128, 0.2, batch_size=5))
+    assert len(cpu) == len(moved)
+    for a, b in zip(cpu, moved):
+        assert {b.tiles.device.type, b.offsets.device.type, b.windows.device.type} == {device.type}
         assert torch.equal(a.tiles, b.tiles.cpu()) and torch.equal(a.windows, b.windows.cpu())
         assert torch.equal(a.image_index, b.image_index.cpu())
-    assert math.isclose(float(shift_boxes(torch.ones(1, 4).cuda(), torch.ones(2).cuda()).sum()), 8.0)
+    assert math.isclose(float(shift_boxes(torch.ones(1, 4, device=device), torch.ones(2, device=device)).sum()), 8.0)
+
+
+def test_gather_windows_any_windows_with_padding(device):
+    from maritime_sod.tiling import gather_windows
+
+    image = torch.arange(2 * 5 * 6, dtype=torch.float32).reshape(2, 5, 6).to(device)
+    windows = torch.tensor([[0, 0, 3, 3], [3, 2, 6, 5], [1, 1, 4, 4]])  # any positions, one size
+    out = gather_windows(image, windows)
+    assert out.shape == (3, 2, 3, 3) and out.device.type == device.type
+    assert torch.equal(out[0], image[:, 0:3, 0:3]) and torch.equal(out[1], image[:, 2:5, 3:6])
+    assert torch.equal(out[2], image[:, 1:4, 1:4])
+    buf = torch.empty(3, 2, 3, 3, device=device)
+    assert gather_windows(image, windows, out=buf) is buf and torch.equal(buf, out)
+    # a window larger than the image on one axis starts at 0 there and reads black beyond the image
+    (tall,) = gather_windows(image, torch.tensor([[2, 0, 5, 8]]))
+    expected = torch.zeros(2, 8, 3, device=device)
+    expected[:, :5] = image[:, :, 2:5]
+    assert torch.equal(tall, expected)
+    assert gather_windows(image, torch.zeros(0, 4, dtype=torch.int64)).shape[0] == 0
+    with pytest.raises(ValueError, match=r"windows: expected a LongTensor\[n, 4\], got \(2,\)"):
+        gather_windows(image, torch.zeros(2, dtype=torch.int64))
+    with pytest.raises(ValueError, match=r"windows: expected 3x3 windows inside the 5x6 image .*row 1 = \[4, 3, 7, 6\]"):
+        gather_windows(image, torch.tensor([[0, 0, 3, 3], [4, 3, 7, 6]]))

@@ -366,8 +366,8 @@ def test_bad_tensors(f, index, value, match):
         (nms, dict(threshold=float("nan")), r"threshold: expected a float in \[0, 1\], got nan"),
         (greedy_nmm, dict(threshold=0.0), r"threshold: expected a float in \(0, 1\], got 0.0"),
         (nmm, dict(threshold=2), r"threshold: expected a float in \(0, 1\], got 2"),
-        (nms, dict(metric="giou"), r"metric: expected one of \['iou', 'ios'\], got 'giou'"),
-        (greedy_nmm, dict(metric="IOS"), r"metric: expected one of \['iou', 'ios'\], got 'IOS'"),
+        (nms, dict(metric="giou"), r"metric: expected one of \['ios', 'iou'\], got 'giou'"),
+        (greedy_nmm, dict(metric="IOS"), r"metric: expected one of \['ios', 'iou'\], got 'IOS'"),
         (merge_predictions, dict(method="soft_nms"), r"method: expected one of \['greedy_nmm', 'nmm', 'nms', 'none'\]"),
     ],
 )
@@ -376,12 +376,11 @@ def test_bad_options(f, kwargs, match):
         f(*GOOD, **kwargs)
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-def test_cuda_parity():
+def test_device_parity(device):
     boxes, scores, labels = random_inputs(3000, 16, size=2000.0, score_levels=50)
-    cuda = [t.cuda() for t in (boxes, scores, labels)]
+    moved = [t.to(device) for t in (boxes, scores, labels)]
     for f in (greedy_nmm, nmm):
-        out = f(*cuda, 0.5)
-        assert out[0].is_cuda
+        out = f(*moved, 0.5)
+        assert out[0].device.type == device.type
         assert_same(tuple(t.cpu() for t in out), f(boxes, scores, labels, 0.5))
-    assert torch.equal(nms(*cuda, 0.5).cpu(), nms(boxes, scores, labels, 0.5))
+    assert torch.equal(nms(*moved, 0.5).cpu(), nms(boxes, scores, labels, 0.5))

@@ -24,13 +24,10 @@ MAVIC = (2160, 3840)  # (height, width)
 MULTI = (933, 1231)  # a real SeaDronesSee multispectral frame size
 TRINITY = (3632, 5456)
 TRINITY_PORTRAIT = (5456, 3632)
-cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-
-
 @pytest.fixture
 def clean_registries(monkeypatch):
-    monkeypatch.setattr(sc, "DSS_TABLES", dict(sc.DSS_TABLES))
-    monkeypatch.setattr(sc, "SCALE_POLICIES", dict(sc.SCALE_POLICIES))
+    monkeypatch.setattr(sc, "DSS_TABLES", sc.DSS_TABLES.copy())
+    monkeypatch.setattr(sc, "SCALE_POLICIES", sc.SCALE_POLICIES.copy())
 
 
 def wh(size):
@@ -40,7 +37,7 @@ def wh(size):
 
 # ------------------------------------------------------------------------------------------------ DSS v1 / v2
 
-# REFERENCE.md section 2; bins are [low, high): an altitude equal to an edge belongs to the upper bin.
+# Thesis Table 3.2 (section 3.4); bins are [low, high): an altitude equal to an edge belongs to the upper bin.
 MAVIC_V1 = [
     (0.5, (640, 360)),
     (49.999, (640, 360)),
@@ -360,22 +357,21 @@ def test_scale_boxes_forms_and_empty():
     assert scale_boxes(b64, (1 / 3, 1 / 3)).dtype == torch.float64
 
 
-@cuda
-def test_resize_device_parity_cuda():
+def test_resize_device_parity(device):
     g = torch.Generator().manual_seed(2)
     img = torch.rand(3, 216, 384, generator=g)
     boxes = torch.tensor([[10.0, 20.0, 100.0, 200.0]])
     for size in ((54, 96), (400, 700)):
         out_cpu, s_cpu = resize_image(img, size)
-        out_gpu, s_gpu = resize_image(img.cuda(), size)
-        assert out_gpu.device.type == "cuda" and s_gpu.device.type == "cuda"
-        assert torch.allclose(out_gpu.cpu(), out_cpu, atol=1e-5)
-        assert torch.equal(s_gpu.cpu(), s_cpu)
-        assert torch.equal(scale_boxes(boxes.cuda(), s_gpu).cpu(), scale_boxes(boxes, s_cpu))
+        out_dev, s_dev = resize_image(img.to(device), size)
+        assert out_dev.device.type == device.type and s_dev.device.type == device.type
+        assert torch.allclose(out_dev.cpu(), out_cpu, atol=1e-5)
+        assert torch.equal(s_dev.cpu(), s_cpu)
+        assert torch.equal(scale_boxes(boxes.to(device), s_dev).cpu(), scale_boxes(boxes, s_cpu))
         u8 = (img * 255).round().to(torch.uint8)
         u_cpu, _ = resize_image(u8, size)
-        u_gpu, _ = resize_image(u8.cuda(), size)  # through float32 on the GPU
-        assert u_gpu.dtype == torch.uint8 and int((u_gpu.cpu().int() - u_cpu.int()).abs().max()) <= 1
+        u_dev, _ = resize_image(u8.to(device), size)  # through float32 on a GPU
+        assert u_dev.dtype == torch.uint8 and int((u_dev.cpu().int() - u_cpu.int()).abs().max()) <= 1
 
 
 # --------------------------------------------------------------------------------------------------- bad input
@@ -484,3 +480,24 @@ def test_bad_resize_and_boxes():
         scale_boxes(torch.tensor([[5.0, 0.0, 1.0, 1.0]]), 2.0)
     with pytest.raises(ValueError, match="boxes"):
         unscale_boxes(torch.zeros(3, 5), 2.0)
+
+
+# ----------------------------------------------------------------------------------------------- target_sizes
+
+
+def test_target_sizes_per_image():
+    # dss_v2, Mavic 4K: 45 m is in [30, 60) -> 1152x648; no altitude -> unchanged; 200 m (>= 150) -> unchanged
+    sizes = sc.target_sizes("dss_v2", [(2160, 3840)] * 3, altitudes=[45.0, None, 200.0])
+    assert sizes == [(648, 1152), (2160, 3840), (2160, 3840)]
+    # the multispectral camera given per image: [0, 150) -> 1152x864 (upscaled, as the thesis does)
+    assert sc.target_sizes(sc.dss_policy("dss_v2"), [(930, 1230)], [60.0], ["trinity_multispectral"]) == [(864, 1152)]
+    assert sc.target_sizes("none", []) == []
+
+
+def test_target_sizes_errors():
+    with pytest.raises(ValueError, match=r"altitudes: expected 2 values \(one per image\), got 1"):
+        sc.target_sizes("dss_v2", [(10, 10)] * 2, altitudes=[1.0])
+    with pytest.raises(ValueError, match=r"cameras: expected 1 cameras \(one per image\), got 2"):
+        sc.target_sizes("dss_v2", [(10, 10)], cameras=[None, None])
+    with pytest.raises(ValueError, match=r"name: expected one of \[.*\], got 'dss_v9'"):
+        sc.target_sizes("dss_v9", [(10, 10)])

@@ -21,19 +21,43 @@ def test_training_reduces_loss_and_writes_checkpoint(trained_ckpt):
     assert m.checkpoint["training"]["epochs"] == 6
 
 
-def test_time_bound(tiny_background, tmp_path):
+def test_time_bound(tiny_background, tmp_path, fake_clock):
     from maritime_sod.vae import train_vae
 
+    # one fake minute per step, 2.5 min: exactly 3 steps, in the first epoch (5 steps of 8 of the 36 patches)
     meta = train_vae(TrainConfig(data=str(tiny_background), out=str(tmp_path / "t.pt"), epochs=50, batch_size=8,
-                                 max_minutes=1e-4, show_progress=False))
-    assert meta["stopped"] == "max_minutes" and meta["epochs"] == 1 and (tmp_path / "t.pt").is_file()
+                                 max_minutes=2.5, progress=False))
+    assert meta["stopped"] == "max_minutes" and meta["steps"] == 3 and meta["epochs"] == 1
+    assert load_vae(tmp_path / "t.pt").checkpoint["training"]["stopped"] == "max_minutes"
+
+
+def test_deprecated_config_names_still_work(tmp_path):
+    with pytest.warns(DeprecationWarning, match="num_threads is deprecated, use threads"):
+        cfg = TrainConfig(data="x.json", out="y.pt", num_threads=1)
+    assert cfg.threads == 1
+    with pytest.warns(DeprecationWarning, match="show_progress is deprecated, use progress"):
+        cfg = TrainConfig(data="x.json", out="y.pt", show_progress=False)
+    assert cfg.progress is False
+    with pytest.warns(DeprecationWarning):
+        cfg = TrainConfig(data="x.json", out="y.pt", threads=2, num_threads=1)
+    assert cfg.threads == 2  # the new name wins
+
+
+def test_threads_are_restored(tiny_background, tmp_path):
+    from maritime_sod.vae import train_vae
+
+    before = torch.get_num_threads()
+    target = 1 if before != 1 else 2
+    train_vae(TrainConfig(data=str(tiny_background), out=str(tmp_path / "t.pt"), epochs=1, batch_size=16,
+                          threads=target, progress=False))
+    assert torch.get_num_threads() == before
 
 
 def test_mixed_threshold(tiny_background, tiny_coco, tmp_path):
     from maritime_sod.vae import train_vae
 
     meta = train_vae(TrainConfig(data=str(tiny_background), out=str(tmp_path / "m.pt"), epochs=1, batch_size=16,
-                                 mixed_data=str(tiny_coco), show_progress=False))
+                                 mixed_data=str(tiny_coco), progress=False))
     cal = meta["calibration"]
     assert cal["mixed_threshold"] > 0 and cal["mixed_ratio"] == [200, 75]
 

@@ -14,11 +14,12 @@ from .objects import ObjectSpec, Part, build_distractor, build_object
 from .recipes import RECIPES, CameraSpec, ImagePlan, Recipe, get_recipe, plan_images
 from .scene import SDS_VAL_CLASS_FREQ, SceneConfig, SceneResult, mask_to_rle, render, render_scene
 from .sea import SEA_CONDITIONS, SeaCondition, get_sea_condition
+from .prepare import prepare_synthetic_data
 
 __all__ = [
     "generate_dataset", "generate_annotations", "make_contact_sheet", "JPEG_QUALITY", "RENDERER_VERSION",
     "ViewGeometry", "ObjectSpec", "Part", "build_object", "build_distractor",
     "RECIPES", "Recipe", "CameraSpec", "ImagePlan", "get_recipe", "plan_images",
     "SceneConfig", "SceneResult", "render_scene", "render", "mask_to_rle", "SDS_VAL_CLASS_FREQ",
-    "SEA_CONDITIONS", "SeaCondition", "get_sea_condition",
+    "SEA_CONDITIONS", "SeaCondition", "get_sea_condition", "prepare_synthetic_data",
 ]

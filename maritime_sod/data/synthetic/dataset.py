@@ -27,6 +27,7 @@ import torch
 from ...classes import CLASS_NAMES, TARGET_CLASS_IDS, coco_categories
 from ...outputs import atomic_write_bytes, atomic_write_text, write_image
 from ...tiling.boxes import xyxy_to_xywh
+from ...validation import check_int, check_positive_int
 from .recipes import ImagePlan, get_recipe, plan_images
 from .scene import render
 
@@ -37,20 +38,6 @@ JPEG_QUALITY = 90
 #: Version of what the renderer draws. Bump it whenever a change alters the images or annotations of a
 #: (recipe, seed): caches of generated sets (the benchmarks' test sets) are keyed on it, so stale ones are not reused.
 RENDERER_VERSION = "3"
-
-
-def _check_count(name: str, value, allow_none: bool = True) -> Optional[int]:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise ValueError(f"{name}: expected a positive int, got {value!r}")
-    return int(value)
-
-
-def _check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: expected a non-negative int, got {seed!r}")
-    return int(seed)
 
 
 def _image_entry(plan: ImagePlan, image_id: int, width: int, height: int) -> dict:
@@ -127,9 +114,9 @@ def generate_annotations(recipe: str = "default", seed: int = 0, num_images: Opt
                          workers: int = 1) -> dict:
     """The COCO dict of a recipe without rendering any pixel (layout only; same annotations as the full render)."""
     rec = get_recipe(recipe)
-    seed = _check_seed(seed)
-    n = _check_count("num_images", num_images) or rec.num_images
-    workers = _check_count("workers", workers, allow_none=False)
+    seed = check_int("seed", seed, minimum=0, what="a non-negative int")
+    n = check_positive_int("num_images", num_images, allow_none=True, what="a positive int") or rec.num_images
+    workers = check_positive_int("workers", workers)
     plans = plan_images(rec, seed, n)
     out = _run([(p, rec.name, None, True) for p in plans], workers, False, "layout")
     return _coco([e for e, _ in out], [a for _, a in out], rec.name, seed)
@@ -153,9 +140,9 @@ def generate_dataset(out_dir: Union[str, Path], recipe: str = "default", seed: i
         Path: the annotation file.
     """
     rec = get_recipe(recipe)
-    seed = _check_seed(seed)
-    n = _check_count("num_images", num_images) or rec.num_images
-    workers = _check_count("workers", workers, allow_none=False)
+    seed = check_int("seed", seed, minimum=0, what="a non-negative int")
+    n = check_positive_int("num_images", num_images, allow_none=True, what="a positive int") or rec.num_images
+    workers = check_positive_int("workers", workers)
     out = Path(out_dir)
     image_dir = out / "images"
     image_dir.mkdir(parents=True, exist_ok=True)

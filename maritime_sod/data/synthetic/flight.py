@@ -66,6 +66,7 @@ import cv2
 import numpy as np
 
 from ...classes import CLASS_NAMES
+from ...validation import check_int
 from ...tiling.camera import Camera, get_camera
 from .geometry import ViewGeometry
 from .objects import ObjectSpec, build_distractor, build_object, draw_effects, rasterize
@@ -232,12 +233,6 @@ class FlightPlan:
         }
 
 
-def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name}: expected an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _resolve_camera(camera: Union[str, Camera], size: Optional[Tuple[int, int]]) -> Camera:
     if isinstance(camera, str):
         cam = get_camera(camera)
@@ -248,7 +243,7 @@ def _resolve_camera(camera: Union[str, Camera], size: Optional[Tuple[int, int]])
     if size is not None:
         if not (isinstance(size, (tuple, list)) and len(size) == 2):
             raise ValueError(f"size: expected (width, height) in pixels, got {size!r}")
-        w, h = (_check_int("size", v, 16) for v in size)
+        w, h = (check_int("size", v, 16) for v in size)
         cam = cam.with_size(w, h)
     return cam
 
@@ -384,8 +379,8 @@ def plan_flight(scenario: str, frames: Optional[int] = None, seed: int = 0,
     """
     if scenario not in _PLANNERS:
         raise ValueError(f"scenario: expected one of {list(SCENARIOS)}, got {scenario!r}")
-    n = DEFAULT_FRAMES[scenario] if frames is None else _check_int("frames", frames, 2)
-    seed = _check_int("seed", seed, 0)
+    n = DEFAULT_FRAMES[scenario] if frames is None else check_int("frames", frames, 2)
+    seed = check_int("seed", seed, 0)
     cam = _resolve_camera(camera, size)
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps: expected a positive number, got {fps!r}")

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Dict, List, Tuple
+from typing import List, Tuple
 
 import numpy as np
 
+from ...registry import Registry
 from ...tiling.camera import get_camera
 from .scene import SceneConfig
 from .sea import SEA_CONDITIONS
@@ -95,7 +96,7 @@ _SDS_CAMERAS = (
 )
 
 #: Recipes by name.
-RECIPES: Dict[str, Recipe] = {
+RECIPES: Registry = Registry("recipe", {
     r.name: r
     for r in (
         Recipe("default", 40, 0, _SDS_CAMERAS, description="benchmark test set, SeaDronesSee-like mix"),
@@ -108,17 +109,14 @@ RECIPES: Dict[str, Recipe] = {
         Recipe("background", 200, 3, _SDS_CAMERAS, background=True,
                description="object-free sea (with distractors) for VAE training"),
     )
-}
+})
 
 
 def get_recipe(name: str) -> Recipe:
     """The recipe called ``name``; ValueError listing the known names otherwise."""
     if isinstance(name, Recipe):
         return name
-    try:
-        return RECIPES[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"recipe: expected one of {sorted(RECIPES)}, got {name!r}") from None
+    return RECIPES.get(name)
 
 
 def _quotas(weights: List[float], n: int) -> List[int]:

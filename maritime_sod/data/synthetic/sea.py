@@ -22,6 +22,7 @@ from typing import Dict, Optional, Tuple
 import cv2
 import numpy as np
 
+from ...registry import Registry
 from .geometry import ViewGeometry
 
 __all__ = ["SeaCondition", "SEA_CONDITIONS", "get_sea_condition", "SeaParams", "sample_sea_params", "SeaFields",
@@ -75,7 +76,7 @@ class SeaCondition:
 
 
 #: Sea conditions by name (recorded per image in ``meta["sea_condition"]``).
-SEA_CONDITIONS: Dict[str, SeaCondition] = {
+SEA_CONDITIONS: Registry = Registry("sea condition", {
     c.name: c
     for c in (
         SeaCondition("calm_blue", ("deep_blue", "ocean_blue"), (0.03, 0.06), (3.0, 12.0), (0.0, 0.002),
@@ -93,15 +94,12 @@ SEA_CONDITIONS: Dict[str, SeaCondition] = {
         SeaCondition("dark", ("near_black", "deep_blue"), (0.04, 0.10), (3.0, 15.0), (0.0, 0.01),
                      (0.1, 0.4), (0.05, 0.3), 0.1, (0.0, 0.06), (0.55, 0.85), (3.0, 6.0)),
     )
-}
+})
 
 
 def get_sea_condition(name: str) -> SeaCondition:
     """The sea condition called ``name``; ValueError listing the known names otherwise."""
-    try:
-        return SEA_CONDITIONS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"sea_condition: expected one of {sorted(SEA_CONDITIONS)}, got {name!r}") from None
+    return SEA_CONDITIONS.get(name)
 
 
 @dataclass

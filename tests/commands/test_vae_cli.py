@@ -1,3 +1,4 @@
+"""CLI: `maritime-sod anomaly` and `maritime-sod train-vae` (fixtures: tests/conftest.py)."""
 import json
 
 import cv2

@@ -1,4 +1,4 @@
-"""CLI smoke: ``maritime-sod train-detector`` and ``maritime-sod detect`` with a tiny checkpoint."""
+"""CLI: `maritime-sod train-detector` and `maritime-sod detect` (single and two-stage) with a tiny checkpoint."""
 import json
 
 import pytest
@@ -13,12 +13,10 @@ def tiny_ckpt(toy_coco, tmp_path_factory):
     out = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
     metrics = out.parent / "metrics.json"
     threads = torch.get_num_threads()
-    try:
-        rc = main(["train-detector", "--train", str(toy_coco), "--val", str(toy_coco), "--out", str(out),
-                   "--epochs", "2", "--batch-size", "3", "--crop-size", "64", "--no-progress", "--threads", "1",
-                   "--test", str(toy_coco), "--test-tile-size", "64", "--metrics-out", str(metrics)])
-    finally:
-        torch.set_num_threads(threads)
+    rc = main(["train-detector", "--train", str(toy_coco), "--val", str(toy_coco), "--out", str(out),
+               "--epochs", "2", "--batch-size", "3", "--crop-size", "64", "--no-progress", "--threads", "1",
+               "--test", str(toy_coco), "--test-tile-size", "64", "--metrics-out", str(metrics)])
+    assert torch.get_num_threads() == threads  # --threads applies to the training only
     assert rc == 0
     report = json.loads(metrics.read_text())
     assert report["steps"] == 4 and "AP50" in report["val"] and "AP50" in report["test"]
@@ -56,14 +54,14 @@ def test_detect_errors(tiny_ckpt, tmp_path, capsys):
     assert "--train: expected a COCO annotation file" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("flag,expected", [([], 2), (["--class-agnostic"], 1)])
+@pytest.mark.parametrize("flag,expected", [([], 1), (["--class-agnostic"], 1), (["--no-consensus"], 2)])
 def test_detect_class_agnostic_merges_across_classes(monkeypatch, tmp_path, flag, expected):
     import numpy as np
 
     import maritime_sod.models as models
     from maritime_sod.data.image import save_image
 
-    from .stubs import FixedBoxModel
+    from models.stubs import FixedBoxModel  # tests/models/stubs.py
 
     # one object, seen as a swimmer (0.9) and as a boat (0.6) by a hesitating detector
     stub = FixedBoxModel([[10.0, 10.0, 30.0, 30.0], [11.0, 10.0, 31.0, 30.0]], scores=[0.9, 0.6], labels=[1, 2])
@@ -77,3 +75,30 @@ def test_detect_class_agnostic_merges_across_classes(monkeypatch, tmp_path, flag
     results = json.loads((out / "detections.json").read_text())
     assert len(results) == expected
     assert results[0]["category_id"] == 1 and results[0]["score"] == pytest.approx(0.9)
+
+
+def test_cli_detect_two_stage(tmp_path, monkeypatch):
+    from maritime_sod.models import TwoStageDetector
+    from maritime_sod.data.image import save_image
+    from maritime_sod.models import DEFAULT_PRESET, build_detector, save_checkpoint
+
+    ckpt = tmp_path / "random.pt"
+    save_checkpoint(ckpt, build_detector(DEFAULT_PRESET))
+    sea = torch.full((3, 700, 900), 0.2)  # 2 x 2 tiles
+    sea[:, 100:110, 150:162] = 0.95
+    save_image(tmp_path / "sea.png", sea)
+    calls = []
+    forward = TwoStageDetector.forward
+
+    def spy(self, *args, **kwargs):
+        out = forward(self, *args, **kwargs)
+        st = self.last_stats
+        calls.append((type(self.proposer).__name__, st["rois"] > 0, st["crops"] + st["sliced_tiles"]))
+        return out
+
+    monkeypatch.setattr(TwoStageDetector, "forward", spy)
+    out = tmp_path / "out"
+    rc = main(["detect", str(tmp_path / "sea.png"), "--weights", str(ckpt), "--two-stage", "--proposer", "otsu",
+               "--altitude", "30", "--out", str(out), "--no-progress", "--no-draw"])
+    assert rc == 0 and (out / "detections.json").is_file()
+    assert calls == [("OtsuProposer", True, 1)]  # one crop instead of 4 tiles

@@ -1,0 +1,102 @@
+"""maritime_sod.models.core: the inference core the pipelines compose (values derived by hand)."""
+import pytest
+import torch
+
+from maritime_sod.models import SlicedDetector
+from maritime_sod.models.core import (Detections, LazyFrames, MergeSpec, detect_windows, merge_per_image,
+                                      prepare_images, rescale, run_model, size_scale, unscale_results)
+
+from .stubs import FixedBoxModel
+
+
+def test_run_model_flattens_outputs_with_the_input_index():
+    model = FixedBoxModel([[1, 2, 3, 4], [5, 6, 7, 8]], scores=[0.9, 0.8], labels=[1, 2])
+    dets = run_model(model, [torch.zeros(3, 8, 8)] * 3)
+    assert dets.boxes.shape == (6, 4) and dets.image.tolist() == [0, 0, 1, 1, 2, 2]
+    assert dets.labels.tolist() == [1, 2] * 3 and len(dets) == 6
+
+
+def test_detect_windows_shifts_boxes_and_clips_them_to_their_window():
+    # a box reaching outside its 640 px window at (100, 200): shifted by (100, 200), then clipped to the window
+    model = FixedBoxModel([[-10.0, 5.0, 700.0, 30.0]])
+    windows = torch.tensor([[100, 200, 740, 840], [0, 0, 640, 640]])
+    dets = detect_windows(model, [torch.zeros(3, 640, 640)] * 2, windows, torch.tensor([3, 5]))
+    assert dets.boxes.tolist() == [[100.0, 205.0, 740.0, 230.0], [0.0, 5.0, 640.0, 30.0]]
+    assert dets.image.tolist() == [3, 5]
+
+
+def test_merge_per_image_clips_drops_and_merges_each_image():
+    boxes = torch.tensor([[10.0, 10.0, 50.0, 50.0],    # image 0, kept
+                          [12.0, 12.0, 48.0, 48.0],    # image 0, suppressed by the first (IoU 0.81 > 0.5)
+                          [90.0, 90.0, 130.0, 95.0],   # image 0, clipped to x2 = 100
+                          [120.0, 0.0, 150.0, 10.0],   # image 0, entirely outside the 100 px frame: dropped
+                          [0.0, 0.0, 5.0, 5.0],        # image 1, below the score threshold
+                          [1.0, 1.0, 9.0, 9.0]])       # image 1, kept
+    dets = Detections(boxes, torch.tensor([0.9, 0.8, 0.7, 0.95, 0.05, 0.6]), torch.ones(6, dtype=torch.int64),
+                      torch.tensor([0, 0, 0, 0, 1, 1]))
+    out = merge_per_image(dets, [(100, 100), (20, 20), (30, 30)], MergeSpec("nms", "iou", 0.5), score_threshold=0.1)
+    assert len(out) == 3
+    assert out[0]["boxes"].tolist() == [[10.0, 10.0, 50.0, 50.0], [90.0, 90.0, 100.0, 95.0]]
+    assert out[0]["scores"].tolist() == pytest.approx([0.9, 0.7])
+    assert out[1]["boxes"].tolist() == [[1.0, 1.0, 9.0, 9.0]]
+    assert out[2]["boxes"].shape == (0, 4) and out[2]["labels"].dtype == torch.int64
+
+
+def test_merge_per_image_without_detections():
+    out = merge_per_image(Detections.empty(), [(10, 10)] * 2, MergeSpec())
+    assert [o["boxes"].shape for o in out] == [(0, 4), (0, 4)]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(merge="wbf"), r"merge: expected one of \['greedy_nmm', 'nmm', 'nms', 'none'\], got 'wbf'"),
+    (dict(match_metric="giou"), r"match_metric: expected one of \['ios', 'iou'\], got 'giou'"),
+    (dict(match_threshold=1.5), r"match_threshold: expected a float in \[0, 1\], got 1.5"),
+])
+def test_merge_spec_errors(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MergeSpec(**kwargs)
+
+
+def test_rescale_and_unscale_results_round_trip():
+    image = torch.zeros(3, 200, 300, dtype=torch.uint8)
+    (scaled, same), (scale, none) = rescale([image, image], [(100, 150), (200, 300)])
+    assert scaled.dtype == torch.float32 and scaled.shape == (3, 100, 150) and none is None
+    assert same.dtype == torch.float32 and same.shape == (3, 200, 300)
+    assert scale.tolist() == [0.5, 0.5] and size_scale((200, 300), (100, 150)).tolist() == [0.5, 0.5]
+    res = {"boxes": torch.tensor([[10.0, 20.0, 160.0, 40.0]]), "scores": torch.tensor([0.5]),
+           "labels": torch.tensor([1])}
+    back = unscale_results([res, res], [scale, None], [(200, 300), (200, 300)])
+    assert back[0]["boxes"].tolist() == [[20.0, 40.0, 300.0, 80.0]]  # 320 clipped to the 300 px width
+    assert back[1]["boxes"].tolist() == [[10.0, 20.0, 160.0, 40.0]]
+
+
+def test_lazy_frames_convert_each_frame_once():
+    frames = LazyFrames([torch.full((3, 40, 60), 255, dtype=torch.uint8)], [(20, 30)])
+    assert frames.full(0).dtype == torch.float32 and frames.full(0) is frames.full(0)
+    assert frames.scaled(0).shape == (3, 20, 30) and float(frames.scaled(0).max()) == pytest.approx(1.0)
+
+
+def test_validation_can_be_skipped_for_trusted_float_frames():
+    frame = torch.full((3, 16, 16), 2.0)  # out of range
+    with pytest.raises(ValueError, match=r"image: expected float values in \[0, 1\], got range \[2, 2\]"):
+        prepare_images([frame])
+    (same,) = prepare_images([frame], validate=False)
+    assert float(same.max()) == 2.0  # passed on unchecked and unclamped
+    det = SlicedDetector(FixedBoxModel([[1, 1, 4, 4]]), tile_size=16, validate=False)
+    assert det([frame])[0]["boxes"].tolist() == [[1.0, 1.0, 4.0, 4.0]]
+    with pytest.raises(ValueError, match="image: expected float values in"):
+        SlicedDetector(FixedBoxModel([[1, 1, 4, 4]]), tile_size=16)([frame])
+
+
+def test_sliced_detector_detect_and_detections_api(float_dtype):
+    # one 8 px box per 16 px tile of a 16 x 32 frame (2 tiles, no overlap): two boxes, shifted by 0 and 16
+    det = SlicedDetector(FixedBoxModel([[2, 2, 10, 10]]), tile_size=16, overlap=0, merge="none")
+    frame = torch.zeros(3, 16, 32, dtype=float_dtype)
+    raw = det.detections([frame.float()])
+    assert raw.boxes.tolist() == [[2.0, 2.0, 10.0, 10.0], [18.0, 2.0, 26.0, 10.0]]
+    assert det.detect([frame.float()])[0]["boxes"].tolist() == raw.boxes.tolist()
+    assert det([frame])[0]["boxes"].tolist() == raw.boxes.tolist()
+    det.merge = "greedy_nmm"  # the merge settings stay checked when changed
+    assert det.merge_spec.merge == "greedy_nmm"
+    with pytest.raises(ValueError, match="merge: expected one of"):
+        det.merge = "wbf"

@@ -1,0 +1,58 @@
+"""Accuracy regression guard for the shipped detector weights (maritime_sod/weights/detector.pt).
+
+Three fixed synthetic 1920 x 1080 frames (DJI M210 1080p camera at 20, 35 and 50 m, calm sea, 12 objects each:
+35 objects were placed) through the sliced detector of the benchmark (640 px tiles, 20 % overlap, NMS IoU 0.5,
+score >= 0.05). With the weights shipped when this test was written the frames give AP50 0.276 (COCO, 5 classes)
+and a class-agnostic recall of 29 of 35 objects (0.83) at IoU 0.5 and score >= 0.1. The floors are far below
+(AP50 0.12, recall 0.5), so a better detector passes them too, while a broken checkpoint, a wrong class mapping,
+a normalisation or box-mapping bug, or a much weaker retrained detector does not.
+"""
+import pytest
+import torch
+
+from maritime_sod.classes import coco_categories
+from maritime_sod.data.synthetic import render_scene
+from maritime_sod.eval import evaluate_coco
+from maritime_sod.models import SlicedDetector, load_detector
+from maritime_sod.tiling import box_iou, xyxy_to_xywh
+
+FRAMES = (("dji_m210_1080p", 20.0, 11), ("dji_m210_1080p", 35.0, 12), ("dji_m210_1080p", 50.0, 13))
+AP50_FLOOR = 0.12
+RECALL_FLOOR = 0.5
+
+
+@pytest.fixture(scope="module")
+def frames_and_predictions():
+    frames = [render_scene(cam, alt, seed=seed, num_objects=12, sea_condition="calm_blue") for cam, alt, seed in FRAMES]
+    detector = SlicedDetector(load_detector(), tile_size=640, overlap=0.2, batch_size=8, merge="nms",
+                              match_metric="iou", score_threshold=0.05)
+    outs = detector([torch.from_numpy(image).permute(2, 0, 1).contiguous() for image, _ in frames])
+    return frames, outs
+
+
+def test_ap50_on_fixed_frames_stays_above_the_floor(frames_and_predictions):
+    frames, outs = frames_and_predictions
+    images, gts, dets = [], [], []
+    for i, ((image, anns), out) in enumerate(zip(frames, outs), start=1):
+        images.append({"id": i, "width": image.shape[1], "height": image.shape[0], "file_name": f"{i}.jpg"})
+        for a in anns:
+            x, y, w, h = xyxy_to_xywh(torch.tensor([a["bbox"]]))[0].tolist()
+            gts.append({"id": len(gts) + 1, "image_id": i, "category_id": a["category_id"], "bbox": [x, y, w, h],
+                        "area": w * h, "iscrowd": 0})
+        for box, score, label in zip(xyxy_to_xywh(out["boxes"]).tolist(), out["scores"].tolist(),
+                                     out["labels"].tolist()):
+            dets.append({"image_id": i, "category_id": label, "bbox": box, "score": score})
+    assert len(gts) >= 30  # the scenes were drawn as described in the module docstring
+    metrics = evaluate_coco({"images": images, "annotations": gts, "categories": coco_categories()}, dets)
+    assert metrics["AP50"] >= AP50_FLOOR, metrics["AP50"]
+
+
+def test_most_objects_are_found(frames_and_predictions):
+    frames, outs = frames_and_predictions
+    found = total = 0
+    for (_, anns), out in zip(frames, outs):
+        gt = torch.tensor([a["bbox"] for a in anns])
+        iou = box_iou(gt, out["boxes"][out["scores"] >= 0.1])
+        found += int((iou.max(1).values >= 0.5).sum()) if iou.shape[1] else 0
+        total += len(anns)
+    assert found / total >= RECALL_FLOOR, (found, total)
