@@ -107,7 +107,8 @@ class Setup:
     run: Callable[[torch.Tensor, dict], Dict[str, torch.Tensor]]
     tiles: Callable[[int, int, dict], int]
     #: optional ``stats() -> dict[str, float]`` read right after each timed ``run``; each key is averaged over the
-    #: images and added to the row (e.g. the two-stage rows' ``pixel_share``, ``proposer_ms``, ``detector_ms``).
+    #: images and added to the row (e.g. the two-stage rows' ``detector_pixel_ratio``, ``proposer_ms``,
+    #: ``detector_ms``).
     stats: Optional[Callable[[], Dict[str, float]]] = None
 
 
@@ -220,8 +221,9 @@ def _two_stage_setup(name: str, detector, sliced, camera=None) -> Optional[Setup
     with the named proposer (``vae``: the shipped VAE) around the shared sliced detector, dss_v2 scaling.
 
     ``tiles`` is the number of detector inputs the image cost (crops, plus tiles of any full sliced pass);
-    ``stats`` gives the per-image ``pixel_share`` (pixels sent to the detector / pixels of the DSS-scaled frame),
-    ``proposer_ms`` and ``detector_ms`` (second stage: planning, crop extraction, detector, merging). Returns
+    ``stats`` gives the per-image ``detector_pixel_ratio`` (pixels sent to the detector / pixels of the DSS-scaled
+    frame; ``pixel_share`` in results written before it was renamed), ``proposer_ms`` and ``detector_ms``
+    (second stage: planning, crop extraction, detector, merging). Returns
     None (row skipped, reason on stderr) when the proposer cannot be built, e.g. the VAE weights are missing.
     """
     try:
@@ -244,7 +246,7 @@ def _two_stage_setup(name: str, detector, sliced, camera=None) -> Optional[Setup
 
     def stats():
         st = det.last_stats
-        return {"pixel_share": st["pixel_share"], "proposer_ms": 1000.0 * st["proposer_s"],
+        return {"detector_pixel_ratio": st["detector_pixel_ratio"], "proposer_ms": 1000.0 * st["proposer_s"],
                 "detector_ms": 1000.0 * st["detector_s"]}
 
     return Setup(name, run, tiles, stats=stats)

@@ -149,6 +149,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="two-stage detection: ROI proposals, then the detector only on crops around them")
     p.add_argument("--proposer", default="vae", choices=names("proposer"),
                    help="first stage of --two-stage (default vae: the shipped VAE anomaly proposer; otsu: OpenCV)")
+    p.add_argument("--vae-weights", default=None, metavar="CKPT",
+                   help="VAE checkpoint for --two-stage --proposer vae (written by `maritime-sod train-vae`; "
+                        "default: the shipped maritime_sod/weights/vae_compact.pt)")
     for add_arguments, _ in _EXTENSIONS:
         add_arguments(p)
     p.set_defaults(func=run)
@@ -188,6 +191,13 @@ def check_options(args: argparse.Namespace) -> None:
         check_unit_interval(args.match_threshold, "--match-threshold", open_low=args.merge != "nms")
     if args.camera is not None and args.camera not in CAMERAS:
         raise ValueError(f"--camera: expected one of {sorted(CAMERAS)}, got {args.camera!r}")
+    vae_weights = getattr(args, "vae_weights", None)
+    if vae_weights is not None:
+        if not getattr(args, "two_stage", False) or args.proposer != "vae":
+            got = f"--proposer {args.proposer}" if getattr(args, "two_stage", False) else "no --two-stage"
+            raise ValueError(f"--vae-weights: needs --two-stage with --proposer vae, got {got}")
+        if not Path(vae_weights).is_file():
+            raise ValueError(f"--vae-weights: expected a VAE checkpoint file, got {vae_weights!r} (no such file)")
 
 
 # ------------------------------------------------------------------------------------------------- pipeline
@@ -298,12 +308,21 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
     threshold, source = operating_threshold(args)
     model = load_detector(args.weights, device=device)
     two_stage = args.proposer if getattr(args, "two_stage", False) else None
+    two_stage_options = None
+    if two_stage == "vae" and getattr(args, "vae_weights", None) is not None:
+        from ..vae.train import load_vae
+
+        try:
+            vae = load_vae(args.vae_weights, map_location=device)
+        except ValueError as exc:
+            raise ValueError(f"--vae-weights: {exc}") from exc
+        two_stage_options = {"vae": vae}
     field_detector = build_field_detector(
         model, policy=args.policy, camera=args.camera, size_prior=None if args.no_size_prior else "default",
         score_threshold=threshold, consensus_iou=None if args.no_consensus else args.consensus_iou,
         tile_size=args.tile_size, overlap=args.overlap, batch_size=args.batch_size, merge=args.merge,
         match_metric=args.match_metric, match_threshold=args.match_threshold,
-        full_image_pass=args.full_image_pass, two_stage=two_stage)
+        full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options)
     return DetectPipeline(field_detector, threshold, source, args)
 
 

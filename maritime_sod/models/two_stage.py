@@ -15,9 +15,12 @@ detector only sees detector-sized crops around them. `TwoStageDetector.forward` 
 5. **Merge**: boxes mapped to original pixels and merged per image as tiles are (`merge_per_image`); the size
    prior.
 
-An image without ROIs gets no detections (`no_roi="none"`) or the full DSS-sliced pass (`no_roi="sliced"`). An
-image whose ROIs need at least as many crops as the full pass has tiles gets the full pass (`cap_crops=True`):
-the two-stage pipeline never costs more detector inputs than the DSS-sliced one. An image the DSS policy scales to
+An image without ROIs gets no detections (`no_roi="none"`) or the full DSS-sliced pass (`no_roi="sliced"`). Only
+the `max_rois` best-scored ROIs of an image are kept (default 64; ties keep the proposer's order). An image whose
+planned crops would cost at least as many detector-input pixels (`crops * crop_size^2`) as its full DSS-sliced
+pass (`tiles * tile_h * tile_w`) gets the full pass instead (`cap_crops=True`, counted in
+`last_stats["fallback_images"]`): by construction the two-stage pipeline never sends the detector more pixels
+than the DSS-sliced one. An image the DSS policy scales to
 a single tile (`direct_max_tiles=1`, e.g. a 4K frame below 30 m) skips the proposer and gets that tile.
 """
 from __future__ import annotations
@@ -64,7 +67,12 @@ class TwoStageDetector(nn.Module):
         crop_overlap: overlap of the crops tiling an ROI larger than a crop (and of the full sliced pass of a raw
             model).
         extract: "auto", "resize" or "roi_align" (module docstring, step 4).
-        cap_crops: give an image the full sliced pass when its ROIs need at least as many crops.
+        cap_crops: give an image the full sliced pass when its crops would cost at least as many detector-input
+            pixels as that pass (module docstring).
+        max_rois: keep only this many ROIs per image, the best-scored (None: all).
+        altitude_proposals: call the proposer as `proposer(images, altitudes=..., cameras=...)` with each staged
+            image's altitude and camera (None where unknown), e.g. for the altitude-aware scaling of
+            `maritime_sod.vae.RoiProposer` (thesis sections 3.5.2 and 5.2); False (default): `proposer(images)`.
         proposer_input: "original" (the proposer sees the input images; the interface's contract) or "scaled"
             (it sees the DSS-scaled frames and returns boxes in their pixels: a cheaper first stage for a
             size-dependent proposer such as Otsu; the resize is then counted in `proposer_s`).
@@ -79,10 +87,32 @@ class TwoStageDetector(nn.Module):
     `altitudes`: metres or None per image (else read from `metas[i]` by `maritime_sod.meta`); `cameras`: a
     Camera, preset name or None per image; `metas`: dataset meta dicts.
 
+    Your own proposer: any callable `images -> list of dict(boxes Tensor[K, 4], scores Tensor[K])` (boxes in the
+    pixels of the images it is given: the originals, or the DSS-scaled frames with `proposer_input="scaled"`), e.g.
+
+        def bright_spots(images):  # list of Tensor[3, H, W], float in [0, 1]
+            out = []
+            for im in images:
+                ys, xs = (im.mean(0) > 0.9).nonzero(as_tuple=True)
+                boxes = (torch.stack([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1])[None].float()
+                         if len(xs) else torch.zeros(0, 4))
+                out.append({"boxes": boxes, "scores": torch.ones(len(boxes))})
+            return out
+
+        det = TwoStageDetector(bright_spots, SlicedDetector(load_detector()), no_roi="sliced")
+        results = det(images, altitudes=[60.0] * len(images))
+
+    To pick it by name (`from_names`, `maritime-sod detect --two-stage --proposer NAME`), register a factory with
+    `maritime_sod.proposers.register_proposer(NAME, factory)`. With `altitude_proposals=True` it is called as
+    `proposer(images, altitudes=..., cameras=...)`.
+
     After each call `last_stats` holds: `images`, `rois` (proposals kept), `regions` (after growth and merging),
     `crops` (crops sent to the detector), `sliced_images` and `sliced_tiles` (full passes), `direct_images` (full
-    passes without proposals, see `direct_max_tiles`), `pixel_share` (pixels sent to the detector / pixels of the
-    DSS-scaled frames), `proposer_s` (first stage), `detector_s` (everything after it: planning, extraction,
+    passes without proposals, see `direct_max_tiles`), `fallback_images` (images whose crops would have cost at
+    least their full pass, see `cap_crops`), `detector_pixel_ratio` (pixels sent to the detector / pixels of the
+    DSS-scaled frames; above 1 the detector saw more pixels than the frames have, e.g. overlapping crops or
+    tiles), `pixel_share` (deprecated alias of `detector_pixel_ratio`, to be removed in the next release),
+    `proposer_s` (first stage), `detector_s` (everything after it: planning, extraction,
     detector, merging) and `model_s` (detector calls only), in seconds (CUDA synchronised).
     """
 
@@ -91,7 +121,8 @@ class TwoStageDetector(nn.Module):
                  no_roi: str = "none", merge: Optional[str] = None, match_metric: Optional[str] = None,
                  match_threshold: Optional[float] = None, batch_size: Optional[int] = None,
                  crop_overlap: Union[float, int] = 0.2, extract: str = "auto", cap_crops: bool = True,
-                 proposer_input: str = "original", direct_max_tiles: int = 1, size_prior: Any = "default") -> None:
+                 proposer_input: str = "original", direct_max_tiles: int = 1, size_prior: Any = "default",
+                 max_rois: Optional[int] = 64, altitude_proposals: bool = False) -> None:
         super().__init__()
         if not callable(proposer):
             raise ValueError(f"proposer: expected a callable images -> list of dict(boxes, scores), "
@@ -107,6 +138,8 @@ class TwoStageDetector(nn.Module):
         self.min_roi_score = check_number("min_roi_score", min_roi_score, allow_none=True)
         self.no_roi = check_choice("no_roi", no_roi, ("none", "sliced"))
         self.direct_max_tiles = check_int("direct_max_tiles", direct_max_tiles, minimum=0)
+        self.max_rois = None if max_rois is None else check_positive_int("max_rois", max_rois)
+        self.altitude_proposals = bool(altitude_proposals)
         self.proposer_input = check_choice("proposer_input", proposer_input, ("original", "scaled"))
         self.extract = check_choice("extract", extract, ("auto", "resize", "roi_align"))
         if isinstance(crop_overlap, float) and not 0.0 <= crop_overlap < 1.0:
@@ -142,7 +175,7 @@ class TwoStageDetector(nn.Module):
         return (f"crop_size={self.crop_size}, context_px={self.context_px}, min_roi_score={self.min_roi_score}, "
                 f"no_roi={self.no_roi!r}, crop_overlap={self.crop_overlap}, extract={self.extract!r}, "
                 f"cap_crops={self.cap_crops}, proposer_input={self.proposer_input!r}, "
-                f"direct_max_tiles={self.direct_max_tiles}")
+                f"direct_max_tiles={self.direct_max_tiles}, max_rois={self.max_rois}")
 
     def train(self, mode: bool = True) -> "TwoStageDetector":
         """Inference-only wrapper: the detector stays in eval mode, the proposer too when it is a module."""
@@ -191,7 +224,7 @@ class TwoStageDetector(nn.Module):
         direct = [i for i, t in enumerate(targets) if self._tiles(t) <= self.direct_max_tiles]
         staged = [i for i in range(len(imgs)) if i not in direct]
         with timer("proposer_s"):
-            proposals = self._propose(frames, staged)
+            proposals = self._propose(frames, staged, geometry)
         with timer("detector_s"):
             plans, full, stats = self._plan(proposals, sizes, targets, direct)
             crops = self._detect_crops(frames, plans, sizes, targets, timer)
@@ -204,12 +237,12 @@ class TwoStageDetector(nn.Module):
                     results[i] = res
             results = apply_size_prior(results, geometry, sizes, self.size_prior)
         sliced_tiles = sum(self._tiles(targets[i]) for i in full)
-        th, tw = (self.sliced.tile_size,) * 2 if isinstance(self.sliced.tile_size, int) else self.sliced.tile_size
         n_crops = sum(p.shape[0] for p in plans.values())
+        ratio = (n_crops * self.crop_size ** 2 + sliced_tiles * self._tile_pixels()) / sum(h * w for h, w in targets)
         self.last_stats = {
             "images": len(imgs), **stats, "crops": n_crops, "sliced_images": len(full), "direct_images": len(direct),
-            "sliced_tiles": sliced_tiles, **timer.totals,
-            "pixel_share": (n_crops * self.crop_size ** 2 + sliced_tiles * th * tw) / sum(h * w for h, w in targets),
+            "sliced_tiles": sliced_tiles, **timer.totals, "detector_pixel_ratio": ratio,
+            "pixel_share": ratio,  # deprecated alias of detector_pixel_ratio (one release)
         }
         return results
 
@@ -219,34 +252,55 @@ class TwoStageDetector(nn.Module):
         """Tiles of the full sliced pass of a scaled frame of `size`."""
         return count_tiles(size[0], size[1], self.sliced.tile_size, self.sliced.overlap)
 
-    def _propose(self, frames: LazyFrames, staged: List[int]) -> Dict[int, Tuple[Tensor, Tensor]]:
+    def _tile_pixels(self) -> int:
+        """Pixels of one tile of the full sliced pass."""
+        t = self.sliced.tile_size
+        th, tw = (t, t) if isinstance(t, int) else t
+        return int(th) * int(tw)
+
+    def _crop_cap(self, size: Tuple[int, int]) -> int:
+        """Fewest crops costing at least as many detector-input pixels as the full sliced pass of `size`."""
+        full = self._tiles(size) * self._tile_pixels()
+        return max(1, -(-full // self.crop_size ** 2))
+
+    def _propose(self, frames: LazyFrames, staged: List[int], geometry: list) -> Dict[int, Tuple[Tensor, Tensor]]:
         """Stage 1: checked (boxes, scores) on the CPU per staged image, in the pixels the proposer saw."""
         if not staged:
             return {}
         inputs = [frames.scaled(i) if self.proposer_input == "scaled" else frames.full(i) for i in staged]
-        return dict(zip(staged, check_proposals(self.proposer(inputs), len(staged), self.min_roi_score)))
+        if self.altitude_proposals:
+            out = self.proposer(inputs, altitudes=[geometry[i][0] for i in staged],
+                                cameras=[geometry[i][1] for i in staged])
+        else:
+            out = self.proposer(inputs)
+        return dict(zip(staged, check_proposals(out, len(staged), self.min_roi_score)))
 
     def _plan(self, proposals: Dict[int, Tuple[Tensor, Tensor]], sizes: List[Tuple[int, int]],
               targets: List[Tuple[int, int]], direct: List[int]) -> Tuple[Dict[int, Tensor], List[int], dict]:
         """Crop windows per image (scaled-frame pixels, CPU), the images that get the full pass, and counts."""
         plans: Dict[int, Tensor] = {}
         full = list(direct)
-        n_rois = n_regions = 0
+        n_rois = n_regions = n_fallback = 0
         for i, (boxes, scores) in proposals.items():
             nh, nw = targets[i]
+            if self.max_rois is not None and boxes.shape[0] > self.max_rois:
+                keep = torch.sort(scores, descending=True, stable=True)[1][:self.max_rois]
+                boxes, scores = boxes[keep], scores[keep]
             scale = None if self.proposer_input == "scaled" else size_scale(sizes[i], targets[i])
             regions, rscores = roi_regions(boxes, scores, scale, nh, nw, self.context_px)
             n_rois, n_regions = n_rois + int(boxes.shape[0]), n_regions + int(regions.shape[0])
-            cap = self._tiles(targets[i]) if self.cap_crops else None
+            cap = self._crop_cap(targets[i]) if self.cap_crops else None
             windows = plan_crops(regions, nh, nw, self.crop_size, rscores, self.crop_overlap, max_crops=cap)
             if windows.shape[0] == 0:
                 if self.no_roi == "sliced":
                     full.append(i)
             elif cap is not None and windows.shape[0] >= cap:
                 full.append(i)
+                n_fallback += 1
             else:
                 plans[i] = windows
-        return plans, sorted(full), {"rois": n_rois, "regions": n_regions}
+        return plans, sorted(full), {"rois": n_rois, "regions": n_regions,
+                                   "fallback_images": n_fallback}
 
     def _detect_crops(self, frames: LazyFrames, plans: Dict[int, Tensor], sizes: List[Tuple[int, int]],
                       targets: List[Tuple[int, int]], timer: StageTimer) -> Detections:

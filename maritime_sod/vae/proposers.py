@@ -23,10 +23,17 @@ background patches of all sea conditions; see `maritime_sod.vae.train`): a histo
 in two, so without the floor a clean sea would still give ROIs; with it, a calm or clean sea gives none. Whitecaps,
 sun glitter and floating debris are anomalies to the VAE too: a rough background sea still gives some ROIs unless
 the floor is raised (`min_score`), at a cost in recall (measured in maritime_sod/weights/VAE_README.md).
+
+Altitude-aware proposals (the thesis's future work, sections 3.5.2 and 5.2: apply the altitude-aware scaling to
+the VAE too): `forward(images, altitudes, cameras)` runs the VAE on each image whose altitude and camera are known
+at the scale where the smallest target, a swimmer's head of `target_m = 0.3` m, still spans `target_px = 4`
+pixels (`altitude_scaling`), instead of the fixed Table 3.3 size; an image without altitude or camera keeps
+`scaling`.
 """
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence, Union
+import math
+from typing import Any, Dict, List, Optional, Sequence, Union
 
 import torch
 from torch import Tensor, nn
@@ -37,9 +44,48 @@ from .roi import expand_blocks, extract_rois, max_pool_heatmap, smooth_heatmap
 from .scores import feature_score
 from .thresholds import HISTOGRAM_THRESHOLDS
 
-__all__ = ["Proposer", "RoiProposer", "OtsuProposer", "THRESHOLD_MODES", "grayscale"]
+__all__ = ["Proposer", "RoiProposer", "OtsuProposer", "THRESHOLD_MODES", "grayscale", "altitude_scaling"]
 
 THRESHOLD_MODES = tuple(HISTOGRAM_THRESHOLDS.names()) + ("percentile", "background")
+
+#: Smallest target of the search (a swimmer's head seen from above, metres) and the pixels it must span.
+SMALLEST_TARGET_M = 0.3
+SMALLEST_TARGET_PX = 4.0
+
+
+def altitude_scaling(height: int, width: int, altitude_m: float, camera: object, patch_size: int = 64,
+                     target_m: float = SMALLEST_TARGET_M, target_px: float = SMALLEST_TARGET_PX) -> int:
+    """Shorter side (a multiple of `patch_size`) to scale an image to so a `target_m` object spans `target_px`.
+
+    With the nadir ground sampling distance `gsd = camera.gsd(altitude_m, width)` (m/px of this image), the
+    target spans `target_m / gsd` pixels; the image is scaled by `s = min(1, target_px * gsd / target_m)` (never
+    up) and its shorter side `s * min(height, width)` rounded up to a multiple of `patch_size` (at least one
+    patch), so the target spans at least `target_px` pixels after `patchify(..., scaling=side)`.
+
+    Args:
+        height, width: image size in pixels.
+        altitude_m: altitude in metres (> 0).
+        camera: a `maritime_sod.tiling.camera.Camera` or preset name.
+        patch_size: the VAE's patch side.
+        target_m, target_px: smallest target size in metres and the pixels it must span (> 0).
+
+    Returns:
+        int: the `scaling` argument of `patchify`.
+    """
+    from ..tiling.camera import get_camera
+
+    for name, value in (("altitude_m", altitude_m), ("target_m", target_m), ("target_px", target_px)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise ValueError(f"{name}: expected a positive number, got {value!r}")
+    cam = get_camera(camera)
+    gsd = float(cam.gsd(float(altitude_m), width))
+    s = min(1.0, target_px * gsd / target_m)
+    side = -(-int(math.ceil(s * min(height, width) - 1e-9)) // patch_size) * patch_size
+    return max(patch_size, side)
+
+
+# Any valid camera for the argument checks of `RoiProposer.__init__`.
+_ANY_CAMERA = "dji_mavic_4k"
 
 
 class RoiProposer(nn.Module):
@@ -61,17 +107,23 @@ class RoiProposer(nn.Module):
             `min_score=0` to draw ROIs at the histogram threshold but keep only those with a calibrated peak.
         min_area: smallest component, in blocks.
         score: ROI score, "max" or "mean" heat inside the component.
-        scaling: patch scaling (`patchify`), default the thesis's Table 3.3.
+        scaling: patch scaling (`patchify`), default the thesis's Table 3.3; used for images without a known
+            altitude and camera.
+        target_m, target_px: smallest target (metres) and the pixels it must span, for altitude-aware scaling
+            (`altitude_scaling`; defaults: a 0.3 m swimmer's head, 4 px).
 
-    `forward(images)` -> list of `dict(boxes Tensor[K, 4], scores Tensor[K], heatmap Tensor[H, W],
-    threshold Tensor[])` in original-image pixels.
+    `forward(images, altitudes=None, cameras=None)` -> list of `dict(boxes Tensor[K, 4], scores Tensor[K],
+    heatmap Tensor[H, W], threshold Tensor[])` in original-image pixels. `altitudes` (metres or None per image)
+    and `cameras` (a Camera, preset name or None per image, or one for all) switch an image to altitude-aware
+    scaling (module docstring) when both are known.
     """
 
     def __init__(self, vae: Optional[nn.Module] = None, threshold: Union[str, float] = "yen", pool: int = 4,
                  smoothing: Optional[str] = None, smoothing_kwargs: Optional[dict] = None, samples: int = 4,
                  batch_size: int = 256, min_score: Optional[float] = None, min_area: int = 1, score: str = "max",
                  scaling: Union[str, int, None] = "thesis", background_quantile: float = 97.5,
-                 min_peak: Optional[float] = None) -> None:
+                 min_peak: Optional[float] = None, target_m: float = SMALLEST_TARGET_M,
+                 target_px: float = SMALLEST_TARGET_PX) -> None:
         super().__init__()
         if vae is None:
             from .train import load_vae
@@ -109,23 +161,44 @@ class RoiProposer(nn.Module):
         self.min_area = min_area
         self.score = score
         self.scaling = scaling
+        altitude_scaling(64, 64, 1.0, _ANY_CAMERA, 64, target_m, target_px)  # checks target_m, target_px
+        self.target_m, self.target_px = float(target_m), float(target_px)
 
     @property
     def patch_size(self) -> int:
         return int(self.vae.config.input_size)
 
+    def scalings(self, images: Sequence[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
+                 cameras: Any = None) -> list:
+        """The `patchify` scaling of each image: `altitude_scaling` where its altitude and camera are known,
+        else `scaling`."""
+        n = len(images)
+        alts = [None] * n if altitudes is None else list(altitudes)
+        cams = cameras if isinstance(cameras, (list, tuple)) else [cameras] * n
+        if len(alts) != n or len(cams) != n:
+            raise ValueError(f"altitudes, cameras: expected one per image ({n}), got {len(alts)} and {len(cams)}")
+        out = []
+        for im, alt, cam in zip(images, alts, cams):
+            if alt is None or cam is None:
+                out.append(self.scaling)
+            else:
+                h, w = int(im.shape[-2]), int(im.shape[-1])
+                out.append(altitude_scaling(h, w, alt, cam, self.patch_size, self.target_m, self.target_px))
+        return out
+
     @torch.no_grad()
-    def heatmaps(self, images: Sequence[Tensor]) -> List[Dict[str, object]]:
+    def heatmaps(self, images: Sequence[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
+                 cameras: Any = None) -> List[Dict[str, object]]:
         """Post-processed block maps: list of `dict(map Tensor[h, w], layout)`.
 
         `map` is the block-max-pooled (`pool`) and smoothed feature-score map of the scaled image: one value
-        per `pool x pool` block, `h = ceil(H' / pool)`.
+        per `pool x pool` block, `h = ceil(H' / pool)`. `altitudes`, `cameras`: as in `forward`.
         """
         ims = proposer_images(images)
         device = next(self.vae.parameters()).device
         layouts, chunks = [], []
-        for im in ims:
-            p, layout = patchify(im.to(device), self.patch_size, self.scaling)
+        for im, scaling in zip(ims, self.scalings(ims, altitudes, cameras)):
+            p, layout = patchify(im.to(device), self.patch_size, scaling)
             layouts.append(layout)
             chunks.append(p)
         if not chunks:
@@ -138,9 +211,10 @@ class RoiProposer(nn.Module):
             out.append({"map": m[0, 0], "layout": layout})
         return out
 
-    def forward(self, images: Sequence[Tensor]) -> List[Dict[str, Tensor]]:
+    def forward(self, images: Sequence[Tensor], altitudes: Optional[Sequence[Optional[float]]] = None,
+                cameras: Any = None) -> List[Dict[str, Tensor]]:
         results = []
-        for item in self.heatmaps(images):
+        for item in self.heatmaps(images, altitudes, cameras):
             m, layout = item["map"], item["layout"]
             (H, W), (h, w) = layout.original_size, layout.size
             sy, sx = (1.0, 1.0) if layout.padded else (H / h, W / w)

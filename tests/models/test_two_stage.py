@@ -137,7 +137,7 @@ def test_no_roi_gives_nothing_without_calling_the_detector():
     out = det([_rect_image(500, 700, (10, 10, 40, 40)), torch.zeros(3, 300, 300)])
     assert [o["boxes"].shape for o in out] == [(0, 4), (0, 4)]
     assert model.calls == []
-    assert det.last_stats["crops"] == 0 and det.last_stats["pixel_share"] == 0.0
+    assert det.last_stats["crops"] == 0 and det.last_stats["detector_pixel_ratio"] == 0.0
 
 
 def test_no_roi_sliced_is_the_full_dss_sliced_pass():
@@ -151,7 +151,7 @@ def test_no_roi_sliced_is_the_full_dss_sliced_pass():
     n_tiles = count_tiles(648, 1152, 640, 0.2)
     assert sum(len(c) for c in model.calls) == n_tiles
     assert det.last_stats["sliced_images"] == 1 and det.last_stats["sliced_tiles"] == n_tiles
-    assert det.last_stats["pixel_share"] == pytest.approx(n_tiles * 640 * 640 / (648 * 1152))
+    assert det.last_stats["detector_pixel_ratio"] == pytest.approx(n_tiles * 640 * 640 / (648 * 1152))
 
 
 def test_a_frame_scaled_to_one_tile_skips_the_proposer():
@@ -273,7 +273,7 @@ def test_crops_of_several_images_are_batched_together():
     det(imgs)
     assert [len(c) for c in model.calls] == [4, 4, 1]
     assert det.last_stats["crops"] == 9
-    assert det.last_stats["pixel_share"] == pytest.approx(9 * 640 * 640 / (3 * 1000 * 1500))
+    assert det.last_stats["detector_pixel_ratio"] == pytest.approx(9 * 640 * 640 / (3 * 1000 * 1500))
 
 
 def test_dense_rois_fall_back_to_the_sliced_pass_unless_disabled():
@@ -307,7 +307,7 @@ def test_min_roi_score_and_per_image_cameras_and_metas():
     det = TwoStageDetector(prop, BrightBoxModel(), min_roi_score=0.8)
     out = det([img], cameras=["dji_mavic_4k"], metas=[{"altitude_m": 45.0}])[0]
     assert det.last_stats["rois"] == 1
-    assert det.last_stats["pixel_share"] == pytest.approx(640 * 640 / (648 * 1152))
+    assert det.last_stats["detector_pixel_ratio"] == pytest.approx(640 * 640 / (648 * 1152))
     assert out["boxes"].shape == (1, 4)
 
 
@@ -398,6 +398,6 @@ def test_benchmark_rows_report_crops_and_stage_times():
     torch.testing.assert_close(out["boxes"], torch.tensor([[150.0, 100.0, 162.0, 110.0]]))
     assert setup.tiles(700, 900, meta) == 1  # one crop instead of the 4 tiles of the frame
     stats = setup.stats()
-    assert set(stats) == {"pixel_share", "proposer_ms", "detector_ms"}
-    assert stats["pixel_share"] == pytest.approx(640 * 640 / (700 * 900))
+    assert set(stats) == {"detector_pixel_ratio", "proposer_ms", "detector_ms"}
+    assert stats["detector_pixel_ratio"] == pytest.approx(640 * 640 / (700 * 900))
     assert stats["proposer_ms"] > 0 and stats["detector_ms"] > 0

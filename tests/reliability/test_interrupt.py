@@ -12,7 +12,10 @@ import pytest
 from .conftest import PYTHON, python_env, write_image
 
 SLOW_DETECT = textwrap.dedent("""
-    import sys, time, torch
+    import signal, sys, time, torch
+    # a runner started in the background (nohup, `cmd &`, some CI services) passes SIGINT on as ignored, and
+    # Python then installs no KeyboardInterrupt handler: restore it, as an interactive shell has it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     import maritime_sod.models as models
 
     class Slow(torch.nn.Module):
