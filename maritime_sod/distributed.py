@@ -56,7 +56,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 __all__ = ["DistInfo", "dist_info", "world_size", "rank", "is_main_process", "default_backend", "init",
            "is_initialized", "shutdown", "barrier", "broadcast_object", "all_gather_objects", "rank0_first",
            "shard", "normalise_results", "run_sharded_detect", "gather_detect_shards", "timeout_seconds",
-           "TIMEOUT_ENV", "SHARDS_DIR"]
+           "TIMEOUT_ENV", "SHARDS_DIR", "timeout_error"]
 
 T = TypeVar("T")
 
@@ -225,7 +225,7 @@ def shutdown() -> None:
             pass
 
 
-def _timeout_error(exc: BaseException, what: str) -> RuntimeError:
+def timeout_error(exc: BaseException, what: str) -> RuntimeError:
     return RuntimeError(f"{what}: not every rank arrived within {timeout_seconds():g} s ({TIMEOUT_ENV}) or a rank "
                         f"stopped ({' '.join(str(exc).split())[:300]})")
 
@@ -239,7 +239,7 @@ def barrier(what: str = "barrier") -> None:
     try:
         dist.barrier()
     except RuntimeError as exc:
-        raise _timeout_error(exc, what) from None
+        raise timeout_error(exc, what) from None
 
 
 def broadcast_object(obj: Any, src: int = 0, what: str = "broadcast") -> Any:
@@ -252,7 +252,7 @@ def broadcast_object(obj: Any, src: int = 0, what: str = "broadcast") -> Any:
     try:
         dist.broadcast_object_list(box, src=src)
     except RuntimeError as exc:
-        raise _timeout_error(exc, what) from None
+        raise timeout_error(exc, what) from None
     return box[0]
 
 
@@ -266,7 +266,7 @@ def all_gather_objects(obj: Any, what: str = "gather") -> List[Any]:
     try:
         dist.all_gather_object(out, obj)
     except RuntimeError as exc:
-        raise _timeout_error(exc, what) from None
+        raise timeout_error(exc, what) from None
     return out
 
 

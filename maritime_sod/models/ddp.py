@@ -95,7 +95,7 @@ def agree(stop: bool, elapsed_s: float, loss: float) -> Tuple[bool, float, float
     try:
         dist.all_gather(parts, mine)
     except RuntimeError as exc:
-        raise D._timeout_error(exc, "train-detector: step") from None
+        raise D.timeout_error(exc, "train-detector: step") from None
     table = torch.stack(parts)
     return bool(table[:, 0].max() > 0), float(table[:, 1].max()), float(table[:, 2].mean())
 
