@@ -56,3 +56,19 @@ def median_seconds(fn: Callable[[], object], device: torch.device, repeat: int, 
             sync()
             times.append(time.perf_counter() - t)
     return statistics.median(times)
+
+
+def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend, or None (with a message) when matplotlib is missing:
+    the benchmarks then write their JSON only."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        import sys
+
+        print("matplotlib is not installed: no plot (pip install 'maritime_sod[plots]')", file=sys.stderr)
+        return None
+    return plt

@@ -44,6 +44,8 @@ from typing import Dict, List, Optional
 import numpy as np
 import torch
 
+from benchmarks._common import pyplot
+
 ROOT = Path(__file__).resolve().parent.parent
 CACHE = ROOT / "cache" / "anomaly_roi"
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -328,13 +330,8 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def plot(result: dict, path: Path) -> Optional[Path]:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib is not installed: JSON only", file=sys.stderr)
+    plt = pyplot()
+    if plt is None:
         return None
     names = list(result["methods"])
     fine = result.get("vae_fine_settings", {})

@@ -44,7 +44,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
-from benchmarks._common import machine_info, machine_summary
+from benchmarks._common import machine_info, machine_summary, pyplot
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
@@ -349,13 +349,8 @@ def summary_text(result: dict) -> str:
 
 def plot(result: dict, path: Path) -> Optional[Path]:
     """Recall and fps per altitude bin (descent), georeferencing error distribution (sweep). Needs matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib is not installed: no plot (pip install 'maritime_sod[plots]')", file=sys.stderr)
+    plt = pyplot()
+    if plt is None:
         return None
     d = result["descent"]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))

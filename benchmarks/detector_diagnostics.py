@@ -41,7 +41,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import nn
 
-from benchmarks._common import machine_info
+from benchmarks._common import machine_info, pyplot
 from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco_results
 from maritime_sod.eval import ERROR_TYPES, analyze_errors, evaluate_coco, false_positive_causes, recall_at_fppi
 from maritime_sod.models import SlicedDetector
@@ -171,13 +171,8 @@ def run(args: argparse.Namespace) -> dict:
 def plot(result: dict, path: Path) -> Optional[Path]:
     """PR curves (all sizes, small) as the COCO analysis tool draws them, AP per curve and size, and the false
     positives by cause. Needs matplotlib (None and a message without it)."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib is not installed: no plot (pip install 'maritime_sod[plots]')", file=sys.stderr)
+    plt = pyplot()
+    if plt is None:
         return None
     analysis = result["error_analysis"]
     rs = analysis["recall_thresholds"]

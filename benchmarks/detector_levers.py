@@ -34,7 +34,7 @@ from typing import Any, Dict, List, Optional
 import torch
 
 from benchmarks._common import machine_info
-from maritime_sod.data.coco import CocoDetection, load_coco
+from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco_results
 from maritime_sod.eval import evaluate_coco
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_checkpoint
 from maritime_sod.models.pipeline import FieldDetector, stored_operating_threshold, FALLBACK_THRESHOLD
@@ -59,17 +59,8 @@ def ensure_set(seed: int, num_images: Optional[int] = None) -> Path:
     return ann
 
 
-def _results(preds: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
-    out = []
-    for p in preds:
-        for (x1, y1, x2, y2), s, c in zip(p["boxes"].tolist(), p["scores"].tolist(), p["labels"].tolist()):
-            out.append({"image_id": p["image_id"], "category_id": int(c), "bbox": [x1, y1, x2 - x1, y2 - y1],
-                        "score": float(s)})
-    return out
-
-
 def _score(gt: dict, preds: List[Dict[str, Any]]) -> Dict[str, Any]:
-    m = evaluate_coco(gt, _results(preds))
+    m = evaluate_coco(gt, predictions_to_coco_results(preds))
     row = {k: round(float(m[k]), 4) for k in ("AP", "AP50", "AP50_small", "AP50_medium", "AP50_large") if k in m}
     for key in ("swimmer_recall_at_1fppi", "swimmer_recall_1fppi"):
         if key in m:

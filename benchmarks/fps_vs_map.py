@@ -49,7 +49,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import torch
 
-from benchmarks._common import machine_summary
+from benchmarks._common import machine_summary, pyplot
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
@@ -494,15 +494,10 @@ def _bin_key(name: str):
 
 def plot(result: dict, path: Path) -> Optional[Path]:
     """FPS against AP50 (all sizes) and AP50_small, like the thesis's Figure 4.2. Needs matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        import matplotlib.ticker
-    except ImportError:
-        print("matplotlib is not installed: no plot (pip install 'maritime_sod[plots]')", file=sys.stderr)
+    plt = pyplot()
+    if plt is None:
         return None
+    import matplotlib.ticker
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, key, title in ((axes[0], "AP50", "all sizes"), (axes[1], "AP50_small", "small targets")):
         for i, r in enumerate(result["rows"]):  # a legend, not annotations: close points stay unambiguous

@@ -81,6 +81,11 @@ def _check_complete(p: Path, data: bytes) -> None:
 def check_image_file(path: PathLike) -> Path:
     """Check, without decoding, that `path` exists and is not an empty or truncated JPEG / PNG (the rule of
     "Damaged files" in the module docstring); returns the path. Errors as `load_image`."""
+    return _read_checked_bytes(path)[0]
+
+
+def _read_checked_bytes(path: PathLike) -> "tuple[Path, bytes]":
+    """(path, the file's bytes) after the existence and completeness checks, errors naming the path."""
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"image file not found: {p}")
@@ -91,21 +96,12 @@ def check_image_file(path: PathLike) -> Path:
     except OSError as exc:
         raise ValueError(f"could not read image {p}: {exc.strerror or exc}") from None
     _check_complete(p, data)
-    return p
+    return p, data
 
 
 def _read_raw(path: PathLike) -> np.ndarray:
     """The file's decoded pixels (`cv2.imdecode(..., IMREAD_UNCHANGED)`), with errors naming the path."""
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"image file not found: {p}")
-    if p.is_dir():
-        raise ValueError(f"path: expected an image file, got the folder {p}")
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise ValueError(f"could not read image {p}: {exc.strerror or exc}") from None
-    _check_complete(p, data)
+    p, data = _read_checked_bytes(path)
     log = getattr(getattr(cv2, "utils", None), "logging", None)
     previous = log.getLogLevel() if log is not None else None
     if log is not None:  # the decoders' own log lines would only repeat the error below

@@ -30,12 +30,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..classes import NUM_CLASSES, TARGET_CLASS_IDS
+from ..classes import NUM_CLASSES
 from .. import distributed as D
-from .augment import AugmentConfig, augment
 from .checkpoint import load_checkpoint, save_checkpoint
 from .factory import build_detector
-from .training import TrainConfig, WarmupCosine, evaluate_detector
+from .training import TrainConfig, WarmupCosine, evaluate_detector, load_sample, metrics_summary, rng_state
 
 __all__ = ["train_ddp", "rank_batch", "steps_per_epoch", "rank_generator", "agree", "wrap_model",
            "sync_buffers", "weights_checksum"]
@@ -129,35 +128,6 @@ def weights_checksum(model: nn.Module) -> Tensor:
     """Tensor[P] float64: the sum of each parameter and buffer (a cheap fingerprint of the weights)."""
     return torch.stack([t.detach().double().sum().cpu() for t in model.state_dict().values()
                         if t.is_floating_point()])
-
-
-def _load_sample(dataset: Any, index: int, aug: Optional[AugmentConfig], g: torch.Generator):
-    image, target, _ = dataset[index]
-    boxes, labels = target["boxes"].float(), target["labels"].long()
-    keep = torch.isin(labels, torch.tensor(TARGET_CLASS_IDS))
-    boxes, labels = boxes[keep], labels[keep]
-    if aug is not None:
-        image, boxes, labels = augment(image, boxes, labels, aug, g)
-    return image, {"boxes": boxes, "labels": labels}
-
-
-def _rng_state(g: torch.Generator) -> Dict[str, Any]:
-    import random
-
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-            "augment": g.get_state()}
-
-
-def _summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
-    def conv(v: Any) -> Any:
-        if isinstance(v, dict):
-            return {str(k): conv(x) for k, x in v.items()}
-        if isinstance(v, (float, np.floating)):
-            return round(float(v), 5)
-        if isinstance(v, (list, tuple)):
-            return [conv(x) for x in v]
-        return v
-    return conv(metrics)
 
 
 def _log(info: D.DistInfo, msg: str) -> None:
@@ -263,11 +233,11 @@ def train_ddp(config: TrainConfig) -> Dict[str, Any]:
         if not info.main:
             return
         meta = {"train_config": cfg.to_dict(), "epoch": epoch, "step": step, "minutes": agreed_elapsed / 60.0,
-                "device": str(device), "torch": torch.__version__, "val": _summary(last_val),
+                "device": str(device), "torch": torch.__version__, "val": metrics_summary(last_val),
                 "world_size": world, "global_batch_size": cfg.batch_size * world, **cfg.meta}
         save_checkpoint(cfg.out, model, meta=meta, optimizer=optimizer.state_dict(), scheduler=schedule.state_dict(),
                         scaler=scaler.state_dict() if use_amp else None, epoch=epoch, step=step,
-                        elapsed_s=agreed_elapsed, history=history, rng=_rng_state(g))
+                        elapsed_s=agreed_elapsed, history=history, rng=rng_state(g))
 
     def validate() -> Dict[str, Any]:
         if not cfg.val or not info.main:
@@ -276,7 +246,7 @@ def train_ddp(config: TrainConfig) -> Dict[str, Any]:
         m = evaluate_detector(model, cfg.val, image_dir=cfg.val_images, batch_size=4,
                               max_images=cfg.val_max_images, progress=False)
         model.train()
-        history.append({"epoch": epoch, "step": step, "minutes": round(agreed_elapsed / 60.0, 2), **_summary(m)})
+        history.append({"epoch": epoch, "step": step, "minutes": round(agreed_elapsed / 60.0, 2), **metrics_summary(m)})
         _log(info, f"val epoch {epoch} step {step}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
                    f"AP50_small {m.get('AP50_small', float('nan')):.4f}")
         return m
@@ -291,7 +261,7 @@ def train_ddp(config: TrainConfig) -> Dict[str, Any]:
         for b in range(max(step - epoch * spe, 0), spe):
             t_step = time.perf_counter()
             g = rank_generator(cfg.seed, info.rank, step)
-            samples = [_load_sample(dataset, int(i), cfg.augment, g)
+            samples = [load_sample(dataset, int(i), cfg.augment, g)
                        for i in rank_batch(order, b, cfg.batch_size, info.rank, world)]
             images = [s[0].to(device, non_blocking=True) for s in samples]
             targets = [{k: v.to(device) for k, v in s[1].items()} for s in samples]

@@ -151,7 +151,7 @@ def _seed_everything(seed: int) -> torch.Generator:
     return g
 
 
-def _rng_state(g: torch.Generator) -> Dict[str, Any]:
+def rng_state(g: torch.Generator) -> Dict[str, Any]:
     state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
              "augment": g.get_state()}
     if torch.cuda.is_available():
@@ -159,7 +159,7 @@ def _rng_state(g: torch.Generator) -> Dict[str, Any]:
     return state
 
 
-def _set_rng_state(state: Dict[str, Any], g: torch.Generator) -> None:
+def set_rng_state(state: Dict[str, Any], g: torch.Generator) -> None:
     torch.set_rng_state(state["torch"])
     np.random.set_state(state["numpy"])
     random.setstate(state["python"])
@@ -240,7 +240,7 @@ def evaluate_detector(detector: Any, ann_file: PathLike, image_dir: Optional[Pat
     return metrics
 
 
-def _load_sample(dataset: Any, index: int, aug: Optional[AugmentConfig], g: torch.Generator):
+def load_sample(dataset: Any, index: int, aug: Optional[AugmentConfig], g: torch.Generator):
     image, target, _ = dataset[index]
     boxes, labels = target["boxes"].float(), target["labels"].long()
     keep = torch.isin(labels, torch.tensor(TARGET_CLASS_IDS))
@@ -316,7 +316,7 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
             epoch, step = int(ck["epoch"]), int(ck["step"])
             elapsed_before = float(ck.get("elapsed_s", 0.0))
             history = list(ck.get("history", []))
-            _set_rng_state(ck["rng"], g)
+            set_rng_state(ck["rng"], g)
         _log(f"resumed from {cfg.resume} at epoch {epoch}, step {step}")
 
     loop = TrainingLoop(cfg.epochs, steps_per_epoch, max_steps=cfg.max_steps, max_minutes=cfg.max_minutes,
@@ -338,11 +338,11 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
     def save(path: PathLike) -> None:
         meta = {
             "train_config": cfg.to_dict(), "epoch": state["epoch"], "step": state["step"], "minutes": minutes(),
-            "device": str(device), "torch": torch.__version__, "val": _summary(last_val), **cfg.meta,
+            "device": str(device), "torch": torch.__version__, "val": metrics_summary(last_val), **cfg.meta,
         }
         save_checkpoint(path, model, meta=meta, optimizer=optimizer.state_dict(), scheduler=schedule.state_dict(),
                         scaler=scaler.state_dict() if use_amp else None, epoch=state["epoch"], step=state["step"],
-                        elapsed_s=elapsed_before + loop.elapsed(), history=history, rng=_rng_state(g))
+                        elapsed_s=elapsed_before + loop.elapsed(), history=history, rng=rng_state(g))
 
     def validate() -> Dict[str, Any]:
         if not cfg.val:
@@ -352,7 +352,7 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
                               max_images=cfg.val_max_images, progress=False)
         model.train()
         history.append({"epoch": state["epoch"], "step": state["step"], "minutes": round(minutes(), 2),
-                        **_summary(m)})
+                        **metrics_summary(m)})
         _log(f"val epoch {state['epoch']} step {state['step']}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
              f"AP50_small {m.get('AP50_small', float('nan')):.4f}")
         return m
@@ -365,7 +365,7 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
             orders.clear()
             orders[ep] = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(cfg.seed * 100003 + ep))
         idx = orders[ep][b * cfg.batch_size:(b + 1) * cfg.batch_size]
-        samples = [_load_sample(dataset, int(i), cfg.augment, g) for i in idx]
+        samples = [load_sample(dataset, int(i), cfg.augment, g) for i in idx]
         images = [s[0].to(device, non_blocking=True) for s in samples]
         targets = [{k: v.to(device) for k, v in s[1].items()} for s in samples]
         with torch.autocast(device.type, enabled=use_amp):
@@ -404,7 +404,7 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
             "stopped": result.stopped, "losses": result.losses}
 
 
-def _summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
+def metrics_summary(metrics: Dict[str, Any]) -> Dict[str, Any]:
     """JSON-friendly copy of a metrics dict (floats rounded)."""
     def conv(v: Any) -> Any:
         if isinstance(v, dict):
