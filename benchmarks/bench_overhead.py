@@ -7,9 +7,9 @@ class-aware). Reported: milliseconds per frame (median over repeats), all varian
 one process so that background load hits them alike:
 
 * `SlicedDetector`: `SlicedDetector(stand_in, 640, 0.2, batch_size, merge="greedy_nmm", match_metric="ios")` called
-  on the float frame, exactly what a user calls (input conversion and the float range scan of `to_float_image`
-  included);
-* `SlicedDetector validate=False`: the same with the range scan skipped (`validate=False`, for frames known to be
+  on the float frame, exactly what a user calls (input conversion and the default float range check of
+  `to_float_image`, a row sample, included);
+* `SlicedDetector validate=False`: the same with the range check skipped (`validate=False`, for frames known to be
   in [0, 1]);
 * `naive`: a per-tile loop with per-box Python objects and a keeper-by-keeper merge, as the common tools do (the
   per-image overhead they add around the same stand-in model), at K = 100;

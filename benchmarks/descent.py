@@ -5,6 +5,7 @@ Usage::
     python -m benchmarks.descent                  # the full run (synthetic flights cached in cache/)
     python -m benchmarks.descent --weights CKPT   # another detector (e.g. newly trained weights)
     python -m benchmarks.descent --quick          # tiny flights (320x180, a few frames), for the tests
+    python -m benchmarks.descent --scenario sweep --seed 1   # only the sweep (of another seed): descent_sweep.json
 
 Flights (`maritime-sod synth-video`, `maritime_sod.data.synthetic.flight`), rendered once and cached: `descent`
 (150 m -> 10 m over a swimmer and a boat) and `sweep` (lawn-mower at 60-100 m over six swimmers), 1920x1080 frames
@@ -25,7 +26,12 @@ dss_v2, ground-coordinate tracking) against the MOTChallenge ground truth: MOTA,
 frames) with `maritime_sod.eval.mot.evaluate_mot` (CLEAR MOT / IDF1, IoU >= 0.5); the time per frame of
 georeferencing + tracking against the detector's; and the georeferencing error: the distance in metres between each
 tracked box's position (the tracker's filtered position) and the true position of the object it covers (matched
-per frame at IoU >= 0.5), as median / mean / 95th percentile / max, also relative to the altitude.
+per frame at IoU >= 0.5), as median / mean / 95th percentile / max, also relative to the altitude. Two diagnostics
+(no target): the same MOT metrics with objects and tracks matched on box centres at most `CENTER_PX` apart instead
+of IoU (`mot_center_px`: identities free of the box-size error of few-pixel objects, whose IoU a 1-2 px box error
+already halves), and `idf1_ceiling`: 2 A / (GT + A) with A the ground-truth boxes some detection of the frame
+(score >= the tracker's low threshold, and >= the operating threshold) overlaps at IoU >= 0.5, the IDF1 no
+tracker can beat with these detections.
 
 Outputs: a summary on stdout, `benchmarks/results/descent.json` and, with matplotlib, `descent.png`.
 """
@@ -56,6 +62,10 @@ FULL = {"descent": 70, "sweep": 200, "size": None}
 QUICK = {"descent": 7, "sweep": 12, "size": (320, 180)}
 BIN_M = 20.0
 IOU = 0.5
+#: Centre distance (pixels) of the box-independent MOT diagnostic of the sweep (`evaluate_mot(center_threshold_px=)`).
+CENTER_PX = 10.0
+#: Which flights `--scenario` runs.
+SCENARIOS = ("both", "descent", "sweep")
 #: Targets of the issue (reported as met or missed; the metric definitions above do not depend on them).
 TARGETS = {"sweep_idf1_min": 0.8, "sweep_switches_per_100_frames_max": 1.0, "tracking_ms_per_frame_max": 5.0,
            "descent_recall_margin": 0.02, "descent_fps_ratio_min": 2.0}
@@ -258,18 +268,50 @@ def _histogram(values: Sequence[float], bins: int = 30) -> Dict[str, list]:
     return {"edges": [round(float(e), 4) for e in edges], "counts": [int(c) for c in counts]}
 
 
+def idf1_ceiling(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.ndarray]], threshold: float,
+                 iou: float = IOU) -> Dict[str, float]:
+    """The IDF1 no tracker can beat with these detections: with A the ground-truth boxes that some detection
+    scoring >= `threshold` overlaps with IoU >= `iou` in their frame, a perfect tracker has IDTP <= A and at
+    least A rows, so IDF1 <= 2 A / (GT + A).
+
+    Args:
+        gt (ndarray[N, >= 6]): ground-truth rows (frame, id, x1, y1, x2, y2, ...).
+        detections: frame -> (boxes ndarray[K, 4], scores ndarray[K]), the detector's output per frame.
+    """
+    from maritime_sod.tiling.boxes import box_iou
+
+    covered = 0
+    for frame in np.unique(gt[:, 0]).astype(int).tolist():
+        boxes, scores = detections.get(frame, (np.zeros((0, 4)), np.zeros(0)))
+        keep = scores >= threshold
+        g = gt[gt[:, 0] == frame]
+        if keep.any():
+            ious = box_iou(torch.as_tensor(g[:, 2:6], dtype=torch.float64),
+                           torch.as_tensor(boxes[keep], dtype=torch.float64)).numpy()
+            covered += int((ious.max(1) >= iou).sum())
+    n = len(gt)
+    return {"threshold": float(threshold), "gt_boxes_covered": covered, "gt_boxes": n,
+            "idf1_max": 2.0 * covered / (n + covered) if n else float("nan")}
+
+
 def run_sweep(folder: Path, weights, device, camera) -> dict:
     from maritime_sod.eval.mot import evaluate_mot
-    from maritime_sod.video import build_video_detector, mot_rows, track_video
+    from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, mot_rows, track_video
 
     gt, _, truth = _ground_truth(folder)
     detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device)
+    raw: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
+
+    def keep_raw(frame, step):
+        raw[frame.number] = (step.boxes, step.scores)
+
     t0 = time.perf_counter()
     result = track_video(folder / "flight.mp4", detector, srt=folder / "flight.srt", camera=camera,
-                         operating_threshold=operating)
+                         operating_threshold=operating, on_frame=keep_raw)
     wall = time.perf_counter() - t0
     hyp = mot_rows(result)
     metrics = evaluate_mot(gt, hyp, iou_threshold=IOU)
+    centre = evaluate_mot(gt, hyp, center_threshold_px=CENTER_PX)
     n_frames = len(result.frames)
     altitudes = {f.frame: f.altitude_m for f in result.frames}
     errors, relative = georef_errors(result.rows, gt, truth, altitudes)
@@ -277,9 +319,14 @@ def run_sweep(folder: Path, weights, device, camera) -> dict:
     keys = ("MOTA", "MOTP", "IDF1", "IDP", "IDR", "precision", "recall", "num_switches", "num_false_positives",
             "num_misses", "num_objects", "num_unique_objects", "num_unique_predictions", "mostly_tracked",
             "partially_tracked", "mostly_lost")
+    low = min(DEFAULT_LOW_THRESHOLD, operating)
     return {
         "frames": n_frames, "mode": result.mode, "tracks": len(result.tracks), "operating_threshold": operating,
         "mot": {k: metrics[k] for k in keys},
+        # diagnostics: the same rows matched on box centres (<= CENTER_PX apart; identities without the box-size
+        # error of few-pixel objects), and the IDF1 the detections allow at IoU >= IOU
+        "mot_center_px": {"center_threshold_px": CENTER_PX, **{k: centre[k] for k in keys if k != "MOTP"}},
+        "idf1_ceiling": {"tracker_low": idf1_ceiling(gt, raw, low), "operating": idf1_ceiling(gt, raw, operating)},
         "switches_per_100_frames": 100.0 * metrics["num_switches"] / n_frames if n_frames else float("nan"),
         "ms_per_frame": {k: t[k] for k in sorted(t)},
         "georef_error_m": _stats(errors), "georef_error_rel_altitude": _stats(relative),
@@ -293,8 +340,18 @@ def run_sweep(folder: Path, weights, device, camera) -> dict:
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def check_targets(descent: dict, sweep: dict) -> Dict[str, dict]:
-    """Each target of the issue: the measured value(s) and whether it is met."""
+def check_targets(descent: Optional[dict], sweep: Optional[dict]) -> Dict[str, dict]:
+    """Each target of the issue: the measured value(s) and whether it is met (only those of the flights run:
+    `descent` or `sweep` None for a `--scenario` run)."""
+    out: Dict[str, dict] = {}
+    if descent is not None:
+        out.update(_descent_targets(descent))
+    if sweep is not None:
+        out.update(_sweep_targets(sweep))
+    return out
+
+
+def _descent_targets(descent: dict) -> Dict[str, dict]:
     out: Dict[str, dict] = {}
     rows = descent["rows"]
     s, d = rows["sliced"], rows["dss_v2"]
@@ -309,6 +366,11 @@ def check_targets(descent: dict, sweep: dict) -> Dict[str, dict]:
     out["descent_fps_2x_every_bin"] = {"met": all(v["fps_ok"] for v in per_bin.values())}
     ratio = d["overall"]["fps"] / s["overall"]["fps"]
     out["descent_fps_2x_overall"] = {"met": bool(ratio >= TARGETS["descent_fps_ratio_min"]), "ratio": ratio}
+    return out
+
+
+def _sweep_targets(sweep: dict) -> Dict[str, dict]:
+    out: Dict[str, dict] = {}
     idf1 = sweep["mot"]["IDF1"]
     out["sweep_idf1"] = {"met": bool(idf1 >= TARGETS["sweep_idf1_min"]), "value": idf1}
     sw = sweep["switches_per_100_frames"]
@@ -322,29 +384,48 @@ def check_targets(descent: dict, sweep: dict) -> Dict[str, dict]:
 
 
 def summary_text(result: dict) -> str:
-    d = result["descent"]
-    bins = list(d["rows"]["sliced"]["bins"])
-    lines = [f"descent ({d['frames']} frames {d['width']}x{d['height']}, recall at score >= "
-             f"{d['score_threshold']:g}, IoU {d['iou']:g}):", "",
-             "| setup | " + " | ".join(f"{b} m" for b in bins) + " | all |", "|" + "---|" * (len(bins) + 2)]
-    for name, row in d["rows"].items():
-        cells = [f"{row['bins'][b]['recall']:.2f} / {row['bins'][b]['fps']:.2f}" for b in bins]
-        cells.append(f"{row['overall']['recall']:.2f} / {row['overall']['fps']:.2f}")
-        lines.append(f"| {name} (recall / fps) | " + " | ".join(cells) + " |")
-    s = result["sweep"]
+    d = result.get("descent")
+    lines: List[str] = []
+    if d is not None:
+        bins = list(d["rows"]["sliced"]["bins"])
+        lines += [f"descent ({d['frames']} frames {d['width']}x{d['height']}, recall at score >= "
+                  f"{d['score_threshold']:g}, IoU {d['iou']:g}):", "",
+                  "| setup | " + " | ".join(f"{b} m" for b in bins) + " | all |", "|" + "---|" * (len(bins) + 2)]
+        for name, row in d["rows"].items():
+            cells = [f"{row['bins'][b]['recall']:.2f} / {row['bins'][b]['fps']:.2f}" for b in bins]
+            cells.append(f"{row['overall']['recall']:.2f} / {row['overall']['fps']:.2f}")
+            lines.append(f"| {name} (recall / fps) | " + " | ".join(cells) + " |")
+        lines.append("")
+    s = result.get("sweep")
+    if s is not None:
+        lines += _sweep_text(s)
+    targets = result["targets"].items()
+    lines += ["", "targets: " + ", ".join(f"{k} {'met' if v['met'] else 'MISSED'}" for k, v in targets)]
+    return "\n".join(lines)
+
+
+def _sweep_text(s: dict) -> List[str]:
     m = s["mot"]
     e = s["georef_error_m"]
-    lines += ["", f"sweep ({s['frames']} frames, {s['mode']} tracking): MOTA {m['MOTA']:.3f}, IDF1 {m['IDF1']:.3f}, "
-              f"ID switches {m['num_switches']} ({s['switches_per_100_frames']:.2f} per 100 frames), "
-              f"recall {m['recall']:.3f}, precision {m['precision']:.3f}",
-              f"per frame: detector {s['ms_per_frame'].get('detector_ms_median', float('nan')):.1f} ms, "
-              f"georeferencing + tracking {s['ms_per_frame'].get('overhead_ms_median', float('nan')):.2f} ms "
-              "(medians)"]
+    lines = [f"sweep ({s['frames']} frames, {s['mode']} tracking): MOTA {m['MOTA']:.3f}, IDF1 {m['IDF1']:.3f}, "
+             f"ID switches {m['num_switches']} ({s['switches_per_100_frames']:.2f} per 100 frames), "
+             f"recall {m['recall']:.3f}, precision {m['precision']:.3f}",
+             f"per frame: detector {s['ms_per_frame'].get('detector_ms_median', float('nan')):.1f} ms, "
+             f"georeferencing + tracking {s['ms_per_frame'].get('overhead_ms_median', float('nan')):.2f} ms "
+             "(medians)"]
+    c, ceil = s.get("mot_center_px"), s.get("idf1_ceiling")
+    if c:
+        lines.append(f"matched on box centres <= {c['center_threshold_px']:g} px instead of IoU: IDF1 {c['IDF1']:.3f}, "
+                     f"MOTA {c['MOTA']:.3f}, ID switches {c['num_switches']}")
+    if ceil:
+        lo, op = ceil["tracker_low"], ceil["operating"]
+        lines.append(f"IDF1 ceiling of the detections at IoU {IOU:g}: {lo['idf1_max']:.3f} (score >= "
+                     f"{lo['threshold']:g}: {lo['gt_boxes_covered']} of {lo['gt_boxes']} boxes), {op['idf1_max']:.3f} "
+                     f"(score >= {op['threshold']:.2f}: {op['gt_boxes_covered']})")
     if e.get("n"):
         lines.append(f"georeferencing error of track positions: median {e['median']:.2f} m, mean {e['mean']:.2f} m, "
                      f"p95 {e['p95']:.2f} m, max {e['max']:.2f} m over {e['n']} matched boxes")
-    lines += ["", "targets: " + ", ".join(f"{k} {'met' if v['met'] else 'MISSED'}" for k, v in result["targets"].items())]
-    return "\n".join(lines)
+    return lines
 
 
 def plot(result: dict, path: Path) -> Optional[Path]:
@@ -385,6 +466,9 @@ def plot(result: dict, path: Path) -> Optional[Path]:
 def main(argv: Optional[List[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
+    p.add_argument("--scenario", choices=SCENARIOS, default="both",
+                   help="run both flights (default; writes descent.json and descent.png) or only one (writes "
+                        "descent_<scenario>.json, no plot)")
     p.add_argument("--weights", default=None, help="detector checkpoint (default: the shipped weights)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest on a shared CPU)")
@@ -411,26 +495,30 @@ def main(argv: Optional[List[str]] = None) -> int:
     t_start = time.perf_counter()
     load_before = os.getloadavg()
     cache = Path(args.cache_dir)
-    descent_dir = ensure_flight("descent", n_descent, args.seed, args.camera, spec["size"], cache)
-    sweep_dir = ensure_flight("sweep", n_sweep, args.seed, args.camera, spec["size"], cache)
+    run_d, run_s = args.scenario in ("both", "descent"), args.scenario in ("both", "sweep")
+    descent_dir = ensure_flight("descent", n_descent, args.seed, args.camera, spec["size"], cache) if run_d else None
+    sweep_dir = ensure_flight("sweep", n_sweep, args.seed, args.camera, spec["size"], cache) if run_s else None
     t_rendered = time.perf_counter()
     device = torch.device(args.device)
-    width, height = json.loads((descent_dir / "flight.json").read_text())["width"], \
-        json.loads((descent_dir / "flight.json").read_text())["height"]
-    camera = get_camera(args.camera).with_size(width, height)
-    _, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
-    stored = stored_operating_threshold(ckpt)
-    threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
-    detector = load_detector(args.weights, device=device).eval()
-    descent = run_descent(descent_dir, detector, device, camera, threshold)
+    flight = json.loads(((descent_dir or sweep_dir) / "flight.json").read_text())
+    camera = get_camera(args.camera).with_size(flight["width"], flight["height"])
+    descent = sweep = None
+    if run_d:
+        _, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
+        stored = stored_operating_threshold(ckpt)
+        threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
+        detector = load_detector(args.weights, device=device).eval()
+        descent = run_descent(descent_dir, detector, device, camera, threshold)
     t_descent = time.perf_counter()
-    sweep = run_sweep(sweep_dir, args.weights, device, camera)
+    if run_s:
+        sweep = run_sweep(sweep_dir, args.weights, device, camera)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),
         "quick": bool(args.quick),
         "weights": str(args.weights or default_weights_path()),
-        "camera": args.camera, "seed": args.seed, "flights": {"descent": str(descent_dir), "sweep": str(sweep_dir)},
+        "camera": args.camera, "seed": args.seed, "scenario": args.scenario,
+        "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),
         "machine": machine_info(), "machine_summary": machine_summary(device),
@@ -442,12 +530,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     from maritime_sod.outputs import atomic_write_json
 
-    atomic_write_json(out_dir / "descent.json", result, indent=1)
+    name = "descent.json" if args.scenario == "both" else f"descent_{args.scenario}.json"
+    atomic_write_json(out_dir / name, result, indent=1)
     print(summary_text(result))
     print(f"total {result['wall_s']['total']:.0f} s (rendering {result['wall_s']['render_flights']:.0f} s, descent "
           f"{result['wall_s']['descent']:.0f} s, sweep {result['wall_s']['sweep']:.0f} s); load average "
           f"{load_before[0]:.2f} before, {result['load_average_after'][0]:.2f} after")
-    png = plot(result, out_dir / "descent.png")
+    png = plot(result, out_dir / "descent.png") if args.scenario == "both" else None
     if png:
         print(f"plot: {png}")
     return 0

@@ -13,9 +13,14 @@ environment torchrun sets (`RANK`, `WORLD_SIZE`, `LOCAL_RANK`, `LOCAL_WORLD_SIZE
   `cuda:LOCAL_RANK`.
 * `shard(items, rank, world_size)`: the deterministic split, sorted inputs taken rank-strided
   (`sorted(items)[rank::world_size]`: balanced to one item, a rank may get none).
-* `run_sharded_detect(args, run_fn)`: `maritime-sod detect` over several processes (below).
+* `run_sharded(args, run_fn, command)`: a batch command over several processes (below), given its
+  `ShardedCommand` (how rank 0 checks the options and lists the inputs, how it gathers the shards, which final
+  files it writes); `run_sharded_detect(args, run_fn)` is detect's, `maritime_sod.commands.track` has track's
+  (`torchrun ... -m maritime_sod track A.mp4 B.mp4 ... --out OUT`: whole videos are the inputs, each rank tracks
+  its videos into per-video folders, rank 0 moves them under `OUT` and writes `OUT/videos.json`).
 
-Sharded detection (`torchrun --nproc-per-node N -m maritime_sod detect DIR ... --out OUT`):
+Sharded detection (`torchrun --nproc-per-node N -m maritime_sod detect DIR ... --out OUT`; track's steps are the
+same with videos for images and `videos.json` for `detections.json`):
 
 1. Rank 0 checks the options, lists the images (sorted), checks and locks `OUT` (`maritime_sod.outputs.OutputDir`),
    removes what a previous run left there (`detections.json`, `images.json`, `detections.geojson`,
@@ -55,8 +60,8 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 __all__ = ["DistInfo", "dist_info", "world_size", "rank", "is_main_process", "default_backend", "init",
            "is_initialized", "shutdown", "barrier", "broadcast_object", "all_gather_objects", "rank0_first",
-           "shard", "normalise_results", "run_sharded_detect", "gather_detect_shards", "timeout_seconds",
-           "TIMEOUT_ENV", "SHARDS_DIR", "timeout_error"]
+           "shard", "normalise_results", "ShardedCommand", "run_sharded", "run_sharded_detect",
+           "gather_detect_shards", "timeout_seconds", "TIMEOUT_ENV", "SHARDS_DIR", "timeout_error"]
 
 T = TypeVar("T")
 
@@ -329,7 +334,7 @@ def _shard_dir(out: Path, rnk: int) -> Path:
     return out / SHARDS_DIR / f"rank-{rnk:05d}"
 
 
-def _detect_device(args: argparse.Namespace, info: DistInfo) -> Optional[str]:
+def _rank_device(args: argparse.Namespace, info: DistInfo) -> Optional[str]:
     """The device of this rank: `cuda` (or the CUDA default) becomes `cuda:LOCAL_RANK`; an explicit index or a
     CPU stays as given."""
     import torch
@@ -348,14 +353,37 @@ def _read_json(path: Path, default: Any) -> Any:
     return json.loads(path.read_text(encoding="utf-8"))
 
 
-def run_sharded_detect(args: argparse.Namespace, run_fn: Callable[[argparse.Namespace], int]) -> int:
-    """`maritime-sod detect` as one rank of a torchrun job (see the module docstring).
+@dataclass(frozen=True)
+class ShardedCommand:
+    """What `run_sharded` needs to know of a command whose inputs are independent (detect: images; track: videos).
+
+    Attributes:
+        name: the subcommand ("detect"), for messages.
+        prepare: rank 0, before any work: `prepare(args) -> (inputs, out_dir)`, the run's inputs in the
+            single-process order (sorted) and the checked, locked `maritime_sod.outputs.OutputDir` of `--out`;
+            raises for a refused option or output folder.
+        gather: rank 0, after every rank finished without error: `gather(out_dir, inputs, statuses, shard_dirs,
+            info, args) -> exit status` writes the final files from the per-rank folders and prints the summary.
+        results: the final files of a run (the first is named in messages); removed at the start, so that a failed
+            run leaves none of a previous run's.
+    """
+
+    name: str
+    prepare: Callable[[argparse.Namespace], Tuple[List[Path], Any]]
+    gather: Callable[..., int]
+    results: Tuple[str, ...]
+
+
+def run_sharded(args: argparse.Namespace, run_fn: Callable[[argparse.Namespace], int],
+                command: ShardedCommand) -> int:
+    """A batch command as one rank of a torchrun job (the steps of the module docstring, for any command).
 
     Args:
-        args: the parsed `detect` options (`input`, `out`, `meta`, `weights`, `device`, `overwrite`,
-            `no_progress`, ...).
-        run_fn: the single-process command, called on this rank's shard with a copy of `args` whose `out` is
-            the rank's shard folder and whose `files` attribute lists the shard's images.
+        args: the parsed options of the command (`out`, `device`, `no_progress`, ...).
+        run_fn: the single-process command, called on this rank's shard with a copy of `args` whose `out` is the
+            rank's shard folder, whose `device` is the rank's and whose `files` attribute lists the shard's inputs
+            (never called for a rank without inputs).
+        command: the command's `prepare`, `gather` and final files (`ShardedCommand`).
 
     Returns:
         The exit status: on rank 0 the run's (0, 1 some inputs skipped, 130 interrupted); on the others their
@@ -366,24 +394,19 @@ def run_sharded_detect(args: argparse.Namespace, run_fn: Callable[[argparse.Name
             failed rank, its own error.
     """
     from .commands._common import one_line
-    from .commands.detect import check_options, find_images
-    from .outputs import EXIT_ERROR, OutputDir, atomic_write_json, atomic_write_text
+    from .outputs import EXIT_ERROR, atomic_write_json, atomic_write_text
 
     info = dist_info()
-    device = _detect_device(args, info)
+    device = _rank_device(args, info)
     init(device=device, backend="gloo")  # only control messages cross ranks: gloo on CPU and GPU alike
-    out_dir: Optional[OutputDir] = None
+    out_dir: Optional[Any] = None
     setup_error: Optional[BaseException] = None
     payload: Dict[str, Any] = {}
     try:
         if info.main:
             try:
-                check_options(args)
-                files = find_images(Path(args.input))
-                protected = files + [Path(p) for p in (args.meta, args.weights) if p]
-                input_dirs = sorted({f.parent for f in files} | ({Path(args.meta).parent} if args.meta else set()))
-                out_dir = OutputDir(args.out, inputs=protected, input_dirs=input_dirs, allow_inputs=args.overwrite)
-                for name in ("detections.json", "images.json", "detections.geojson"):  # a failed run must not leave an old result
+                files, out_dir = command.prepare(args)
+                for name in command.results:  # a failed run must not leave an old result
                     out_dir.target(name).unlink(missing_ok=True)
                 shutil.rmtree(out_dir.path / SHARDS_DIR, ignore_errors=True)
                 out_dir.write_json("run.json", {"command": "maritime-sod " + " ".join(sys.argv[1:]),
@@ -393,12 +416,12 @@ def run_sharded_detect(args: argparse.Namespace, run_fn: Callable[[argparse.Name
             except Exception as exc:  # noqa: BLE001 - reported on every rank, raised on rank 0
                 setup_error = exc
                 payload = {"error": one_line(exc)}
-        payload = broadcast_object(payload, what="detect: setup")
+        payload = broadcast_object(payload, what=f"{command.name}: setup")
         if "error" in payload:
             if setup_error is not None:
                 raise setup_error
-            print(f"maritime-sod detect: rank {info.rank}: stopped, rank 0 refused the run: {payload['error']}",
-                  file=sys.stderr)
+            print(f"maritime-sod {command.name}: rank {info.rank}: stopped, rank 0 refused the run: "
+                  f"{payload['error']}", file=sys.stderr)
             return EXIT_ERROR
         files = [Path(f) for f in payload["files"]]
         out = Path(payload["out"])
@@ -413,7 +436,7 @@ def run_sharded_detect(args: argparse.Namespace, run_fn: Callable[[argparse.Name
                 shard_args = argparse.Namespace(**vars(args))
                 shard_args.out, shard_args.files, shard_args.device = str(where), mine, device
                 shard_args.no_progress = bool(args.no_progress) or not info.main
-                console = io.StringIO()  # the shard's summary table: kept with the shard, rank 0 prints the run's
+                console = io.StringIO()  # the shard's summary: kept with the shard, rank 0 prints the run's
                 try:
                     with contextlib.redirect_stdout(console):
                         status["code"] = int(run_fn(shard_args) or 0)
@@ -428,13 +451,13 @@ def run_sharded_detect(args: argparse.Namespace, run_fn: Callable[[argparse.Name
             if failure is None:
                 failure, status["code"], status["error"] = exc, EXIT_ERROR, one_line(exc)
         try:
-            statuses = all_gather_objects(status, what="detect: waiting for every rank's shard")
+            statuses = all_gather_objects(status, what=f"{command.name}: waiting for every rank's shard")
         except RuntimeError as exc:  # a rank hung or vanished: the run failed, say so in OUT/run.json
             if out_dir is not None:
                 _write_failed(out_dir, files, info, str(exc), [status])
             raise
         if info.main:
-            code = _finish(out_dir, files, statuses, info, args)
+            code = _finish(out_dir, files, statuses, info, args, command)
             if failure is not None:
                 raise failure
             return code
@@ -446,9 +469,35 @@ def run_sharded_detect(args: argparse.Namespace, run_fn: Callable[[argparse.Name
             out_dir.close()
 
 
+def run_sharded_detect(args: argparse.Namespace, run_fn: Callable[[argparse.Namespace], int]) -> int:
+    """`maritime-sod detect` as one rank of a torchrun job (see the module docstring): `run_sharded` with the
+    images of `args.input` and `gather_detect_shards`.
+
+    Args:
+        args: the parsed `detect` options (`input`, `out`, `meta`, `weights`, `device`, `overwrite`,
+            `no_progress`, ...).
+        run_fn: the single-process command, called on this rank's shard with a copy of `args` whose `out` is
+            the rank's shard folder and whose `files` attribute lists the shard's images.
+
+    Returns, Raises: as `run_sharded`.
+    """
+    return run_sharded(args, run_fn, _DETECT)
+
+
+def _prepare_detect(args: argparse.Namespace) -> Tuple[List[Path], Any]:
+    from .commands.detect import check_options, find_images
+    from .outputs import OutputDir
+
+    check_options(args)
+    files = find_images(Path(args.input))
+    protected = files + [Path(p) for p in (args.meta, args.weights) if p]
+    input_dirs = sorted({f.parent for f in files} | ({Path(args.meta).parent} if args.meta else set()))
+    return files, OutputDir(args.out, inputs=protected, input_dirs=input_dirs, allow_inputs=args.overwrite)
+
+
 def _write_failed(out_dir: Any, files: List[Path], info: DistInfo, error: str,
                   statuses: List[Dict[str, Any]]) -> None:
-    """OUT/run.json of a failed sharded run (no detections.json is written)."""
+    """OUT/run.json of a failed sharded run (the command's final files are not written)."""
     record = {"command": "maritime-sod " + " ".join(sys.argv[1:]), "status": "failed", "inputs": len(files),
               "done": 0, "skipped": [], "world_size": info.world_size, "error": error, "ranks": statuses,
               "partial_results": str(out_dir.path / SHARDS_DIR),
@@ -458,20 +507,27 @@ def _write_failed(out_dir: Any, files: List[Path], info: DistInfo, error: str,
 
 
 def _finish(out_dir: "Any", files: List[Path], statuses: List[Dict[str, Any]], info: DistInfo,
-            args: argparse.Namespace) -> int:
+            args: argparse.Namespace, command: ShardedCommand) -> int:
     """Rank 0 after the barrier: the final files, or run.json "failed" and an error naming the failed ranks."""
-    from .commands._common import BatchRun
-
     failed = [s for s in statuses if s.get("error") is not None]
     if failed:
         error = "; ".join(f"rank {s['rank']}: {s['error']}" for s in failed)
         _write_failed(out_dir, files, info, error, statuses)
         ranks = ", ".join(str(s["rank"]) for s in failed)
-        raise ValueError(f"rank {ranks} of {info.world_size} failed ({error}); no detections.json was "
+        raise ValueError(f"rank {ranks} of {info.world_size} failed ({error}); no {command.results[0]} was "
                          f"written (partial per-rank results in {out_dir.path / SHARDS_DIR})")
-    summary = gather_detect_shards(out_dir, files, [_shard_dir(out_dir.path, s["rank"]) for s in statuses],
-                                   meta_given=bool(args.meta), statuses=statuses)
+    shard_dirs = [_shard_dir(out_dir.path, s["rank"]) for s in statuses]
+    code = command.gather(out_dir, files, statuses, shard_dirs, info, args)
     shutil.rmtree(out_dir.path / SHARDS_DIR, ignore_errors=True)
+    return code
+
+
+def _gather_detect(out_dir: Any, files: List[Path], statuses: List[Dict[str, Any]], shard_dirs: List[Path],
+                   info: DistInfo, args: argparse.Namespace) -> int:
+    """`ShardedCommand.gather` of detect: `gather_detect_shards` and the run's summary."""
+    from .commands._common import BatchRun
+
+    summary = gather_detect_shards(out_dir, files, shard_dirs, meta_given=bool(args.meta), statuses=statuses)
     batch = BatchRun("detect")
     batch.skipped, batch.done = summary["skipped"], summary["done"]
     batch.interrupted = summary["status"] == "interrupted"
@@ -482,6 +538,10 @@ def _finish(out_dir: "Any", files: List[Path], statuses: List[Dict[str, Any]], i
         print("per class: " + ", ".join(f"{name} {n}" for name, n in counts.items()))
     batch.report(len(files), out_dir.path)
     return batch.exit_code()
+
+
+_DETECT = ShardedCommand("detect", _prepare_detect, _gather_detect,
+                         ("detections.json", "images.json", "detections.geojson"))
 
 
 def _position(value: Any, order: Mapping[str, int], names: Mapping[str, int]) -> Optional[int]:

@@ -5,17 +5,25 @@ How it works
 Each call of `Tracker.update` handles one frame:
 
 1. Every active track is predicted to the frame with a constant-velocity Kalman filter (`cv_predict`).
-2. Stage 1: detections with `score >= high_thresh` are matched to all active tracks (tentative, confirmed and
-   coasting ones) by minimum-cost assignment (`linear_assignment`) inside a distance gate.
-3. Stage 2 (the ByteTrack idea): confirmed tracks left unmatched are matched to the low-score detections
-   (`low_thresh <= score < high_thresh`) with the same gate. A low-score detection can continue a confirmed
-   track but never starts a track nor confirms a tentative one. Detections below `low_thresh` are dropped.
-4. Matched tracks are corrected with their detection (`cv_update`); unmatched high-score detections start
-   tentative tracks. A tentative track is confirmed (and gets its id, ids count 1, 2, ... in confirmation
-   order) once it has been matched in `min_hits` consecutive frames (the frame that started it included); it is
-   dropped as soon as it misses a frame before that. A confirmed track is ended in the frame that makes
-   `max_age` consecutive frames without a match (so it can be matched again after up to `max_age - 1` missed
-   frames: last matched in frame f, it is ended in frame f + max_age unless matched there).
+2. Stage 1: detections with `score >= high_thresh` are matched to the confirmed tracks (those matched in the
+   previous frame and the coasting ones) by minimum-cost assignment (`linear_assignment`) inside a gate.
+3. Stage 2 (the ByteTrack idea): confirmed tracks left unmatched that were matched in the previous `update`
+   (ByteTrack's "tracked" state) are matched to the low-score detections (`low_thresh <= score < high_thresh`)
+   with the same gate. A low-score detection can continue a track but never starts one, confirms a tentative
+   one, nor picks up a coasting one (with many weak clutter detections a frame, a coasting track's widening
+   gate would otherwise land on noise). Detections below `low_thresh` are dropped.
+4. Stage 3: tentative tracks are matched to the high-score detections still free, after the confirmed tracks
+   (so a new track on a second box of a tracked object cannot take that object's detection).
+5. Matched tracks are corrected with their detection (`cv_update`); unmatched high-score detections start
+   tentative tracks, highest scores first, except duplicates: a detection whose box and the box of a detection
+   matched in this frame, or of a higher-scoring one starting a track in this frame, intersect in at least
+   `birth_overlap` of the smaller box's area (a second, differently sized box on one object, which NMS at
+   IoU 0.5 keeps when the object is a few pixels wide: a 10 px box inside a 16 px one has IoU 0.39). A
+   tentative track is confirmed (and gets its id, ids count 1, 2, ... in confirmation order) once it has been
+   matched in `min_hits` consecutive frames (the frame that started it included); it is dropped as soon as it
+   misses a frame before that. A confirmed track is ended in the frame that makes `max_age` consecutive frames
+   without a match (so it can be matched again after up to `max_age - 1` missed frames: last matched in frame
+   f, it is ended in frame f + max_age unless matched there).
 
 Association space
 -----------------
@@ -29,6 +37,14 @@ Pixel mode (no positions): box centres in pixels. IoU fails for small fast objec
 15 px a frame has IoU 0 with its previous box), so the cost is the centre distance divided by the track's box
 size s = sqrt(w h) (floored at 2 px), and the gate, in pixels, is `max(gate_px, gate_rel * s) + 3 sigma`, at
 most twice the first term.
+
+Box size. Each track keeps a smoothed size of its boxes, s_t = sqrt(w h) in pixels (an exponential average,
+weight `_SIZE_SMOOTHING` for the newest box), and the cost of a pair adds `size_weight * base * |ln(s_d / s_t)|`
+(s_d the detection's box size, base the track's base gate: `gate_m`, or `max(gate_px, gate_rel * s)` pixels):
+with `size_weight=0.5` a box twice or half the track's size costs 0.35 base gates more than one of its size. It
+only ranks the candidates inside the gate (the gate is the distance alone), so of two boxes on one object the
+track keeps the one of its usual size. In ground mode the sizes are pixels too: they change slowly with the
+altitude (1 % a frame for a 10 m/s descent at 100 m and 10 fps).
 
 The mode is fixed by `space` ("ground" / "pixel"), or, with `space="auto"`, by the first frame that has
 detections: ground when it gives `positions`. In ground mode every frame with detections must give positions;
@@ -47,9 +63,10 @@ Assignment
 ----------
 `linear_assignment` finds the minimum-cost matching over the negative entries of a cost matrix (the Hungarian
 algorithm, shortest augmenting paths with potentials, on each connected component of the candidate pairs;
-isolated pairs are matched directly). The tracker uses cost = distance - G with G a constant above every gate,
-candidates only inside their gate: this matches as many gated pairs as it can while minimising the summed
-distance of the matched pairs (as the cost-limited assignment of ByteTrack does). No scipy needed.
+isolated pairs are matched directly). The tracker uses cost = (distance + size term) - G with G a constant above
+every candidate's cost, candidates only inside their gate: this matches as many gated pairs as it can while
+minimising the summed cost of the matched pairs (as the cost-limited assignment of ByteTrack does). No scipy
+needed.
 
 Memory
 ------
@@ -64,7 +81,8 @@ Cost
 One host copy of the inputs per frame, then numpy on arrays of the active tracks plus a Python loop over the
 matched tracks for their bookkeeping. Measured on one CPU core with 50 objects: about 0.4 ms per frame
 (median) when they are spread out, about 0.9 ms when crowded into 40 m x 40 m with 10 clutter detections a frame
-(large assignment components).
+(large assignment components); these figures predate the third stage, the size term and the duplicate check
+(a few more numpy operations on the same arrays) and are to be measured again.
 """
 from __future__ import annotations
 
@@ -98,6 +116,8 @@ _GATE_SIGMAS = 3.0
 _GATE_MAX_FACTOR = 2.0
 #: Smallest box size (sqrt(w h), pixels) used to scale pixel-mode distances and noise.
 _MIN_SIZE_PX = 2.0
+#: Weight of the newest box in a track's smoothed box size (an exponential moving average).
+_SIZE_SMOOTHING = 0.3
 #: Allowed values of `Tracker(space=...)`.
 _SPACES = ("auto", "ground", "pixel")
 
@@ -355,6 +375,7 @@ class TrackState:
         history (ndarray[L, 3]): frame, x, y of the filtered position after each match, the last L <=
             `max_history` of them.
         label_votes: label -> summed detection score.
+        size: smoothed box size sqrt(w h) in pixels (see "Box size" in the module docstring).
     """
 
     track_id: int
@@ -370,6 +391,7 @@ class TrackState:
     confirmed: bool
     history: np.ndarray
     label_votes: Dict[int, float] = field(default_factory=dict)
+    size: float = 0.0
 
 
 class _Track:
@@ -401,6 +423,20 @@ class _Track:
         self.hits += 1
 
 
+def _overlap_of_smaller(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Intersection area over the smaller box's area of each pair: ndarray[A, 4], ndarray[B, 4] -> ndarray[A, B]
+    (x1, y1, x2, y2 boxes; a zero-area box inside or on the edge of the other counts as covered, 1)."""
+    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    inter = np.clip(iw, 0.0, None) * np.clip(ih, 0.0, None)
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    smaller = np.minimum(area_a[:, None], area_b[None, :])
+    inside = (iw >= 0) & (ih >= 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(smaller > 0, inter / smaller, inside.astype(np.float64))
+
+
 def _to_numpy(x: ArrayLike, name: str) -> np.ndarray:
     if isinstance(x, Tensor):
         x = x.detach().cpu().numpy()
@@ -418,8 +454,8 @@ class Tracker:
 
     Args:
         high_thresh: detections with `score >= high_thresh` are matched first and may start tracks.
-        low_thresh: detections with `low_thresh <= score < high_thresh` may only continue confirmed tracks;
-            lower scores are ignored. Requires `low_thresh <= high_thresh`.
+        low_thresh: detections with `low_thresh <= score < high_thresh` may only continue confirmed tracks that
+            were matched in the previous update; lower scores are ignored. Requires `low_thresh <= high_thresh`.
         min_hits: consecutive matched frames that confirm a track (1: confirmed at once).
         max_age: a confirmed track is ended when it has missed this many consecutive frames.
         gate_m: ground-mode base gate in metres (3 m suits swimmers and boats at video frame rates; the
@@ -432,6 +468,12 @@ class Tracker:
         space: "auto", "ground" or "pixel" (see the module docstring).
         noise_ground: motion noise in metres; None: `GROUND_NOISE`.
         noise_pixel: motion noise in box sizes; None: `PIXEL_NOISE`.
+        birth_overlap: an unmatched high-score detection whose box overlaps a box matched in the same frame, or
+            the box of a higher-scoring detection starting a track, by at least this share of the smaller box's
+            area does not start a track (a duplicate box of one object); in (0, 1], None: every unmatched
+            high-score detection starts one.
+        size_weight: weight (>= 0) of the box-size term of the association cost, in base gates per unit of
+            |ln(size ratio)|; 0: distance only.
 
     Example:
         >>> tracker = Tracker()
@@ -454,6 +496,8 @@ class Tracker:
         space: str = "auto",
         noise_ground: Optional[MotionNoise] = None,
         noise_pixel: Optional[MotionNoise] = None,
+        birth_overlap: Optional[float] = 0.5,
+        size_weight: float = 0.5,
     ) -> None:
         for name, v in (("high_thresh", high_thresh), ("low_thresh", low_thresh)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -468,6 +512,8 @@ class Tracker:
         check_int("max_finished", max_finished, 0, what="a non-negative integer")
         for name, value in (("gate_m", gate_m), ("gate_px", gate_px), ("gate_rel", gate_rel)):
             check_number(name, value, 0.0, low_open=True, what="a positive number")
+        check_number("birth_overlap", birth_overlap, 0.0, 1.0, low_open=True, allow_none=True)
+        check_number("size_weight", size_weight, 0.0, what="a finite number >= 0")
         if space not in _SPACES:
             raise ValueError(f"space: expected one of {list(_SPACES)}, got {space!r}")
         for name, nz in (("noise_ground", noise_ground), ("noise_pixel", noise_pixel)):
@@ -483,6 +529,8 @@ class Tracker:
         self.max_tracks = int(max_tracks)
         self.max_history = int(max_history)
         self.max_finished = int(max_finished)
+        self.birth_overlap = None if birth_overlap is None else float(birth_overlap)
+        self.size_weight = float(size_weight)
         self.space = space
         self.noise_ground = noise_ground if noise_ground is not None else GROUND_NOISE
         self.noise_pixel = noise_pixel if noise_pixel is not None else PIXEL_NOISE
@@ -498,6 +546,7 @@ class Tracker:
         self._cov = np.zeros((0, 3))
         self._scale = np.zeros(0)  # box size in pixel mode, 1 in ground mode
         self._box = np.zeros((0, 4))
+        self._size = np.zeros(0)  # smoothed box size sqrt(w h), pixels
         self._meta: List[_Track] = []
         self._finished: Deque[TrackState] = deque(maxlen=self.max_finished)
         self.num_dropped = 0
@@ -541,14 +590,14 @@ class Tracker:
             track_id=t.track_id, label=t.label, score=t.score, best_score=t.best_score,
             first_frame=t.first_frame, last_frame=t.last_frame, hits=t.hits, box=self._box[k].copy(),
             position=self._mean[k, :2].copy(), velocity=self._mean[k, 2:].copy(), confirmed=t.confirmed,
-            history=hist, label_votes=dict(t.votes),
+            history=hist, label_votes=dict(t.votes), size=float(self._size[k]),
         )
 
     def _noise(self) -> MotionNoise:
         return self.noise_ground if self._mode == "ground" else self.noise_pixel
 
-    def _gates(self, tidx: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """Gate (association unit) and cost scale of tracks `tidx`: cost = distance / scale."""
+    def _gates(self, tidx: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gate, base gate (association unit) and cost scale of tracks `tidx`: cost = distance / scale."""
         sigma = np.sqrt(self._cov[tidx, 0])
         if self._mode == "ground":
             base = np.full(tidx.size, self.gate_m)
@@ -557,19 +606,25 @@ class Tracker:
             scale = self._scale[tidx]
             base = np.maximum(self.gate_px, self.gate_rel * scale)
         gate = np.minimum(base + _GATE_SIGMAS * sigma, _GATE_MAX_FACTOR * base)
-        return gate, scale
+        return gate, base, scale
 
-    def _associate(self, tidx: np.ndarray, didx: np.ndarray, z: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """Match tracks `tidx` to detections `didx` (positions z[didx]); returns matched (tidx, didx) subsets."""
+    def _associate(self, tidx: np.ndarray, didx: np.ndarray, z: np.ndarray,
+                   dsize: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Match tracks `tidx` to detections `didx` (positions z[didx], box sizes dsize[didx]); returns the
+        matched (tidx, didx) subsets."""
         if tidx.size == 0 or didx.size == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         diff = self._mean[tidx, None, :2] - z[None, didx]
         dist = np.sqrt((diff * diff).sum(-1))  # (T, D) in the association unit
-        gate, scale = self._gates(tidx)
-        cost = dist / scale[:, None]
-        limit = gate / scale  # gate in cost units
+        gate, base, scale = self._gates(tidx)
         inside = dist < gate[:, None]
-        big = float(limit.max()) * 2.0 + 1.0
+        if not inside.any():
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        cost = dist / scale[:, None]
+        if self.size_weight > 0:
+            ratio = np.abs(np.log(dsize[None, didx] / self._size[tidx, None]))
+            cost = cost + (self.size_weight * base / scale)[:, None] * ratio
+        big = 2.0 * float(cost[inside].max()) + 1.0  # well above every candidate: as many pairs as possible first
         r, c = linear_assignment(np.where(inside, cost - big, np.inf))
         return tidx[r], didx[c]
 
@@ -663,7 +718,8 @@ class Tracker:
                 raise ValueError(f"frame: expected a frame after {self._frame}, got {frame}")
         n = b.shape[0]
         self._choose_mode(n, p)
-        dt = 1 if self._frame is None else frame - self._frame
+        prev_frame = self._frame
+        dt = 1 if prev_frame is None else frame - prev_frame
         self._frame = frame
         noise = self._noise()
         ground = self._mode == "ground"
@@ -671,31 +727,36 @@ class Tracker:
         if self._meta:
             self._mean, self._cov = cv_predict(self._mean, self._cov, dt, noise.acceleration_std * self._scale)
 
-        if n:
-            z = p if ground else 0.5 * (b[:, :2] + b[:, 2:])
-            high = np.flatnonzero(s >= self.high_thresh)
-            low = np.flatnonzero((s >= self.low_thresh) & (s < self.high_thresh))
-        else:
-            z = np.zeros((0, 2))
-            high = low = np.zeros(0, np.int64)
+        z = (p if ground else 0.5 * (b[:, :2] + b[:, 2:])) if n else np.zeros((0, 2))
+        wh = b[:, 2:] - b[:, :2]
+        dsize = np.maximum(np.sqrt(wh[:, 0] * wh[:, 1]), _MIN_SIZE_PX)  # (N,) box sizes, pixels
+        high = np.flatnonzero(s >= self.high_thresh)
+        low = np.flatnonzero((s >= self.low_thresh) & (s < self.high_thresh))
 
         num = len(self._meta)
-        t1, d1 = self._associate(np.arange(num), high, z)
+        confirmed = np.fromiter((t.confirmed for t in self._meta), dtype=bool, count=num)
+        # Stage 1: confirmed tracks (matched in the previous frame or coasting) <- high-score detections.
+        t1, d1 = self._associate(np.flatnonzero(confirmed), high, z, dsize)
         free = np.ones(num, dtype=bool)
         free[t1] = False
-        confirmed = np.fromiter((t.confirmed for t in self._meta), dtype=bool, count=num)
-        t2, d2 = self._associate(np.flatnonzero(free & confirmed), low, z)
-        tm = np.concatenate([t1, t2])
-        dm = np.concatenate([d1, d2])
+        # Stage 2: confirmed tracks matched in the previous update, still free <- low-score detections.
+        tracked = confirmed & np.fromiter((t.last_frame == prev_frame for t in self._meta), dtype=bool, count=num)
+        t2, d2 = self._associate(np.flatnonzero(free & tracked), low, z, dsize)
+        # Stage 3: tentative tracks <- the high-score detections still free.
+        taken = np.zeros(n, dtype=bool)
+        taken[d1] = True
+        t3, d3 = self._associate(np.flatnonzero(~confirmed), high[~taken[high]], z, dsize)
+        tm = np.concatenate([t1, t2, t3])
+        dm = np.concatenate([d1, d2, d3])
 
         if tm.size:
             self._mean[tm], self._cov[tm] = cv_update(
                 self._mean[tm], self._cov[tm], z[dm], noise.measurement_std * self._scale[tm]
             )
             self._box[tm] = b[dm]
+            self._size[tm] += _SIZE_SMOOTHING * (dsize[dm] - self._size[tm])
             if not ground:
-                wh = b[dm, 2:] - b[dm, :2]
-                self._scale[tm] = np.maximum(np.sqrt(wh[:, 0] * wh[:, 1]), _MIN_SIZE_PX)
+                self._scale[tm] = dsize[dm]
             pos = self._mean[tm, :2].tolist()
             for k, d, (x, y) in zip(tm.tolist(), dm.tolist(), pos):
                 t = self._meta[k]
@@ -720,24 +781,24 @@ class Tracker:
             remap = np.cumsum(keep) - 1
             out_idx = [int(remap[k]) for k in out_idx]  # matched tracks are always kept
             self._mean, self._cov = self._mean[keep], self._cov[keep]
-            self._scale, self._box = self._scale[keep], self._box[keep]
+            self._scale, self._box, self._size = self._scale[keep], self._box[keep], self._size[keep]
             self._meta = [t for t, kp in zip(self._meta, keep.tolist()) if kp]
 
-        # New tentative tracks from unmatched high-score detections, highest scores first.
+        # New tentative tracks from unmatched high-score detections, highest scores first, without duplicates (a box
+        # covering a matched box or a stronger new one).
         used = np.zeros(n, dtype=bool)
         used[dm] = True
         new = high[~used[high]]
+        new = new[np.argsort(-s[new], kind="stable")]
+        if self.birth_overlap is not None and new.size:
+            new = self._not_duplicates(b, new, dm)
         room = self.max_tracks - len(self._meta)
         if new.size and room > 0:
-            new = new[np.argsort(-s[new], kind="stable")][:room]
+            new = new[:room]
             m = new.size
             mean = np.zeros((m, 4))
             mean[:, :2] = z[new]
-            if ground:
-                scale = np.ones(m)
-            else:
-                wh = b[new, 2:] - b[new, :2]
-                scale = np.maximum(np.sqrt(wh[:, 0] * wh[:, 1]), _MIN_SIZE_PX)
+            scale = np.ones(m) if ground else dsize[new]
             cov = np.zeros((m, 3))
             cov[:, 0] = (noise.measurement_std * scale) ** 2
             cov[:, 2] = (noise.velocity_std * scale) ** 2
@@ -746,6 +807,7 @@ class Tracker:
             self._cov = np.concatenate([self._cov, cov])
             self._scale = np.concatenate([self._scale, scale])
             self._box = np.concatenate([self._box, b[new]])
+            self._size = np.concatenate([self._size, dsize[new]])
             for j, d in enumerate(new.tolist()):
                 t = _Track(int(lab[d]), float(s[d]), frame, self.max_history)
                 t.history.append((frame, float(z[d, 0]), float(z[d, 1])))
@@ -764,6 +826,19 @@ class Tracker:
             "labels": torch.tensor([t.label for t in metas], dtype=torch.int64, device=device),
             "positions": torch.as_tensor(self._mean[idx, :2].reshape(-1, 2), dtype=torch.float64, device=device),
         }
+
+    def _not_duplicates(self, b: np.ndarray, new: np.ndarray, matched: np.ndarray) -> np.ndarray:
+        """The candidates `new` (indices into b, by decreasing score) that cover less than `birth_overlap` of the
+        smaller box of every matched detection and of every candidate kept before them (greedy, like NMS)."""
+        thr = self.birth_overlap
+        ok = np.ones(new.size, dtype=bool)
+        if matched.size:
+            ok = _overlap_of_smaller(b[new], b[matched]).max(1) < thr
+        among = _overlap_of_smaller(b[new], b[new]) >= thr
+        for i in range(new.size):
+            if ok[i]:
+                ok[i + 1:] &= ~among[i, i + 1:]
+        return new[ok]
 
     def _confirm(self, t: _Track) -> None:
         t.confirmed = True

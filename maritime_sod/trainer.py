@@ -1,7 +1,8 @@
-"""The one training loop of the package, shared by the detector (`maritime_sod.models.training.train`) and the VAE
+"""The one training loop of the package, shared by the detector (`maritime_sod.models.training.train`), its
+several-process form (`maritime_sod.models.ddp.train_ddp`, one loop per rank) and the VAE
 (`maritime_sod.vae.train.train_vae`).
 
-`TrainingLoop` runs `step(epoch, batch)` over epochs of `steps_per_epoch` batches and owns what both trainers
+`TrainingLoop` runs `step(epoch, batch)` over epochs of `steps_per_epoch` batches and owns what every trainer
 need the same way:
 
 - **stopping**: after `epochs` epochs, after `max_steps` optimisation steps in total (counting steps done before a
@@ -19,6 +20,12 @@ need the same way:
 - **loss log**: a line `step N epoch E loss L (parts) ...` every `log_every` steps and one per epoch, on stderr,
   whether or not stderr is a terminal (`log_every=0`: epoch lines only).
 - **threads**: `torch_threads(n)` sets `torch.set_num_threads` for a block and restores the previous value.
+- **several processes** (`agree=`): after every step the loop hands its stopping decision, its elapsed time and
+  the step's loss to `agree(stop, elapsed_s, loss) -> (stop, elapsed_s, loss)` and goes on with what it returns:
+  `maritime_sod.models.ddp.agree` (one all-gather: any rank stops, the largest elapsed time, the mean loss), so
+  every rank stops after the same step, sees the same elapsed time (the time budget is shared, and a schedule
+  reading `time_fraction()` gives every rank the same learning rate) and records the same losses. The rules above
+  are the same with and without it. `quiet=True` silences the bar and the log lines (the ranks other than 0).
 
 The clock is `CLOCK` (`time.perf_counter`), read once at the start and once after each step; `clock=` (or
 replacing `CLOCK`, as the tests do) substitutes another, e.g. a fake clock that makes time budgets deterministic.
@@ -29,7 +36,7 @@ import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Iterator, List, Optional, TextIO, Union
+from typing import Callable, Dict, Iterator, List, Optional, TextIO, Tuple, Union
 
 import torch
 
@@ -41,6 +48,8 @@ __all__ = ["TrainingLoop", "LoopResult", "torch_threads", "log_line", "CLOCK"]
 CLOCK: Callable[[], float] = time.perf_counter
 
 StepOutput = Union[float, Dict[str, float]]
+#: `agree(stop, elapsed_s, loss) -> (stop, elapsed_s, loss)`: the decision of all processes of a job (module docstring).
+Agree = Callable[[bool, float, float], Tuple[bool, float, float]]
 
 
 @contextmanager
@@ -94,6 +103,9 @@ class TrainingLoop:
         desc: label of the progress bar and the log lines ("epoch" gives "epoch 3/20").
         stream: where log lines and the bar go (default stderr).
         clock: seconds, monotonic (default `CLOCK`, looked up when the loop is made).
+        agree: `agree(stop, elapsed_s, loss) -> (stop, elapsed_s, loss)` called after every step (several
+            processes, see the module docstring); None: this process decides alone.
+        quiet: no progress bar and no log lines.
 
     Raises:
         ValueError: a bad setting (the message names it).
@@ -102,7 +114,8 @@ class TrainingLoop:
     def __init__(self, epochs: int, steps_per_epoch: int, max_steps: Optional[int] = None,
                  max_minutes: Optional[float] = None, progress: Optional[bool] = None, log_every: int = 50,
                  desc: str = "epoch", stream: Optional[TextIO] = None,
-                 clock: Optional[Callable[[], float]] = None) -> None:
+                 clock: Optional[Callable[[], float]] = None, agree: Optional[Agree] = None,
+                 quiet: bool = False) -> None:
         self.epochs = check_int("epochs", epochs, 1)
         self.steps_per_epoch = check_int("steps_per_epoch", steps_per_epoch, 1)
         self.max_steps = check_int("max_steps", max_steps, 1, allow_none=True)
@@ -113,13 +126,18 @@ class TrainingLoop:
         self.desc = desc
         self.stream = stream
         self.clock = CLOCK if clock is None else clock
+        if agree is not None and not callable(agree):
+            raise ValueError(f"agree: expected None or a callable, got {type(agree).__name__}")
+        self.agree = agree
+        self.quiet = bool(quiet)
         self._t0: Optional[float] = None
         self._now: Optional[float] = None
 
     # -- time ---------------------------------------------------------------------------------------------------
 
     def elapsed(self) -> float:
-        """Seconds of this invocation up to the last clock reading (0 before `run`)."""
+        """Seconds of this invocation up to the last clock reading (0 before `run`); with `agree`, the agreed
+        elapsed time of the last step (the same on every process)."""
         return 0.0 if self._t0 is None or self._now is None else self._now - self._t0
 
     def time_fraction(self) -> float:
@@ -150,6 +168,7 @@ class TrainingLoop:
         losses: List[float] = []
         stopped = "epochs"
         show = self.progress if self.progress is not None else (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
+        show = show and not self.quiet
         while epoch < self.epochs and stopped == "epochs":
             first = max(n - epoch * self.steps_per_epoch, 0)  # > 0 only right after a mid-epoch resume
             batches = range(first, self.steps_per_epoch)
@@ -159,16 +178,18 @@ class TrainingLoop:
             for b in it:
                 total, parts = _total(step(epoch, b))
                 n += 1
+                self._now = self.clock()
+                steps_done = self.max_steps is not None and n >= self.max_steps
+                stop = steps_done or self.budget_spent()
+                if self.agree is not None:  # every process goes on with the same decision, time and loss
+                    stop, elapsed_s, total = self.agree(stop, self.elapsed(), total)
+                    stop, self._now = bool(stop), self._t0 + float(elapsed_s)
                 losses.append(total)
                 epoch_losses.append(total)
-                self._now = self.clock()
                 if self.log_every and n % self.log_every == 0:
                     self._log(n, epoch, losses[-self.log_every:], parts)
-                if self.max_steps is not None and n >= self.max_steps:
-                    stopped = "max_steps"
-                    break
-                if self.budget_spent():
-                    stopped = "max_minutes"
+                if stop:
+                    stopped = "max_steps" if steps_done else "max_minutes"
                     break
             else:
                 epoch += 1
@@ -184,12 +205,14 @@ class TrainingLoop:
     # -- logging ------------------------------------------------------------------------------------------------
 
     def _log(self, n: int, epoch: int, recent: List[float], parts: Dict[str, float]) -> None:
+        if self.quiet:
+            return
         detail = " (" + " ".join(f"{k} {v:.3f}" for k, v in parts.items()) + ")" if len(parts) > 1 else ""
         log_line(f"step {n} {self.desc} {epoch + 1} loss {sum(recent) / len(recent):.4f}{detail} "
                  f"{self.elapsed() / 60:.1f} min", self.stream)
 
     def _log_epoch(self, epoch: int, n: int, epoch_losses: List[float], partial: bool = False) -> None:
-        if not epoch_losses:
+        if not epoch_losses or self.quiet:
             return
         mean = sum(epoch_losses) / len(epoch_losses)
         what = f"{self.desc} {epoch}/{self.epochs}" + (" (stopped early)" if partial else "")

@@ -6,10 +6,11 @@ got -5"`. Checks return the value converted to the plain Python type (`int`, `fl
 `tile = check_int("tile_size", tile_size, minimum=1)`.
 
 Where checks belong: at the public entry points (constructors, functions a user calls), on Python scalars and on
-shapes, which cost nothing. Value checks on tensors (`check_boxes`, the float range scan of
-`maritime_sod.data.image.to_float_image`) read the data and, on a GPU, force a device-to-host synchronisation:
-they run once per public call, never inside the per-tile or per-image loops of the inference core, and the
-pipelines that already hold checked tensors pass `validate=False` to the functions they compose.
+shapes, which cost nothing. Value checks on tensors (`check_boxes`, the float range check of
+`maritime_sod.data.image.to_float_image`: a row sample by default, every value with `validate="full"`) read the
+data and, on a GPU, force a device-to-host synchronisation: they run once per public call, never inside the
+per-tile or per-image loops of the inference core, and the pipelines that already hold checked tensors pass
+`validate=False` to the functions they compose.
 
 Type tests (no exception): `is_int` (Python or numpy integer, not bool), `is_real` (real number, not bool),
 `is_number` (finite real number).

@@ -33,10 +33,12 @@ the SRT, beyond the one record interval `telemetry_at` clamps), "none" (no telem
 
 Tracker defaults (`VideoTracker(tracker=None)`): `maritime_sod.tracking.Tracker` with its thresholds taken from
 the detector's operating point (`high_thresh`: tracks start from detections an operator would be shown;
-`low_thresh`: weaker ones only continue tracks) and `max_age` in video frames: 10 s in ground mode, where a track's
-position on the sea stays meaningful while the object is out of view (a lawn-mower pattern comes back to it), 1 s
-in pixel mode, where a lost object's pixel position means nothing once the drone has moved. Frame numbers are the
-video's (1-based), so with `every=N` the tracker's motion model counts the skipped frames.
+`low_thresh`: weaker ones, down to `DEFAULT_LOW_THRESHOLD`, which the detector of `build_video_detector` keeps, only
+continue tracks matched in the previous frame; the rows show every box a confirmed track matched, weak ones
+included) and `max_age` in video frames: 10 s in ground mode, where a track's position on the sea stays
+meaningful while the object is out of view (a lawn-mower pattern comes back to it), 1 s in pixel mode, where a
+lost object's pixel position means nothing once the drone has moved. Frame numbers are the video's (1-based), so
+with `every=N` the tracker's motion model counts the skipped frames.
 
 Cost. Georeferencing and tracking take 1-2 ms per frame with a few objects (`VideoTrackResult.timings`;
 `python -m benchmarks.descent` measures them on its sweep), next to hundreds of milliseconds for the detector on a

@@ -79,6 +79,41 @@ def test_progress_bar_goes_to_the_stream_when_forced():
     assert "epoch 1/1: 2/2" in stream.getvalue()
 
 
+def test_agree_shares_the_budget_the_stop_and_the_loss_of_every_process():
+    # what maritime_sod.models.ddp.agree does for two ranks, the other one 1.5x slower and with loss 3.0: this
+    # process reads 1, 2, 3 min on its clock; the other reaches 3 min >= 2.5 after step 2, so both stop there
+    seen = []
+
+    def agree(stop, elapsed_s, loss):
+        seen.append((stop, elapsed_s, loss))
+        other = 1.5 * elapsed_s
+        return stop or other >= 150.0, max(elapsed_s, other), (loss + 3.0) / 2
+
+    calls, step = _recorder()
+    loop = TrainingLoop(epochs=10, steps_per_epoch=100, max_minutes=2.5, log_every=0, progress=False,
+                        stream=io.StringIO(), clock=FakeClock(60.0), agree=agree)
+    out = loop.run(step)
+    assert seen == [(False, 60.0, 1.0), (False, 120.0, 1.0)]  # this process alone would not have stopped
+    assert out.stopped == "max_minutes" and out.step == 2 and len(calls) == 2
+    assert out.losses == [2.0, 2.0]  # the agreed (mean) losses
+    assert out.seconds == pytest.approx(180.0) and loop.time_fraction() == pytest.approx(180.0 / 150.0)
+
+
+def test_agree_with_max_steps_and_quiet():
+    stream = io.StringIO()
+    seen = []
+
+    def agree(stop, elapsed_s, loss):
+        seen.append(stop)
+        return stop, elapsed_s, loss
+
+    calls, step = _recorder()
+    out = TrainingLoop(epochs=3, steps_per_epoch=2, max_steps=3, log_every=1, progress=True, stream=stream,
+                       agree=agree, quiet=True).run(step)
+    assert seen == [False, False, True] and out.stopped == "max_steps" and out.step == 3
+    assert stream.getvalue() == ""  # quiet: no bar, no loss or epoch lines
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(epochs=0), r"epochs: expected an int >= 1, got 0"),
     (dict(steps_per_epoch=0), r"steps_per_epoch: expected an int >= 1, got 0"),
@@ -86,6 +121,7 @@ def test_progress_bar_goes_to_the_stream_when_forced():
     (dict(max_minutes=0.0), r"max_minutes: expected a positive number or None, got 0.0"),
     (dict(max_minutes=float("nan")), r"max_minutes: expected a positive number or None, got nan"),
     (dict(log_every=-1), r"log_every: expected an int >= 0, got -1"),
+    (dict(agree=3), r"agree: expected None or a callable, got int"),
 ])
 def test_bad_settings(kwargs, match):
     base = dict(epochs=1, steps_per_epoch=1)

@@ -65,6 +65,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--val-max-images", type=int, default=None, metavar="N",
                    help="validate on the first N images only (default: all)")
     p.add_argument("--resume", metavar="CKPT", help="continue from a checkpoint")
+    p.add_argument("--init", metavar="CKPT",
+                   help="start from this detector's weights with a fresh optimizer and schedule (fine-tuning, e.g. "
+                        "the shipped weights on new data); same --preset; not with --resume")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N (default: cuda when available)")
     p.add_argument("--seed", type=int, default=0, help="seed of data order, augmentation and weights (0)")
     p.add_argument("--threads", type=int, default=None,
@@ -85,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     command = "maritime-sod " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     # pre-flight: every place the run will write, the device and the resumed checkpoint, before any work
-    inputs = [p for p in (args.train, args.val, args.test, args.resume) if p]
+    inputs = [p for p in (args.train, args.val, args.test, args.resume, args.init) if p]
     out = check_output_file(args.out, "--out", inputs=inputs)
     if args.metrics_out:
         check_output_file(args.metrics_out, "--metrics-out", inputs=inputs + [args.out])
@@ -98,8 +101,15 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--train: expected a COCO annotation file (or --synthetic DIR), got none")
     if args.device is not None:
         resolve_device(args.device)
+    if args.resume and args.init:
+        raise ValueError(f"--init {args.init!r}: expected --init or --resume, got both")
     if args.resume:
         read_checkpoint(args.resume, CHECKPOINT_FORMAT, f"--resume {args.resume!r}")
+    if args.init:
+        init_ck = read_checkpoint(args.init, CHECKPOINT_FORMAT, f"--init {args.init!r}")
+        init_preset = (init_ck.get("model") or {}).get("preset")
+        if init_preset != args.preset:
+            raise ValueError(f"--init {args.init!r}: holds a {init_preset!r} model, expected --preset {args.preset!r}")
     if args.max_minutes is not None and not (args.max_minutes > 0 and args.max_minutes < float("inf")):
         raise ValueError(f"--max-minutes: expected a positive number of minutes, got {args.max_minutes!r}")
     lock = RunLock(out.parent, name=f".{out.name}.lock", option="--out")
@@ -136,7 +146,7 @@ def _run(args: argparse.Namespace, started: float, command: str) -> int:
         preset=args.preset, epochs=args.epochs, max_minutes=args.max_minutes, batch_size=args.batch_size,
         lr=args.lr, warmup_steps=args.warmup_steps, augment=aug, val_every=args.val_every,
         val_max_images=args.val_max_images,
-        device=args.device, seed=args.seed, resume=args.resume, threads=args.threads,
+        device=args.device, seed=args.seed, resume=args.resume, init=args.init, threads=args.threads,
         progress=False if args.no_progress else None, meta={"command": command},
     )
     summary = train(cfg)  # under torchrun (WORLD_SIZE > 1): DistributedDataParallel, maritime_sod.models.ddp

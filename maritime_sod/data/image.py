@@ -16,7 +16,7 @@ Conventions
   4 channels          alpha dropped (not composited)
   uint8               divided by 255
   uint16              divided by 65535
-  float16/32/64       checked: finite and in [0, 1], else ``ValueError``
+  float16/32/64       checked: finite and in [0, 1], else ``ValueError`` (a row sample, or every value)
   bool, other ints    ``ValueError`` (ambiguous scale)
   other rank          ``ValueError``
   ==================  =====================================================
@@ -37,6 +37,7 @@ checked, written to a temporary file and renamed when complete.
 """
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Tuple, Union
@@ -46,8 +47,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "image_to_uint8_hwc", "save_image",
-           "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
+__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "SAMPLE_ROWS", "check_validate",
+           "image_to_uint8_hwc", "save_image", "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
 
 PathLike = Union[str, os.PathLike]
 ImageLike = Union[Tensor, np.ndarray]
@@ -59,6 +60,24 @@ _INT_SCALE = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
 _TORCH_INT_SCALE = {torch.uint8: 255.0, torch.uint16: 65535.0}
 #: Float images may exceed [0, 1] by this much (rounding of a resize) and are then clamped; beyond it, refused.
 FLOAT_TOLERANCE = 1e-4
+#: The default float check (`to_float_image(validate=True)`) reads every `ceil(H / SAMPLE_ROWS)`-th row, from the
+#: first, plus the last row and the first and last columns: all of an image of at most `SAMPLE_ROWS` rows, about
+#: 3 % of a 2160-row frame.
+SAMPLE_ROWS = 64
+
+
+def check_validate(value: object, name: str = "validate") -> Union[bool, str]:
+    """The float-image check mode `value` (True: the row sample, "full": every value, False: none) as True,
+    False or "full" (numpy bools accepted).
+
+    Raises:
+        ValueError: any other value (the message names `name`).
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, str) and value == "full":
+        return "full"
+    raise ValueError(f"{name}: expected True, False or 'full', got {value!r}")
 
 
 def _check_complete(p: Path, data: bytes) -> None:
@@ -143,7 +162,8 @@ def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
     elif array.ndim == 3 and array.shape[2] == 4:
         array = cv2.cvtColor(array, cv2.COLOR_BGRA2RGBA)
     try:
-        return to_float_image(array) if dtype == torch.float32 else to_uint8_image(array)
+        # a float file (e.g. 32-bit TIFF) is checked value by value: decoding costs far more than the scan
+        return to_float_image(array, validate="full") if dtype == torch.float32 else to_uint8_image(array)
     except ValueError as exc:
         raise ValueError(f"could not read image {Path(path)}: {exc}") from None
 
@@ -158,24 +178,37 @@ def _describe(image: ImageLike) -> str:
     return f"{type(image).__name__} of shape {tuple(image.shape)} and dtype {image.dtype}"
 
 
-def to_float_image(image: ImageLike, validate: bool = True) -> Tensor:
+def to_float_image(image: ImageLike, validate: Union[bool, str] = True) -> Tensor:
     """Convert an image to ``Tensor[3, H, W]`` float32 in [0, 1] (same device as a tensor input).
 
     Args:
         image: ``Tensor[C, H, W]`` / ``Tensor[H, W]`` (channels first) or ``ndarray[H, W, C]`` /
             ``ndarray[H, W]`` (channels last), RGB, with C in (1, 3, 4); dtype uint8, uint16 or float.
-        validate: scan float values (finite, in [0, 1]; within `FLOAT_TOLERANCE` outside is clamped). The scan
-            reads every value once (`torch.aminmax`: 7 ms for a 3840 x 2160 float frame on one quiet core of this
-            project's CPU, 13-16 ms on a loaded one, plus a device-to-host synchronisation on a GPU); integer images need no scan.
-            `validate=False` skips it for float images that are known to be in range (decoded by `load_image`,
-            produced by this package, or checked by the caller): they are converted to float32 and passed on
-            unchecked and unclamped. Rank, channels and dtype are always checked (free).
+        validate: how float values are checked (finite, in [0, 1]; within `FLOAT_TOLERANCE` outside is clamped);
+            integer images need no check, whatever the mode:
+
+            * True (default): a deterministic sample, every `ceil(H / SAMPLE_ROWS)`-th row from the first, the
+              last row, and the first and last columns, of every channel: the whole image up to `SAMPLE_ROWS`
+              rows, about 3 % of the pixels of a 3840 x 2160 frame (well under 1 ms on one CPU core; on a GPU
+              one device-to-host read of the sample's range). It catches what the check exists for: a float
+              image in 0-255 instead of 0-1, NaN / inf areas, a border of NaN. Values it does not read are
+              passed on as they are (as with False): a single bad pixel between the sampled rows is not seen,
+              and is not clamped.
+            * "full": every value is read (`torch.aminmax`, memory-bound: about 7 ms for a 3840 x 2160 float
+              frame on one quiet core of this project's CPU), so a single bad pixel is found; for data of
+              unknown origin (`load_image` uses it for float files, `to_uint8_image` for float images).
+            * False: no check, for float images known to be in range (decoded by `load_image`, produced by this
+              package, or checked by the caller): converted to float32 and passed on unchecked and unclamped.
+
+            Rank, channels and dtype are always checked (free).
 
     Raises:
-        ValueError: wrong rank or channel count, bool/other integer dtype, or (with `validate`) float values
-            that are not finite or outside [0, 1] (the range found is in the message). Values at most
-            :data:`FLOAT_TOLERANCE` outside [0, 1] (float rounding of a resize) are clamped instead.
+        ValueError: wrong rank or channel count, bool/other integer dtype, a `validate` other than True, False
+            or "full", or (checked) float values that are not finite or outside [0, 1] (the range found in the
+            values read is in the message). Values at most :data:`FLOAT_TOLERANCE` outside [0, 1] (float rounding
+            of a resize) are clamped instead.
     """
+    validate = check_validate(validate)
     tensor = _as_chw_tensor(image)
     if not tensor.dtype.is_floating_point and not tensor.is_contiguous():
         tensor = tensor.contiguous()  # e.g. HWC numpy: reorder the small integer pixels, not their float copy
@@ -183,11 +216,10 @@ def to_float_image(image: ImageLike, validate: bool = True) -> Tensor:
     if tensor.dtype.is_floating_point:
         out = tensor.to(torch.float32)
         if validate and out.numel():
-            lo_t, hi_t = torch.aminmax(out)  # one pass; NaN propagates and fails the range test below
-            lo, hi = float(lo_t), float(hi_t)
+            lo, hi = _value_range(out, full=validate == "full")
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ValueError("image: expected finite float values in [0, 1], got NaN or infinite values")
             if not (lo >= -FLOAT_TOLERANCE and hi <= 1.0 + FLOAT_TOLERANCE):
-                if not bool(torch.isfinite(out).all()):
-                    raise ValueError("image: expected finite float values in [0, 1], got NaN or infinite values")
                 raise ValueError(f"image: expected float values in [0, 1], got range [{lo:g}, {hi:g}]")
             if lo < 0.0 or hi > 1.0:  # rounding of a resampling step: clamp, do not refuse
                 out = out.clamp(0.0, 1.0)
@@ -199,6 +231,24 @@ def to_float_image(image: ImageLike, validate: bool = True) -> Tensor:
         out = tensor.to(torch.int32).to(torch.float32).div_(scale)
 
     return _three_channels(out)
+
+
+def _value_range(image: Tensor, full: bool) -> Tuple[float, float]:
+    """(min, max) of Tensor[C, H, W] (`full`) or of its sample (`to_float_image`, `validate=True`); NaN if any
+    value read is NaN (`torch.aminmax` propagates it), +-inf if one is infinite. One host read."""
+    h, w = int(image.shape[-2]), int(image.shape[-1])
+    if full:
+        parts = [image]
+    else:
+        stride = -(-h // SAMPLE_ROWS)  # ceil: at most SAMPLE_ROWS rows from row 0, every row when h <= SAMPLE_ROWS
+        parts = [image[:, ::stride], image[:, :, ::max(w - 1, 1)]]  # the rows; the first and last columns
+        if (h - 1) % stride:
+            parts.append(image[:, -1:])
+    ranges = torch.stack([v for p in parts for v in torch.aminmax(p)]).tolist()  # (lo, hi) per part
+    los, his = ranges[0::2], ranges[1::2]
+    if any(math.isnan(v) for v in ranges):
+        return math.nan, math.nan
+    return min(los), max(his)
 
 
 def _three_channels(image: Tensor) -> Tensor:
@@ -242,7 +292,8 @@ def to_uint8_image(image: ImageLike) -> Tensor:
     """Convert an image to ``Tensor[3, H, W]`` uint8 RGB (same device as a tensor input).
 
     uint8 input is kept as it is (channels as in :func:`to_float_image`); uint16 and float images (checked as
-    :func:`to_float_image` does) become ``round(x * 255)`` of their float version.
+    :func:`to_float_image` does with `validate="full"`: every value, as the conversion reads every value anyway)
+    become ``round(x * 255)`` of their float version.
 
     Raises:
         ValueError: as :func:`to_float_image`.
@@ -250,7 +301,7 @@ def to_uint8_image(image: ImageLike) -> Tensor:
     tensor = _as_chw_tensor(image)
     if tensor.dtype == torch.uint8:
         return _three_channels(tensor)
-    return to_float_image(tensor).mul(255.0).round_().clamp_(0, 255).to(torch.uint8)
+    return to_float_image(tensor, validate="full").mul(255.0).round_().clamp_(0, 255).to(torch.uint8)
 
 
 def image_to_uint8_hwc(image: ImageLike) -> np.ndarray:

@@ -4,8 +4,9 @@
 these steps (each a pure function of tensors, batched, on the model's device):
 
 1. **Inputs** (`prepare_images`, `images_for_resize`): any image form -> `Tensor[3, H, W]` float in [0, 1] on the
-   model's device (uint8 bound for a CPU resize stays uint8 until resized). The float range scan of
-   `maritime_sod.data.image.to_float_image` runs here, once per public call (`validate=False` skips it).
+   model's device (uint8 bound for a CPU resize stays uint8 until resized). The float range check of
+   `maritime_sod.data.image.to_float_image` runs here, once per public call (`validate=True`: a row sample;
+   "full": every value; False: skipped).
 2. **Scale** (`maritime_sod.meta.frame_geometry`, `maritime_sod.tiling.scaling.target_sizes`, `rescale`): the
    altitude, camera and gimbal pitch of each frame, the policy's size, the resized float frames and their exact
    scale factors.
@@ -100,7 +101,8 @@ def _uint8_image(img: Any, device: Optional[torch.device]) -> Optional[Tensor]:
     return None
 
 
-def prepare_images(images: ImagesLike, device: Optional[torch.device] = None, validate: bool = True) -> List[Tensor]:
+def prepare_images(images: ImagesLike, device: Optional[torch.device] = None,
+                   validate: Union[bool, str] = True) -> List[Tensor]:
     """Check and convert a batch of images to a list of Tensor[3, H, W] float in [0, 1] on `device`.
 
     Args:
@@ -108,7 +110,8 @@ def prepare_images(images: ImagesLike, device: Optional[torch.device] = None, va
             `maritime_sod.data.image.to_float_image` accepts (numpy or tensor, HWC or CHW, grayscale, RGBA,
             uint8, uint16, float in [0, 1]). uint8 images are moved to `device` before conversion.
         device: target device (default: keep).
-        validate: the float range scan of `to_float_image` (False: skipped, see there).
+        validate: the float range check of `to_float_image`: True (a row sample), "full" (every value) or False
+            (skipped), see there.
 
     Raises:
         ValueError: empty batch, wrong rank, floats outside [0, 1], NaN/inf (from `to_float_image`).
@@ -124,7 +127,7 @@ def prepare_images(images: ImagesLike, device: Optional[torch.device] = None, va
 
 
 def images_for_resize(images: ImagesLike, device: Optional[torch.device] = None,
-                      validate: bool = True) -> List[Tensor]:
+                      validate: Union[bool, str] = True) -> List[Tensor]:
     """Like `prepare_images`, but uint8 images bound for the CPU stay Tensor[3, H, W] uint8.
 
     For pipelines that resize before detecting: `maritime_sod.tiling.scaling.resize_image` is several times

@@ -10,9 +10,11 @@
   (`rank_batch`), so the ranks see disjoint images and the union is what one process with batch `B * W`
   sees. Augmentation randomness is the rank's own: a generator seeded by (seed, rank, step)
   (`rank_generator`), which also makes a resumed run draw what the uninterrupted one would have;
-* stop: the time budget is shared: after every step the ranks agree (one all-gather) on the largest elapsed time
-  and on whether any rank must stop, so they all stop after the same step and use the same learning rate
-  (`agree`);
+* loop: `maritime_sod.trainer.TrainingLoop`, the one of `train` (stopping rules, the time budget of this
+  invocation, resume mid-epoch, progress bar and loss lines on rank 0, threads restored), with `agree` plugged
+  in: after every step the ranks agree (one all-gather) on the largest elapsed time, on whether any rank must
+  stop and on the mean loss, so the time budget is shared, they all stop after the same step and use the same
+  learning rate;
 * rank 0 validates and writes the checkpoints (the format of `maritime_sod.models.save_checkpoint`, resumable
   by `train` and `train_ddp`); the others wait. At the end every rank takes rank 0's BatchNorm statistics
   (`sync_buffers`), the ranks compare a checksum of their weights, and the run fails if they differ.
@@ -24,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, Tuple
 
 import numpy as np
 import torch
@@ -32,9 +34,11 @@ from torch import Tensor, nn
 
 from ..classes import NUM_CLASSES
 from .. import distributed as D
+from ..trainer import TrainingLoop, log_line, torch_threads
 from .checkpoint import load_checkpoint, save_checkpoint
 from .factory import build_detector
-from .training import TrainConfig, WarmupCosine, evaluate_detector, load_sample, metrics_summary, rng_state
+from .training import (TrainConfig, WarmupCosine, check_train_config, evaluate_detector, init_weights, load_sample,
+                       metrics_summary, rng_state, schedule_progress)
 
 __all__ = ["train_ddp", "rank_batch", "steps_per_epoch", "rank_generator", "agree", "wrap_model",
            "sync_buffers", "weights_checksum"]
@@ -132,40 +136,38 @@ def weights_checksum(model: nn.Module) -> Tensor:
 
 def _log(info: D.DistInfo, msg: str) -> None:
     if info.main:
-        print(time.strftime("%H:%M:%S ") + msg, flush=True)
+        log_line(msg)
 
 
 def train_ddp(config: TrainConfig) -> Dict[str, Any]:
     """Train as `maritime_sod.models.training.train` does, as one rank of a torchrun job (see the module
-    docstring); in a single process it is an ordinary loop without DDP.
+    docstring); in a single process it is the same loop without DDP.
+
+    The loop is `maritime_sod.trainer.TrainingLoop`, the one of `train`, with `agree` plugged in: the same
+    stopping, time-budget (of this invocation, shared by the ranks), resume, progress and logging rules (rank 0
+    logs, on stderr), and `torch.set_num_threads(threads)` restored after the run.
 
     Returns:
         On every rank the summary of `train` (`checkpoint`, `steps`, `epochs`, `history`, `val`, `minutes`,
-        `stopped`, `losses`: the mean over ranks per step) plus `world_size`, `global_batch_size`,
-        `images_per_second` (all ranks together, training steps only) and `model` (this rank's unwrapped
-        model).
+        `minutes_this_run`, `stopped`, `losses`: the mean over ranks per step) plus `world_size`,
+        `global_batch_size`, `images_per_second` (all ranks together, training steps only) and `model` (this
+        rank's unwrapped model).
 
     Raises:
         ValueError: bad settings (messages name the field), or a resume across world sizes from inside an epoch.
         RuntimeError: the ranks' weights differ at the end, or a rank did not arrive within the timeout.
     """
+    cfg = check_train_config(config)
+    with torch_threads(cfg.threads):  # restored after training, as in `train`
+        return _train_ddp(cfg)
+
+
+def _train_ddp(cfg: TrainConfig) -> Dict[str, Any]:
+    """`train_ddp` after the checks: setup, `maritime_sod.trainer.TrainingLoop` with `agree`, save, compare."""
     import random
 
     from ..data.coco import CocoDetection
 
-    cfg = config
-    if not cfg.train:
-        raise ValueError("train: expected a COCO annotation file, got an empty path")
-    if cfg.epochs < 1:
-        raise ValueError(f"epochs: expected an int >= 1, got {cfg.epochs!r}")
-    if cfg.batch_size < 1:
-        raise ValueError(f"batch_size: expected an int >= 1, got {cfg.batch_size!r}")
-    if cfg.max_minutes is not None and not cfg.max_minutes > 0:
-        raise ValueError(f"max_minutes: expected a positive number or None, got {cfg.max_minutes!r}")
-    if cfg.threads is not None:
-        if cfg.threads < 1:
-            raise ValueError(f"threads: expected None or an int >= 1, got {cfg.threads!r}")
-        torch.set_num_threads(cfg.threads)
     info = D.dist_info()
     device = torch.device(cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     if device.type == "cuda" and info.distributed:
@@ -186,6 +188,9 @@ def train_ddp(config: TrainConfig) -> Dict[str, Any]:
     total_steps = cfg.epochs * spe
     epoch, step, elapsed_before, history = 0, 0, 0.0, []
     ck: Dict[str, Any] = {}
+    if cfg.init:
+        init_weights(model, cfg.init, cfg.preset, device)
+        _log(info, f"weights initialised from {cfg.init} (fresh optimizer and schedule)")
     if cfg.resume:
         resumed, ck = load_checkpoint(cfg.resume, device=device)
         model.load_state_dict(resumed.state_dict())
@@ -218,26 +223,31 @@ def train_ddp(config: TrainConfig) -> Dict[str, Any]:
         _log(info, f"resumed from {cfg.resume} at epoch {epoch}, step {step}")
     net = wrap_model(model, device)
 
-    budget_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
-    t0 = time.perf_counter() - elapsed_before
-    stopped = "epochs"
+    loop = TrainingLoop(cfg.epochs, spe, max_steps=cfg.max_steps, max_minutes=cfg.max_minutes,
+                        progress=cfg.progress, log_every=cfg.log_every, agree=agree, quiet=not info.main)
+    # Under a time budget the schedule anneals over the budget of this invocation, from where it stood (as in
+    # `train`); the loop's elapsed time is the agreed one, so every rank sets the same learning rate.
+    progress_at_start = float(schedule.progress)
     last_val: Dict[str, Any] = {}
-    agreed_elapsed = elapsed_before
-    train_seconds, train_images = 0.0, 0
-    g = rank_generator(cfg.seed, info.rank, step)
+    state: Dict[str, Any] = {"epoch": epoch, "step": step, "g": rank_generator(cfg.seed, info.rank, step),
+                             "seconds": 0.0, "images": 0}
 
-    def elapsed() -> float:
-        return time.perf_counter() - t0
+    def minutes() -> float:
+        return (elapsed_before + loop.elapsed()) / 60.0
+
+    def progress_fraction() -> float:
+        return schedule_progress(state["step"], total_steps, progress_at_start,
+                                 loop.time_fraction() if cfg.max_minutes is not None else None)
 
     def save() -> None:
         if not info.main:
             return
-        meta = {"train_config": cfg.to_dict(), "epoch": epoch, "step": step, "minutes": agreed_elapsed / 60.0,
+        meta = {"train_config": cfg.to_dict(), "epoch": state["epoch"], "step": state["step"], "minutes": minutes(),
                 "device": str(device), "torch": torch.__version__, "val": metrics_summary(last_val),
                 "world_size": world, "global_batch_size": cfg.batch_size * world, **cfg.meta}
         save_checkpoint(cfg.out, model, meta=meta, optimizer=optimizer.state_dict(), scheduler=schedule.state_dict(),
-                        scaler=scaler.state_dict() if use_amp else None, epoch=epoch, step=step,
-                        elapsed_s=agreed_elapsed, history=history, rng=rng_state(g))
+                        scaler=scaler.state_dict() if use_amp else None, epoch=state["epoch"], step=state["step"],
+                        elapsed_s=elapsed_before + loop.elapsed(), history=history, rng=rng_state(state["g"]))
 
     def validate() -> Dict[str, Any]:
         if not cfg.val or not info.main:
@@ -246,69 +256,68 @@ def train_ddp(config: TrainConfig) -> Dict[str, Any]:
         m = evaluate_detector(model, cfg.val, image_dir=cfg.val_images, batch_size=4,
                               max_images=cfg.val_max_images, progress=False)
         model.train()
-        history.append({"epoch": epoch, "step": step, "minutes": round(agreed_elapsed / 60.0, 2), **metrics_summary(m)})
-        _log(info, f"val epoch {epoch} step {step}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
+        history.append({"epoch": state["epoch"], "step": state["step"], "minutes": round(minutes(), 2),
+                        **metrics_summary(m)})
+        _log(info, f"val epoch {state['epoch']} step {state['step']}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
                    f"AP50_small {m.get('AP50_small', float('nan')):.4f}")
         return m
 
+    orders: Dict[int, Tensor] = {}
+
+    def step_fn(ep: int, b: int) -> float:
+        t_step = time.perf_counter()
+        if ep not in orders:  # one order per epoch for all ranks, from (seed, epoch) only
+            orders.clear()
+            orders[ep] = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(cfg.seed * 100003 + ep))
+        g = state["g"] = rank_generator(cfg.seed, info.rank, state["step"])
+        samples = [load_sample(dataset, int(i), cfg.augment, g)
+                   for i in rank_batch(orders[ep], b, cfg.batch_size, info.rank, world)]
+        images = [s[0].to(device, non_blocking=True) for s in samples]
+        targets = [{k: v.to(device) for k, v in s[1].items()} for s in samples]
+        with torch.autocast(device.type, enabled=use_amp):
+            parts = net(images, targets)
+            loss = sum(parts.values())
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()  # DDP averages the gradients over the ranks here
+        scaler.unscale_(optimizer)
+        nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        scaler.step(optimizer)
+        scaler.update()
+        state["step"] += 1
+        schedule.step(progress_fraction())
+        value = float(loss.detach())
+        state["seconds"] += time.perf_counter() - t_step
+        state["images"] += len(samples) * world
+        return value  # the total only: the loop logs the mean over ranks that `agree` returns
+
+    def on_epoch_end(done: int, complete: bool) -> None:
+        nonlocal last_val
+        if not complete:
+            return
+        state["epoch"] = done
+        if cfg.val and cfg.val_every and done % cfg.val_every == 0 and done < cfg.epochs:
+            last_val = validate()
+        save()
+
+    budget = "" if cfg.max_minutes is None else f", at most {cfg.max_minutes:g} min in this run"
     _log(info, f"training {cfg.preset} on {len(dataset)} images with {world} process(es) ({cfg.batch_size} per "
                f"process, {cfg.batch_size * world} per step, {spe} steps/epoch, schedule of {total_steps} steps"
-               f"{'' if budget_s is None else f', at most {cfg.max_minutes:g} min'}) on {device}")
+               f"{budget}) on {device}")
     net.train()
-    losses: List[float] = []
-    while epoch < cfg.epochs and stopped == "epochs":
-        order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
-        for b in range(max(step - epoch * spe, 0), spe):
-            t_step = time.perf_counter()
-            g = rank_generator(cfg.seed, info.rank, step)
-            samples = [load_sample(dataset, int(i), cfg.augment, g)
-                       for i in rank_batch(order, b, cfg.batch_size, info.rank, world)]
-            images = [s[0].to(device, non_blocking=True) for s in samples]
-            targets = [{k: v.to(device) for k, v in s[1].items()} for s in samples]
-            with torch.autocast(device.type, enabled=use_amp):
-                parts = net(images, targets)
-                loss = sum(parts.values())
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()  # DDP averages the gradients over the ranks here
-            scaler.unscale_(optimizer)
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            scaler.step(optimizer)
-            scaler.update()
-            step += 1
-            local_stop = (cfg.max_steps is not None and step >= cfg.max_steps) or \
-                (budget_s is not None and elapsed() >= budget_s)
-            stop, agreed_elapsed, mean_loss = agree(local_stop, elapsed(), float(loss.detach()))
-            p = step / max(total_steps, 1)
-            if budget_s is not None:
-                p = max(p, agreed_elapsed / budget_s)
-            schedule.step(p)
-            losses.append(mean_loss)
-            train_seconds += time.perf_counter() - t_step
-            train_images += len(samples) * world
-            if cfg.log_every and step % cfg.log_every == 0:
-                _log(info, f"step {step} epoch {epoch + 1} loss {np.mean(losses[-cfg.log_every:]):.4f} "
-                           f"lr {optimizer.param_groups[0]['lr']:.2e} {agreed_elapsed / 60:.1f} min")
-            if stop:
-                stopped = "max_steps" if cfg.max_steps is not None and step >= cfg.max_steps else "max_minutes"
-                break
-        else:
-            epoch += 1
-            if cfg.val and cfg.val_every and epoch % cfg.val_every == 0 and epoch < cfg.epochs:
-                last_val = validate()
-            save()
-            continue
-        break
+    result = loop.run(step_fn, start_epoch=epoch, start_step=step, on_epoch_end=on_epoch_end)
+    state["epoch"], state["step"] = result.epoch, result.step
     sync_buffers(model)  # BatchNorm statistics of the last step are each rank's own: take rank 0's everywhere
     last_val = validate()
     save()
     sums = D.all_gather_objects(weights_checksum(model), what="train-detector: final weights")
     if any(not torch.allclose(sums[0], s, rtol=1e-6, atol=1e-6) for s in sums[1:]):
-        raise RuntimeError(f"train-detector: the weights of the {world} ranks differ after {step} steps (DDP lost "
-                           "synchronisation); the checkpoint of rank 0 was written but should not be trusted")
+        raise RuntimeError(f"train-detector: the weights of the {world} ranks differ after {result.step} steps (DDP "
+                           "lost synchronisation); the checkpoint of rank 0 was written but should not be trusted")
     D.barrier("train-detector: checkpoint written")
-    _log(info, f"stopped ({stopped}) after {step} steps, {agreed_elapsed / 60:.1f} min; wrote {cfg.out}")
-    return {"checkpoint": str(cfg.out), "steps": step, "epochs": epoch, "history": history, "val": last_val,
-            "minutes": agreed_elapsed / 60.0, "stopped": stopped, "losses": losses, "world_size": world,
+    _log(info, f"stopped ({result.stopped}) after {result.step} steps, {minutes():.1f} min; wrote {cfg.out}")
+    seconds, images = state["seconds"], state["images"]
+    return {"checkpoint": str(cfg.out), "steps": result.step, "epochs": result.epoch, "history": history,
+            "val": last_val, "minutes": minutes(), "minutes_this_run": result.seconds / 60.0,
+            "stopped": result.stopped, "losses": result.losses, "world_size": world,
             "global_batch_size": cfg.batch_size * world,
-            "images_per_second": train_images / train_seconds if train_seconds > 0 else float("nan"),
-            "model": model}
+            "images_per_second": images / seconds if seconds > 0 else float("nan"), "model": model}

@@ -14,6 +14,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import torch
 from torch import Tensor, nn
 
+from ..data.image import check_validate
 from ..meta import FrameGeometry, frame_geometry
 from ..tiling.scaling import target_sizes
 from ..validation import check_int, check_number
@@ -46,10 +47,14 @@ class SlicedDetector(nn.Module):
             image already).
         score_threshold: drop predictions below this score before merging (`None`: keep what the model
             returns).
-        validate: scan float images for values outside [0, 1] or NaN (`maritime_sod.data.image.to_float_image`:
-            one pass over every pixel, 7-16 ms per 3840 x 2160 float frame on one CPU core, and a device sync
-            on a GPU). False skips the scan for float frames known to be in range (from `load_image`, a decoder's
-            uint8 divided by 255, this package's own resizes); uint8 frames never need it.
+        validate: check float images for values outside [0, 1] or NaN (`maritime_sod.data.image.to_float_image`):
+            True (default) reads a deterministic sample (every `ceil(H / 64)`-th row, the last row, the first
+            and last columns: about 3 % of a 3840 x 2160 frame, well under 1 ms on one CPU core, and one
+            device-to-host read on a GPU), which catches a float frame in 0-255 and NaN / inf areas but not a
+            single bad pixel between the sampled rows; "full" reads every value (about 7 ms per 3840 x 2160
+            frame on a quiet core); False skips the check for float frames known to be in range (from
+            `load_image`, a decoder's uint8 divided by 255, this package's own resizes). uint8 frames never need
+            it. `AltitudeAwareDetector` and `TwoStageDetector` check with this setting, once per call.
 
     `forward(images) -> list[dict(boxes Tensor[K, 4], scores Tensor[K], labels LongTensor[K])]`, boxes in
     original image pixels, on the model's device. `images`: see `prepare_images`. `detect(images)` is the same
@@ -72,7 +77,7 @@ class SlicedDetector(nn.Module):
         class_agnostic: bool = False,
         full_image_pass: bool = False,
         score_threshold: Optional[float] = None,
-        validate: bool = True,
+        validate: Union[bool, str] = True,
     ) -> None:
         super().__init__()
         if not isinstance(model, nn.Module):
@@ -88,7 +93,7 @@ class SlicedDetector(nn.Module):
         self.batch_size = batch_size
         self.full_image_pass = bool(full_image_pass)
         self.score_threshold = None if score_threshold is None else float(score_threshold)
-        self.validate = bool(validate)
+        self.validate = check_validate(validate)  # True, False or "full"
 
     # The merge settings live in `merge_spec` (a frozen MergeSpec, checked); these read and replace them.
     merge = property(lambda self: self.merge_spec.merge,

@@ -1,7 +1,8 @@
 """Detector training: time-bounded, resumable, deterministic (`TrainConfig` + `train(config)`).
 
-* loop: `maritime_sod.trainer.TrainingLoop`, the one shared with the VAE (stopping rules, the time budget of this
-  invocation, resume mid-epoch, progress bar, loss lines on stderr, threads restored after training);
+* loop: `maritime_sod.trainer.TrainingLoop`, the one shared with the VAE and `maritime_sod.models.ddp.train_ddp`
+  (stopping rules, the time budget of this invocation, resume mid-epoch, progress bar, loss lines on stderr,
+  threads restored after training);
 * data: COCO files (tiled training sets of `maritime_sod.data.tiled`) read with
   `maritime_sod.data.coco.CocoDetection`; augmentation of `maritime_sod.models.augment`;
 * optimisation: AdamW, linear warm-up then cosine decay; AMP on CUDA; gradient clipping;
@@ -33,7 +34,7 @@ from ..trainer import TrainingLoop, log_line, torch_threads
 from ..validation import check_int, check_number
 from .sliced import model_device
 
-__all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "prepare_synthetic_data"]
+__all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "init_weights", "check_train_config", "schedule_progress", "prepare_synthetic_data"]
 
 PathLike = Union[str, Path]
 
@@ -60,6 +61,10 @@ class TrainConfig:
         amp: mixed precision (CUDA only).
         seed: seeds torch, numpy, random and the augmentation generator.
         resume: checkpoint to continue from (same config expected).
+        init: checkpoint whose weights start this run (fine-tuning, a warm restart): only the model's weights
+            are read; optimizer, schedule, epoch and step start fresh, so a finished run (learning rate
+            annealed to its minimum) can be trained further on new data. Same preset expected; exclusive with
+            ``resume``.
         progress: show a progress bar (``None``: when stderr is a TTY).
         log_every: a loss line on stderr every this many steps, terminal or not (0: one line per epoch only).
         max_steps: stop after this many optimisation steps in total (tests, smoke runs); unlike ``epochs`` it does
@@ -91,6 +96,7 @@ class TrainConfig:
     amp: bool = True
     seed: int = 0
     resume: Optional[PathLike] = None
+    init: Optional[PathLike] = None
     progress: Optional[bool] = None
     log_every: int = 50
     max_steps: Optional[int] = None
@@ -106,7 +112,8 @@ class WarmupCosine:
     """Learning-rate schedule on a progress fraction: linear warm-up over ``warmup_steps``, then cosine from
     ``base_lr`` to ``min_lr_ratio * base_lr`` as progress goes 0 -> 1.
 
-    ``step(progress)`` sets the lr of every param group; ``state_dict``/``load_state_dict`` for resuming.
+    The constructor sets the lr of the first step (``factor(0, 0)``); ``step(progress)`` after each optimisation
+    step sets the lr of the next; ``state_dict``/``load_state_dict`` for resuming.
     """
 
     def __init__(self, optimizer: torch.optim.Optimizer, warmup_steps: int, min_lr_ratio: float) -> None:
@@ -116,6 +123,9 @@ class WarmupCosine:
         self.min_lr_ratio = float(min_lr_ratio)
         self.steps = 0
         self.progress = 0.0
+        f = self.factor(0, 0.0)  # the first optimisation step already runs warmed up, not at the peak lr
+        for g, lr in zip(self.optimizer.param_groups, self.base_lrs):
+            g["lr"] = lr * f
 
     def factor(self, steps: int, progress: float) -> float:
         warm = min(1.0, (steps + 1) / self.warmup_steps) if self.warmup_steps > 0 else 1.0
@@ -271,7 +281,29 @@ def train(config: TrainConfig) -> Dict[str, Any]:
         from .ddp import train_ddp
 
         return train_ddp(config)
-    cfg = config
+    cfg = check_train_config(config)
+    with torch_threads(cfg.threads):  # restored after training
+        return _train(cfg)
+
+
+def schedule_progress(step: int, total_steps: int, progress_at_start: float = 0.0,
+                      time_fraction: Optional[float] = None) -> float:
+    """Where the learning-rate schedule stands after `step` of `total_steps` (0 -> 1): the step fraction, or under
+    a time budget (`time_fraction` of it spent, in [0, 1]) the budget's share of what was left at the start of the
+    invocation (`progress_at_start`), whichever is further."""
+    p = step / max(total_steps, 1)
+    if time_fraction is not None:
+        p = max(p, progress_at_start + (1.0 - progress_at_start) * time_fraction)
+    return p
+
+
+def check_train_config(cfg: TrainConfig) -> TrainConfig:
+    """The checks `train` and `maritime_sod.models.ddp.train_ddp` share; returns `cfg`.
+
+    Raises:
+        ValueError: an empty `train`, `epochs` / `batch_size` < 1, `max_minutes` <= 0, `threads` < 1, or both
+            `init` and `resume` (messages name the field).
+    """
     if not cfg.train:
         raise ValueError("train: expected a COCO annotation file, got an empty path")
     check_int("epochs", cfg.epochs, 1)
@@ -279,8 +311,10 @@ def train(config: TrainConfig) -> Dict[str, Any]:
     check_number("max_minutes", cfg.max_minutes, 0.0, low_open=True, allow_none=True,
                  what="a positive number or None")
     check_int("threads", cfg.threads, 1, allow_none=True, what="None or an int >= 1")
-    with torch_threads(cfg.threads):  # restored after training
-        return _train(cfg)
+    if cfg.init and cfg.resume:
+        raise ValueError(f"train: expected init or resume, got both (init={str(cfg.init)!r}, "
+                         f"resume={str(cfg.resume)!r})")
+    return cfg
 
 
 def _train(cfg: TrainConfig) -> Dict[str, Any]:
@@ -306,6 +340,9 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
     steps_per_epoch = math.ceil(len(dataset) / cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch  # the schedule's length; max_steps / max_minutes only stop early
     epoch, step, elapsed_before, history = 0, 0, 0.0, []
+    if cfg.init:
+        init_weights(model, cfg.init, cfg.preset, device)
+        _log(f"weights initialised from {cfg.init} (fresh optimizer and schedule)")
     if cfg.resume:
         resumed, ck = load_checkpoint(cfg.resume, device=device)
         model.load_state_dict(resumed.state_dict())
@@ -330,10 +367,8 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
         return (elapsed_before + loop.elapsed()) / 60.0
 
     def progress_fraction() -> float:
-        p = state["step"] / max(total_steps, 1)
-        if cfg.max_minutes is not None:
-            p = max(p, progress_at_start + (1.0 - progress_at_start) * loop.time_fraction())
-        return p
+        return schedule_progress(state["step"], total_steps, progress_at_start,
+                                 loop.time_fraction() if cfg.max_minutes is not None else None)
 
     def save(path: PathLike) -> None:
         meta = {
@@ -402,6 +437,19 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
     return {"checkpoint": str(cfg.out), "steps": result.step, "epochs": result.epoch, "history": history,
             "val": last_val, "minutes": minutes(), "minutes_this_run": result.seconds / 60.0,
             "stopped": result.stopped, "losses": result.losses}
+
+
+def init_weights(model: nn.Module, path: PathLike, preset: str, device: Optional[torch.device] = None) -> None:
+    """Copy the weights of the detector checkpoint `path` into `model` (`TrainConfig.init`: fine-tuning).
+
+    Raises:
+        ValueError: `path` holds another preset than `preset` (or is no detector checkpoint).
+    """
+    start, ck = load_checkpoint(path, device=device)
+    found = ck["model"].get("preset")
+    if found != preset:
+        raise ValueError(f"train: init={str(path)!r} holds a {found!r} model, expected preset {preset!r}")
+    model.load_state_dict(start.state_dict())
 
 
 def metrics_summary(metrics: Dict[str, Any]) -> Dict[str, Any]:

@@ -50,3 +50,31 @@ def test_quick_run_writes_json_and_plot(tmp_path, capsys):
     assert set(result["targets"]) >= {"sweep_idf1", "descent_recall_every_bin", "tracking_ms_per_frame"}
     assert result["wall_s"]["total"] > 0 and len(result["load_average_before"]) == 3
     assert "targets:" in capsys.readouterr().out
+
+
+def test_idf1_ceiling_counts_boxes_some_detection_covers():
+    # Frame 1: gt A [0,0,10,10] covered by a 0.9 detection (IoU 1); gt B [20,0,30,10] only by a 0.2 one
+    # [20,0,30,12] (IoU 100/120 = 0.83). Frame 2: gt A, and a detection [5,0,15,10] (IoU 50/150 = 0.33): not covered.
+    gt = np.array([[1, 1, 0, 0, 10, 10], [1, 2, 20, 0, 30, 10], [2, 1, 0, 0, 10, 10]], float)
+    dets = {1: (np.array([[0, 0, 10, 10], [20, 0, 30, 12]], float), np.array([0.9, 0.2])),
+            2: (np.array([[5, 0, 15, 10]], float), np.array([0.9]))}
+    low = descent.idf1_ceiling(gt, dets, 0.1)
+    assert low["gt_boxes_covered"] == 2 and low["idf1_max"] == 2 * 2 / (3 + 2)
+    high = descent.idf1_ceiling(gt, dets, 0.5)
+    assert high["gt_boxes_covered"] == 1 and high["idf1_max"] == 2 * 1 / (3 + 1)
+    assert descent.idf1_ceiling(gt, {}, 0.1)["idf1_max"] == 0.0
+
+
+def test_quick_sweep_only(tmp_path, capsys):
+    out = tmp_path / "results"
+    assert descent.main(["--quick", "--scenario", "sweep", "--cache-dir", str(tmp_path / "cache"),
+                         "--out-dir", str(out)]) == 0
+    assert not (out / "descent.json").exists() and not (out / "descent.png").exists()
+    result = json.loads((out / "descent_sweep.json").read_text())
+    assert result["descent"] is None and result["scenario"] == "sweep" and list(result["flights"]) == ["sweep"]
+    assert set(result["targets"]) == {"sweep_idf1", "sweep_id_switches", "tracking_ms_per_frame",
+                                      "georef_error_reported"}
+    sweep = result["sweep"]
+    assert sweep["mot_center_px"]["center_threshold_px"] == descent.CENTER_PX
+    assert set(sweep["idf1_ceiling"]) == {"tracker_low", "operating"}
+    assert "IDF1 ceiling" in capsys.readouterr().out

@@ -86,6 +86,11 @@ def test_track_writes_every_output(flight, stand_in, tmp_path, capsys):
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
     cap.release()
     assert not list(out.glob(".*.tmp*"))  # no temporary file left
+    # one input: its files straight in OUT, and an index of one entry naming them
+    index = json.loads((out / "videos.json").read_text())
+    assert [(e["folder"], e["status"], e["mode"], e["tracks"]) for e in index] == [(".", "done", "ground", 1)]
+    assert index[0]["outputs"] == ["tracks.mp4", "tracks.csv", "frames.csv", "mot.txt", "tracks.geojson", "tracks.kml"]
+    assert json.loads((out / "run.json").read_text())["status"] == "complete"
 
 
 def test_track_without_telemetry_says_why_no_map(flight, stand_in, tmp_path, capsys):
@@ -128,3 +133,101 @@ def test_track_errors(flight, stand_in, tmp_path, capsys):
     empty.write_text("")
     rc, _, err = run([flight / "flight.mp4", "--srt", empty, "--out", tmp_path / "o4"], capsys)
     assert rc == 2 and "empty.srt:1: empty file" in err
+
+
+# ------------------------------------------------------------------------------------------- several inputs
+@pytest.fixture(scope="module")
+def videos(flight, tmp_path_factory):
+    """v/a.mp4 with v/a.SRT beside it, v/b.mp4 without telemetry, v/x/a.mp4 (a second stem "a", no SRT) and
+    v/b0.mp4, which is not a video. Sorted: a, b, b0, x/a."""
+    root = tmp_path_factory.mktemp("videos")
+    (root / "x").mkdir()
+    data = (flight / "flight.mp4").read_bytes()
+    for name in ("a.mp4", "b.mp4", "x/a.mp4"):
+        (root / name).write_bytes(data)
+    (root / "a.SRT").write_bytes((flight / "flight.srt").read_bytes())
+    (root / "b0.mp4").write_bytes(b"not a video" * 20)
+    return root
+
+
+def test_track_several_videos_get_a_folder_each_and_an_index(videos, stand_in, tmp_path, capsys):
+    out = tmp_path / "out"
+    ins = [videos / "x" / "a.mp4", videos / "b.mp4", videos / "a.mp4"]  # any order: tracked sorted
+    rc, stdout, err = run([*ins, "--camera", "dji_m210_1080p", "--out", out], capsys)
+    assert rc == 0, err
+    # the colliding stems: a__mp4 for v/a.mp4, a__mp4__2 for v/x/a.mp4 (sorted paths); b keeps its stem
+    assert sorted(p.name for p in out.iterdir()) == ["a__mp4", "a__mp4__2", "b", "run.json", "videos.json"]
+    index = json.loads((out / "videos.json").read_text())
+    assert [(e["input"], e["folder"], e["srt"], e["mode"], e["status"]) for e in index] == [
+        (str(videos / "a.mp4"), "a__mp4", str(videos / "a.SRT"), "ground", "done"),  # the SRT beside it
+        (str(videos / "b.mp4"), "b", None, "pixel", "done"),
+        (str(videos / "x" / "a.mp4"), "a__mp4__2", None, "pixel", "done")]
+    assert index[0]["outputs"] == [f"a__mp4/{n}" for n in ("tracks.mp4", "tracks.csv", "frames.csv", "mot.txt",
+                                                            "tracks.geojson", "tracks.kml")]
+    assert index[1]["outputs"] == [f"b/{n}" for n in ("tracks.mp4", "tracks.csv", "frames.csv", "mot.txt")]
+    assert all((out / rel).is_file() for e in index for rel in e["outputs"])
+    assert not (out / "b" / "tracks.geojson").exists()
+    # each video has its own tracker: the one object is track 1 in every video, over frames 2-6
+    for e in index:
+        assert e["tracks"] == 1 and e["frames"] == FRAMES
+        mot = read_mot(out / e["folder"] / "mot.txt")
+        assert set(mot[:, 1]) == {1} and mot[:, 0].tolist() == list(range(2, FRAMES + 1))
+    record = json.loads((out / "run.json").read_text())
+    assert (record["status"], record["inputs"], record["done"], record["tracks"]) == ("complete", 3, 3, 3)
+    assert record["modes"] == {"ground": 1, "pixel": 2}
+    assert stand_in.altitudes == [50.0] * FRAMES + [None] * (2 * FRAMES)  # the SRT reaches a.mp4 only
+    assert f"{videos / 'a.mp4'}: {FRAMES} frame(s), 1 track(s) (ground tracking) -> {out / 'a__mp4'}" in stdout
+    assert f"3 of 3 input(s) tracked, 3 track(s) -> {out / 'videos.json'}" in stdout
+    assert f"{videos / 'b.mp4'}: no tracks.geojson / tracks.kml written: no telemetry (no SRT)" in err
+
+
+def test_track_several_skips_a_broken_video_and_strict_stops(videos, stand_in, tmp_path, capsys):
+    out = tmp_path / "out"
+    ins = [videos / "a.mp4", videos / "b0.mp4", videos / "b.mp4", "--no-video"]
+    rc, stdout, err = run([*ins, "--out", out], capsys)
+    assert rc == 1  # finished, one input skipped
+    assert f"maritime-sod track: skipped {videos / 'b0.mp4'}: " in err and "cannot open it as a video" in err
+    index = json.loads((out / "videos.json").read_text())
+    assert [(e["folder"], e["status"]) for e in index] == [("a", "done"), ("b", "done"), ("b0", "skipped")]
+    assert "cannot open it as a video" in index[2]["error"] and not (out / "b0").exists()
+    record = json.loads((out / "run.json").read_text())
+    assert record["status"] == "complete_with_skips" and record["skipped"][0]["file"] == str(videos / "b0.mp4")
+    assert "2 of 3 input(s) tracked" in stdout
+    # --strict: the run stops at b0 (status 2); the previous index is gone, run.json says why
+    rc, _, err = run([*ins, "--strict", "--out", out], capsys)
+    assert rc == 2 and "--strict: stopped at the first bad input" in err
+    assert not (out / "videos.json").exists()
+    record = json.loads((out / "run.json").read_text())
+    assert record["status"] == "failed" and "b0.mp4" in record["error"]
+
+
+def test_track_several_refuses_bad_inputs_before_any_work(videos, stand_in, tmp_path, capsys):
+    out = tmp_path / "out"
+    a, b = videos / "a.mp4", videos / "b.mp4"
+    rc, _, err = run([a, b, "--srt", videos / "a.SRT", "--out", out], capsys)
+    assert rc == 2 and "--srt: names the telemetry of one video, got 2 inputs" in err
+    rc, _, err = run([a, b, videos / "x" / ".." / "a.mp4", "--out", out], capsys)
+    assert rc == 2 and "is given twice" in err
+    own = tmp_path / "videos.json.mp4"  # its folder would be OUT/videos.json, the index
+    own.write_bytes(b"")
+    rc, _, err = run([a, own, "--out", out], capsys)
+    assert rc == 2 and "its output folder would be OUT/videos.json" in err
+    assert not out.exists() and stand_in.altitudes == []
+
+
+def test_track_several_finds_one_srt_beside_each(tmp_path):
+    from maritime_sod.commands.track import srt_beside
+
+    (tmp_path / "DJI_0001.MP4").write_bytes(b"")
+    (tmp_path / "DJI_0002.MP4").write_bytes(b"")
+    (tmp_path / "DJI_0001.SRT").write_text("x")
+    (tmp_path / "DJI_0001.MP4.srt").write_text("x")  # another video's name: not DJI_0001's
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "frames.srt").write_text("x")
+    assert srt_beside(tmp_path / "DJI_0001.MP4") == tmp_path / "DJI_0001.SRT"
+    assert srt_beside(tmp_path / "DJI_0002.MP4") is None
+    assert srt_beside(tmp_path / "frames") == tmp_path / "frames.srt"  # a folder of frames: its full name
+    (tmp_path / "DJI_0001.srt").write_text("y")
+    if not (tmp_path / "DJI_0001.SRT").samefile(tmp_path / "DJI_0001.srt"):  # a case-sensitive file system
+        with pytest.raises(ValueError, match="2 SRT files beside it"):
+            srt_beside(tmp_path / "DJI_0001.MP4")

@@ -8,6 +8,7 @@ import torch
 from maritime_sod.data.coco import write_coco
 from maritime_sod.data.image import save_image
 from maritime_sod.models.checkpoint import load_checkpoint
+from maritime_sod.models.ddp import train_ddp
 from maritime_sod.models.factory import build_detector
 from maritime_sod.models.training import TrainConfig, train
 
@@ -100,4 +101,25 @@ def test_torchrun_train_detector_writes_a_resumable_checkpoint(ddp_run, tmp_path
     proc = torchrun(command(second_ckpt, "--epochs", "2", "--resume", first_ckpt), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     _, second = load_checkpoint(second_ckpt)
-    assert (second["epoch"], second["step"]) == (2, 6) and "resumed from" in proc.stdout
+    # rank 0 logs on stderr, as one process does (the one loop of maritime_sod.trainer)
+    assert (second["epoch"], second["step"]) == (2, 6) and "resumed from" in proc.stderr
+    assert "epoch 2/2: 3 steps" in proc.stderr and proc.stderr.count("resumed from") == 1  # rank 0 only
+
+
+def test_train_ddp_runs_the_loop_of_train_with_its_budget_rules(ddp_run, tmp_path, fake_clock):
+    # in one process (no torchrun) train_ddp is the same TrainingLoop: the fake clock advances one minute per
+    # reading, so a 2.5 min budget gives exactly 3 steps; a resume gets the budget of its own invocation (1.5 min:
+    # 2 more steps), the checkpoint's elapsed time goes on counting, and the thread setting is restored
+    same, _, _ = ddp_run
+    base = dict(train=str(same), out=str(tmp_path / "det.pt"), epochs=5, batch_size=2, warmup_steps=0,
+                augment=None, seed=0, threads=2, log_every=0, progress=False, overrides={"channels_last": False})
+    before = torch.get_num_threads()  # 1 (conftest)
+    first = train_ddp(TrainConfig(max_minutes=2.5, **base))
+    assert (first["stopped"], first["steps"], first["world_size"]) == ("max_minutes", 3, 1)
+    assert first["minutes"] == pytest.approx(3.0) and len(first["losses"]) == 3
+    again = train_ddp(TrainConfig(max_minutes=1.5, resume=str(tmp_path / "det.pt"), **base))
+    assert (again["stopped"], again["steps"]) == ("max_minutes", 5)
+    assert again["minutes_this_run"] == pytest.approx(2.0) and again["minutes"] == pytest.approx(5.0)
+    _, ckpt = load_checkpoint(tmp_path / "det.pt")
+    assert ckpt["step"] == 5 and ckpt["elapsed_s"] == pytest.approx(300.0)
+    assert torch.get_num_threads() == before

@@ -237,3 +237,36 @@ def test_altitude_aware_applies_the_size_prior_when_altitude_is_known():
     assert off([big], altitudes=[50.0])[0]["boxes"].shape[0] >= 1
     with pytest.raises(ValueError, match="size_prior: expected 'default', None or a SizePrior"):
         AltitudeAwareDetector(sliced, size_prior="yes")
+
+
+def test_validate_modes_reach_every_pipeline_built_on_the_sliced_detector():
+    from maritime_sod.models import FieldDetector, TwoStageDetector
+    from maritime_sod.tiling.scaling import dss_policy
+
+    none = dss_policy("none")
+
+    def no_rois(images):
+        return [{"boxes": torch.zeros(0, 4), "scores": torch.zeros(0)} for _ in images]
+
+    def pipelines(validate):
+        sliced = SlicedDetector(BrightBoxModel(), tile_size=128, validate=validate)
+        aware = AltitudeAwareDetector(sliced, policy=none, size_prior=None)
+        return {"sliced": sliced, "altitude-aware": aware,
+                "two-stage": TwoStageDetector(no_rois, sliced, policy=none, size_prior=None),
+                "field": FieldDetector(aware, score_threshold=None)}
+
+    one_pixel = torch.full((3, 200, 300), 0.2)
+    one_pixel[2, 5, 100] = 2.0  # row 5: not read by the default row sample (rows 0, 4, 8, ..., 199)
+    in_0_255 = torch.full((3, 200, 300), 100.0)  # a float frame in 0-255 by mistake
+    for name, det in pipelines(True).items():
+        assert len(det([one_pixel])) == 1, name
+        with pytest.raises(ValueError, match=r"image: expected float values in \[0, 1\], got range \[100, 100\]"):
+            det([in_0_255])
+    for name, det in pipelines("full").items():
+        with pytest.raises(ValueError, match=r"image: expected float values in \[0, 1\], got range \[0.2, 2\]"):
+            det([one_pixel])
+    for name, det in pipelines(False).items():
+        assert len(det([in_0_255])) == 1, name  # no check at all
+    assert SlicedDetector(BrightBoxModel(), validate=np.bool_(False)).validate is False
+    with pytest.raises(ValueError, match=r"validate: expected True, False or 'full', got 'yes'"):
+        SlicedDetector(BrightBoxModel(), validate="yes")

@@ -69,6 +69,8 @@ def test_threads_are_restored_after_training(toy_coco, tmp_path):
 def test_warmup_cosine_schedule():
     opt = torch.optim.AdamW([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
     s = WarmupCosine(opt, warmup_steps=4, min_lr_ratio=0.1)
+    # the very first optimisation step runs at warm-up 1/4 (not the peak lr)
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.25)
     assert s.factor(0, 0.0) == pytest.approx(0.25)
     assert s.factor(3, 0.0) == pytest.approx(1.0)
     assert s.factor(10, 0.5) == pytest.approx(0.55)
@@ -88,3 +90,42 @@ def test_bad_settings(toy_coco, tmp_path):
         train(_cfg(toy_coco, tmp_path, train=""))
     with pytest.raises(ValueError, match="threads: expected None or an int >= 1, got 0"):
         train(_cfg(toy_coco, tmp_path, threads=0))
+
+
+def test_init_starts_from_the_weights_with_a_fresh_schedule(toy_coco, tmp_path):
+    train(_cfg(toy_coco, tmp_path / "a", max_steps=4, val=None))
+    first = load_checkpoint(tmp_path / "a" / "det.pt")[0].state_dict()
+    # max_steps=0 would not run; one step at lr ~0 (warm-up step 1 of 1000) leaves the weights almost unchanged
+    out = train(_cfg(toy_coco, tmp_path / "b", max_steps=1, val=None, warmup_steps=1000,
+                     init=str(tmp_path / "a" / "det.pt")))
+    assert out["steps"] == 1  # fresh step counter, not the 4 of the init run
+    model, ck = load_checkpoint(tmp_path / "b" / "det.pt")
+    assert ck["step"] == 1 and ck["epoch"] == 0
+    after = model.state_dict()
+    fresh = train(_cfg(toy_coco, tmp_path / "c", max_steps=1, val=None, warmup_steps=1000))
+    scratch = load_checkpoint(tmp_path / "c" / "det.pt")[0].state_dict()
+    # parameters only: one training forward moves BatchNorm's running statistics whatever the lr
+    floats = [k for k, _ in model.named_parameters()]
+    moved_from_init = max(float((after[k] - first[k]).abs().max()) for k in floats)
+    moved_from_scratch = max(float((scratch[k] - first[k]).abs().max()) for k in floats)
+    assert moved_from_init < 1e-3 < moved_from_scratch
+    assert fresh["steps"] == 1
+
+
+def test_init_errors(toy_coco, tmp_path):
+    train(_cfg(toy_coco, tmp_path, max_steps=1, val=None))
+    ck = str(tmp_path / "det.pt")
+    with pytest.raises(ValueError, match="expected init or resume, got both"):
+        train(_cfg(toy_coco, tmp_path / "x", init=ck, resume=ck))
+    with pytest.raises(ValueError, match=r"holds a 'fcos_tiny' model, expected preset 'fcos_small'"):
+        train(_cfg(toy_coco, tmp_path / "y", init=ck, preset="fcos_small", overrides={}))
+
+
+def test_schedule_progress():
+    from maritime_sod.models.training import schedule_progress
+
+    assert schedule_progress(25, 100) == pytest.approx(0.25)
+    # a budget half spent, started at 0.6 of the schedule: 0.6 + 0.4 * 0.5 = 0.8 (beyond the step fraction 0.25)
+    assert schedule_progress(25, 100, 0.6, 0.5) == pytest.approx(0.8)
+    assert schedule_progress(90, 100, 0.0, 0.5) == pytest.approx(0.9)  # steps further than the budget
+    assert schedule_progress(3, 0) == pytest.approx(3.0)  # no division by zero (the schedule clamps to 1)

@@ -323,7 +323,8 @@ def test_memory_bounds():
 
 def test_max_tracks_keeps_highest_scores():
     tracker = Tracker(min_hits=1, max_tracks=3)
-    objs = [(0, 0, s, 1, 10.0 * k, 0.0) for k, s in enumerate([0.6, 0.9, 0.7, 0.95, 0.55])]
+    # five objects 10 m apart on the sea and 20 px apart in the image (disjoint 10 px boxes: no duplicates)
+    objs = [(20.0 * k, 0, s, 1, 10.0 * k, 0.0) for k, s in enumerate([0.6, 0.9, 0.7, 0.95, 0.55])]
     out = _frame(tracker, objs)
     assert sorted(round(v[2], 2) for v in out.values()) == [0.7, 0.9, 0.95]
     assert len(tracker.tracks) == 3
