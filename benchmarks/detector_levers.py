@@ -10,14 +10,18 @@ For each checkpoint and each synthetic test set (recipe `default`; seed 2023 is 
 levers are replayed exactly on its outputs:
 
 * `sliced`: SlicedDetector at native resolution (640 tiles, 20 % overlap, NMS IoU 0.5, score >= 0.05): its tile
-  boxes unmerged, then merged with `merge_predictions` — the same function SlicedDetector calls;
+  boxes unmerged (`SlicedDetector.detections`), then merged with `merge_per_image` — the function SlicedDetector
+  calls;
 * `+ full_image_pass`: the frame resized to 640 run once more, its boxes (mapped back) merged with the tiles', as
   `SlicedDetector(full_image_pass=True)` does;
+* `+ fragments`: the part-of-object boxes cut by an inner tile edge dropped before the merge
+  (`maritime_sod.tiling.fragments.FragmentFilter`, SlicedDetector's default);
 * `+ size_prior`: the metric prior (maritime_sod.models.SizePrior, GSD at each box from the frame's altitude,
   camera and gimbal pitch), applied to the merged boxes in original pixels as AltitudeAwareDetector applies it;
-* `dss_v2`, `dss_v2 + size_prior`: AltitudeAwareDetector with and without the prior;
+* `dss_v2`, `dss_v2 + fragments`, `dss_v2 + fragments + size_prior`: AltitudeAwareDetector without and with
+  the fragment filter and the prior;
 * `detect defaults`: `build_field_detector()`'s post-processing (one box per object, the checkpoint's operating
-  threshold) on `dss_v2 + size_prior`: boxes shown per ground-truth object and the AP50 of exactly those boxes.
+  threshold) on `dss_v2 + fragments + size_prior`: boxes shown per ground-truth object and the AP50 of exactly those boxes.
 
 Every row reports AP, AP50, AP50_small (COCO, maritime_sod.eval.evaluate_coco) and, where the evaluation offers it,
 swimmer recall at <= 1 false alarm per image. JSON: benchmarks/results/detector_levers.json.
@@ -37,10 +41,10 @@ from benchmarks._common import machine_info
 from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco_results
 from maritime_sod.eval import evaluate_coco
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_checkpoint
+from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, prepare_images
 from maritime_sod.models.pipeline import FieldDetector, stored_operating_threshold, FALLBACK_THRESHOLD
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
-from maritime_sod.tiling.merge import merge_predictions
-from maritime_sod.tiling.scaling import resize_image
+from maritime_sod.tiling.fragments import FragmentFilter
 
 REPO = Path(__file__).resolve().parents[1]
 CACHE = REPO / "cache"
@@ -70,25 +74,27 @@ def _score(gt: dict, preds: List[Dict[str, Any]]) -> Dict[str, Any]:
     return row
 
 
-def _nms(boxes, scores, labels):
-    return merge_predictions(boxes, scores, labels, method="nms", metric="iou", threshold=0.5)
-
-
 def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[str, Any]:
     model, ckpt = load_checkpoint(weights)
     model.score_thresh = 0.05
     threshold = stored_operating_threshold(ckpt)
-    raw_tiles = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, merge="none")
-    dss = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, merge="nms",
-                                               match_metric="iou", match_threshold=0.5),
-                                policy="dss_v2", size_prior=None)
+    merge = dict(merge="nms", match_metric="iou", match_threshold=0.5)
+    # one model run per frame: the tiles' and the full-frame pass's boxes with their windows, unmerged
+    raw = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, full_image_pass=True, fragments=False,
+                         **merge)
+    spec = MergeSpec(**{"merge": "nms", "match_metric": "iou", "match_threshold": 0.5})
+    dss = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, fragments=False,
+                                               **merge), policy="dss_v2", size_prior=None)
+    dss_frag = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, **merge),
+                                     policy="dss_v2", size_prior=None)
     prior = SizePrior()
-    field = FieldDetector(dss, score_threshold=threshold if threshold is not None else FALLBACK_THRESHOLD)
+    field = FieldDetector(dss_frag, score_threshold=threshold if threshold is not None else FALLBACK_THRESHOLD)
     dataset = CocoDetection(ann)
     n = len(dataset) if limit is None else min(limit, len(dataset))
     rows: Dict[str, List[Dict[str, Any]]] = {k: [] for k in (
-        "sliced", "sliced + full_image_pass", "sliced + size_prior", "sliced + full_image_pass + size_prior",
-        "dss_v2", "dss_v2 + size_prior", "detect defaults")}
+        "sliced", "sliced + full_image_pass", "sliced + full_image_pass + fragments",
+        "sliced + full_image_pass + fragments + size_prior", "dss_v2", "dss_v2 + fragments",
+        "dss_v2 + fragments + size_prior", "detect defaults")}
     t0 = time.perf_counter()
     with torch.inference_mode():
         for i in range(n):
@@ -102,23 +108,21 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
                     return p
                 return prior.apply(p, frame_box_gsd(p["boxes"], h, w, cam, alt, pitch))
 
-            t = raw_tiles([image])[0]
-            b, s, l = _nms(t["boxes"], t["scores"], t["labels"])
-            sliced = {"boxes": b, "scores": s, "labels": l}
-            f = 640 / max(h, w)
-            small, scale = resize_image(image, (max(1, round(h * f)), max(1, round(w * f))))
-            full = model([small])[0]
-            fb = full["boxes"] / scale.flip(0).repeat(2)
-            b2, s2, l2 = _nms(torch.cat([t["boxes"], fb]), torch.cat([t["scores"], full["scores"]]),
-                              torch.cat([t["labels"], full["labels"]]))
-            sliced_full = {"boxes": b2, "scores": s2, "labels": l2}
+            dets = raw.detections(prepare_images([image], model_device(model)))
+            whole = (dets.window == dets.window.new_tensor([0, 0, w, h])).all(1) if max(h, w) > 640 else \
+                torch.zeros(len(dets), dtype=torch.bool)
+            sliced = merge_per_image(dets.select(~whole), [(h, w)], spec)[0]
+            sliced_full = merge_per_image(dets, [(h, w)], spec)[0]
+            sliced_frag = merge_per_image(dets, [(h, w)], spec, fragments=FragmentFilter())[0]
             d = dss([image], metas=[meta])[0]
-            d_prior = gated(d)
+            d_frag = dss_frag([image], metas=[meta])[0]
+            d_prior = gated(d_frag)
             shown = field.postprocess(d_prior)
             for key, p in (("sliced", sliced), ("sliced + full_image_pass", sliced_full),
-                           ("sliced + size_prior", gated(sliced)),
-                           ("sliced + full_image_pass + size_prior", gated(sliced_full)),
-                           ("dss_v2", d), ("dss_v2 + size_prior", d_prior), ("detect defaults", shown)):
+                           ("sliced + full_image_pass + fragments", sliced_frag),
+                           ("sliced + full_image_pass + fragments + size_prior", gated(sliced_frag)),
+                           ("dss_v2", d), ("dss_v2 + fragments", d_frag),
+                           ("dss_v2 + fragments + size_prior", d_prior), ("detect defaults", shown)):
                 rows[key].append({"image_id": image_id, **{k: v.cpu() for k, v in p.items()
                                                             if k in ("boxes", "scores", "labels")}})
     seconds = time.perf_counter() - t0

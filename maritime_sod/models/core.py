@@ -41,6 +41,7 @@ from torch import Tensor, nn
 
 from ..data.image import to_float_image, to_uint8_image
 from ..tiling.boxes import BOX_METRICS, clip_boxes, clip_to_windows
+from ..tiling.fragments import FragmentFilter
 from ..tiling.grid import iter_tile_views, shift_boxes
 from ..tiling.merge import MERGE_METHODS, merge_predictions
 from ..tiling.scaling import resize_image, unscale_boxes
@@ -162,12 +163,16 @@ class Detections:
         scores (Tensor[N]): float32.
         labels (LongTensor[N]): class ids.
         image (LongTensor[N]): index of the frame (or of the input, straight out of `run_model`) of each box.
+        window (Tensor[N, 4] | None): x1, y1, x2, y2 of the window (tile, crop, or the whole frame for the
+            full-frame pass) each box was detected in, frame pixels (`None`: not known; fragment suppression,
+            `maritime_sod.tiling.fragments`, needs it).
     """
 
     boxes: Tensor
     scores: Tensor
     labels: Tensor
     image: Tensor
+    window: Optional[Tensor] = None
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
@@ -175,21 +180,26 @@ class Detections:
     @classmethod
     def empty(cls, device: Union[str, torch.device, None] = None) -> "Detections":
         return cls(torch.zeros(0, 4, device=device), torch.zeros(0, device=device),
-                   torch.zeros(0, dtype=torch.int64, device=device), torch.zeros(0, dtype=torch.int64, device=device))
+                   torch.zeros(0, dtype=torch.int64, device=device), torch.zeros(0, dtype=torch.int64, device=device),
+                   torch.zeros(0, 4, device=device))
 
     @classmethod
     def cat(cls, parts: Sequence["Detections"], device: Union[str, torch.device, None] = None) -> "Detections":
-        """All `parts` in one (`Detections.empty(device)` for none)."""
+        """All `parts` in one (`Detections.empty(device)` for none); `window` is kept when every part has it."""
         if not parts:
             return cls.empty(device)
         if len(parts) == 1:
             return parts[0]
+        windows = None
+        if all(p.window is not None for p in parts):
+            windows = torch.cat([p.window.to(p.boxes.dtype) for p in parts])
         return cls(torch.cat([p.boxes for p in parts]), torch.cat([p.scores for p in parts]),
-                   torch.cat([p.labels for p in parts]), torch.cat([p.image for p in parts]))
+                   torch.cat([p.labels for p in parts]), torch.cat([p.image for p in parts]), windows)
 
     def select(self, keep: Tensor) -> "Detections":
         """The boxes where `keep` (BoolTensor[N] or LongTensor of indices)."""
-        return Detections(self.boxes[keep], self.scores[keep], self.labels[keep], self.image[keep])
+        return Detections(self.boxes[keep], self.scores[keep], self.labels[keep], self.image[keep],
+                          None if self.window is None else self.window[keep])
 
 
 @dataclass(frozen=True)
@@ -261,7 +271,7 @@ def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, i
     dets = run_model(model, inputs)
     win = windows[dets.image]
     boxes = clip_to_windows(shift_boxes(dets.boxes, win[:, :2]), win)
-    return Detections(boxes, dets.scores, dets.labels, image_index[dets.image])
+    return Detections(boxes, dets.scores, dets.labels, image_index[dets.image], win.to(boxes.dtype))
 
 
 def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
@@ -295,7 +305,10 @@ def detect_resized(model: Callable, images: Sequence[Tensor], tile_size: Union[i
             factors.append(scale.flip(0).repeat(2))  # (sy, sx) -> (sx, sy, sx, sy)
         dets = run_model(model, small)
         boxes = dets.boxes / torch.stack(factors)[dets.image]
-        parts.append(Detections(boxes, dets.scores, dets.labels, torch.tensor(chunk, device=device)[dets.image]))
+        frames = torch.tensor([[0, 0, images[i].shape[-1], images[i].shape[-2]] for i in chunk],
+                              dtype=boxes.dtype, device=device)  # the window of the pass is the whole frame
+        parts.append(Detections(boxes, dets.scores, dets.labels, torch.tensor(chunk, device=device)[dets.image],
+                                frames[dets.image]))
     return Detections.cat(parts, device)
 
 
@@ -337,11 +350,14 @@ def iter_window_batches(extract: Callable[[int, Tensor, Tensor], None], windows:
 
 
 def merge_per_image(dets: Detections, sizes: Sequence[Tuple[int, int]], spec: MergeSpec,
-                    score_threshold: Optional[float] = None) -> List[Result]:
+                    score_threshold: Optional[float] = None, fragments: Optional[FragmentFilter] = None
+                    ) -> List[Result]:
     """Flat detections -> one merged dict per frame.
 
     Every box is clipped to its frame (`sizes[image]`, `(height, width)`), boxes that become empty and scores
-    below `score_threshold` are dropped, and each frame's boxes are merged by `spec`.
+    below `score_threshold` are dropped, with `fragments` (a `maritime_sod.tiling.fragments.FragmentFilter`) the
+    fragments of larger objects cut by their window's edge are dropped (needs `dets.window`; ignored without
+    it), and each frame's boxes are merged by `spec`.
 
     Returns:
         `len(sizes)` dicts of `boxes` (Tensor[K, 4]), `scores` (Tensor[K]), `labels` (LongTensor[K]).
@@ -354,7 +370,7 @@ def merge_per_image(dets: Detections, sizes: Sequence[Tuple[int, int]], spec: Me
         keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
         if score_threshold is not None:
             keep &= dets.scores >= score_threshold
-        dets = Detections(boxes, dets.scores, dets.labels, dets.image).select(keep)
+        dets = Detections(boxes, dets.scores, dets.labels, dets.image, dets.window).select(keep)
     if n > 1 and len(dets):
         order = torch.sort(dets.image, stable=True)[1]
         dets = dets.select(order)
@@ -364,7 +380,12 @@ def merge_per_image(dets: Detections, sizes: Sequence[Tuple[int, int]], spec: Me
     results = []
     start = 0
     for c in counts:
-        b, s, l = spec(dets.boxes[start:start + c], dets.scores[start:start + c], dets.labels[start:start + c])
+        b, s, l = dets.boxes[start:start + c], dets.scores[start:start + c], dets.labels[start:start + c]
+        if fragments is not None and dets.window is not None and c > 1:
+            h, w = sizes[len(results)]
+            keep = fragments(b, s, dets.window[start:start + c], h, w)
+            b, s, l = b[keep], s[keep], l[keep]
+        b, s, l = spec(b, s, l)
         results.append({"boxes": b, "scores": s, "labels": l})
         start += c
     return results

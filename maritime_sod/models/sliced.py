@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from ..data.image import check_validate
 from ..meta import FrameGeometry, frame_geometry
+from ..tiling.fragments import FragmentFilter, resolve_fragments
 from ..tiling.scaling import target_sizes
 from ..validation import check_int, check_number
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
@@ -45,6 +46,11 @@ class SlicedDetector(nn.Module):
             boxes, mapped back to the image's pixels, with the tiles'. It finds objects larger than a tile that
             the tiles only see in fragments. Images that fit in one tile are skipped (their one tile is the whole
             image already).
+        fragments: drop the fragments of larger objects before merging: boxes cut by an edge of their tile that
+            lies inside the image and mostly covered by a larger box from another tile or the full-frame pass
+            (`maritime_sod.tiling.fragments`). True or "default" (the default): `FragmentFilter()`; a
+            `FragmentFilter` for other settings; False / None: off. Objects smaller than the overlap are always
+            seen whole in some tile, so they are not affected.
         score_threshold: drop predictions below this score before merging (`None`: keep what the model
             returns).
         validate: check float images for values outside [0, 1] or NaN (`maritime_sod.data.image.to_float_image`):
@@ -78,6 +84,7 @@ class SlicedDetector(nn.Module):
         full_image_pass: bool = False,
         score_threshold: Optional[float] = None,
         validate: Union[bool, str] = True,
+        fragments: Union[bool, str, FragmentFilter, None] = "default",
     ) -> None:
         super().__init__()
         if not isinstance(model, nn.Module):
@@ -94,6 +101,7 @@ class SlicedDetector(nn.Module):
         self.full_image_pass = bool(full_image_pass)
         self.score_threshold = None if score_threshold is None else float(score_threshold)
         self.validate = check_validate(validate)  # True, False or "full"
+        self.fragments = resolve_fragments(fragments)
 
     # The merge settings live in `merge_spec` (a frozen MergeSpec, checked); these read and replace them.
     merge = property(lambda self: self.merge_spec.merge,
@@ -114,7 +122,7 @@ class SlicedDetector(nn.Module):
         return (f"tile_size={self.tile_size}, overlap={self.overlap}, batch_size={self.batch_size}, "
                 f"merge={self.merge!r}, match_metric={self.match_metric!r}, match_threshold={self.match_threshold}, "
                 f"class_agnostic={self.class_agnostic}, full_image_pass={self.full_image_pass}, "
-                f"score_threshold={self.score_threshold}")
+                f"score_threshold={self.score_threshold}, fragments={self.fragments}")
 
     def train(self, mode: bool = True) -> "SlicedDetector":
         """Inference-only wrapper: the wrapped model always stays in eval mode."""
@@ -129,8 +137,9 @@ class SlicedDetector(nn.Module):
     @torch.inference_mode()
     def detect(self, images: Sequence[Tensor]) -> List[Dict[str, Tensor]]:
         """`forward` for float Tensor[3, H, W] images already on the model's device (no conversion, no checks):
-        tiles (+ the full-frame pass) -> merged boxes per image."""
-        return merge_per_image(self.detections(images), image_sizes(images), self.merge_spec, self.score_threshold)
+        tiles (+ the full-frame pass) -> fragments dropped -> merged boxes per image."""
+        return merge_per_image(self.detections(images), image_sizes(images), self.merge_spec, self.score_threshold,
+                               self.fragments)
 
     @torch.inference_mode()
     def detections(self, images: Sequence[Tensor]) -> Detections:

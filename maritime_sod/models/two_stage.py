@@ -157,7 +157,8 @@ class TwoStageDetector(nn.Module):
             match_metric=pick(match_metric, "match_metric", "ios"),
             match_threshold=pick(match_threshold, "match_threshold", 0.5),
             class_agnostic=pick(None, "class_agnostic", False), full_image_pass=pick(None, "full_image_pass", False),
-            score_threshold=pick(None, "score_threshold", None), validate=pick(None, "validate", True))
+            score_threshold=pick(None, "score_threshold", None), validate=pick(None, "validate", True),
+            fragments=pick(None, "fragments", "default"))
         self.policy = resolve_policy(policy)
         self.camera = resolve_camera_arg(camera)
         self.size_prior = resolve_size_prior(size_prior)
@@ -228,7 +229,8 @@ class TwoStageDetector(nn.Module):
         with timer("detector_s"):
             plans, full, stats = self._plan(proposals, sizes, targets, direct)
             crops = self._detect_crops(frames, plans, sizes, targets, timer)
-            results = merge_per_image(crops, sizes, self.sliced.merge_spec, self.sliced.score_threshold)
+            results = merge_per_image(crops, sizes, self.sliced.merge_spec, self.sliced.score_threshold,
+                                      self.sliced.fragments)
             if full:
                 with timer("model_s"):
                     passes = self.sliced.detect([frames.scaled(i) for i in full])
@@ -332,4 +334,4 @@ class TwoStageDetector(nn.Module):
         frame = torch.tensor([[0, 0, w, h] for h, w in targets], dtype=dets.boxes.dtype, device=device)
         factors = torch.stack([size_scale(s, t, device) for s, t in zip(sizes, targets)]).flip(1).repeat(1, 2)
         boxes = clip_to_windows(dets.boxes, frame[dets.image]) / factors[dets.image]
-        return Detections(boxes, dets.scores, dets.labels, dets.image)
+        return Detections(boxes, dets.scores, dets.labels, dets.image, dets.window / factors[dets.image])

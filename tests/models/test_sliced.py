@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
+from maritime_sod.tiling.fragments import FragmentFilter
 from maritime_sod.tiling.grid import tile_grid
 
 from .stubs import BrightBoxModel, FixedBoxModel
@@ -73,7 +74,7 @@ def test_boxes_empty_after_clipping_are_dropped_and_no_detections_work():
 
 
 def tiles_only_count(model, img):
-    return SlicedDetector(model, tile_size=128, overlap=0.25, merge="none")([img])[0]["boxes"].shape[0]
+    return SlicedDetector(model, tile_size=128, overlap=0.25, merge="none", fragments=False)([img])[0]["boxes"].shape[0]
 
 
 def test_full_image_pass_is_merged_with_tiles():
@@ -82,7 +83,8 @@ def test_full_image_pass_is_merged_with_tiles():
     tiles_only = SlicedDetector(model, tile_size=128, overlap=0.25)([img])[0]
     assert [20.0, 30.0, 250.0, 180.0] not in tiles_only["boxes"].tolist()  # only fragments
     model.calls.clear()
-    out = SlicedDetector(model, tile_size=128, overlap=0.25, full_image_pass=True, merge="none")([img])[0]
+    out = SlicedDetector(model, tile_size=128, overlap=0.25, full_image_pass=True, merge="none",
+                         fragments=False)([img])[0]
     # the whole image at model size: longest side 300 -> 128, 200 * 128 / 300 = 85.3 -> 85 rows
     assert [(3, 85, 128)] in model.calls
     # its box comes back mapped by 300 / 128 and 200 / 85; one resized pixel is 2.35 px of the original, so the
@@ -270,3 +272,17 @@ def test_validate_modes_reach_every_pipeline_built_on_the_sliced_detector():
     assert SlicedDetector(BrightBoxModel(), validate=np.bool_(False)).validate is False
     with pytest.raises(ValueError, match=r"validate: expected True, False or 'full', got 'yes'"):
         SlicedDetector(BrightBoxModel(), validate="yes")
+
+
+def test_sliced_detector_drops_fragments_by_default():
+    # a 230 x 150 object in a 300 x 200 image, 128 px tiles at 25 % overlap (stride 96): every tile sees a piece
+    img = _image_with_rect(200, 300, 20, 30, 250, 180)
+    model = BrightBoxModel(score_by_area=True)
+    off = SlicedDetector(model, tile_size=128, overlap=0.25, full_image_pass=True, merge="none", fragments=False)
+    on = SlicedDetector(model, tile_size=128, overlap=0.25, full_image_pass=True, merge="none")
+    n_off, kept = off([img])[0]["boxes"], on([img])[0]["boxes"]
+    assert on.fragments == FragmentFilter() and off.fragments is None
+    assert kept.shape[0] < n_off.shape[0]
+    # the full-frame pass's whole box survives: within 3 px of the object (one resized pixel is 2.35 px)
+    err = (kept - torch.tensor([20.0, 30.0, 250.0, 180.0])).abs().amax(dim=1)
+    assert int((err <= 3.0).sum()) == 1

@@ -259,10 +259,16 @@ def test_roi_larger_than_a_crop_is_tiled_and_a_straddling_object_merged():
     out = det([img])[0]
     assert det.last_stats["crops"] == 3
     torch.testing.assert_close(out["boxes"], torch.tensor([[690.0, 200.0, 720.0, 230.0]]))
-    # without merging, the fragments of the three crops come back separately
-    det = TwoStageDetector(FixedProposer([[[100, 100, 1300, 400]]]), model, policy=NONE, merge="none")
+    # without merging or fragment suppression, the boxes of the three crops come back separately
+    sliced = SlicedDetector(model, merge="none", fragments=False)
+    det = TwoStageDetector(FixedProposer([[[100, 100, 1300, 400]]]), sliced, policy=NONE)
     frags = sorted(det([img])[0]["boxes"][:, 0].tolist())
     assert frags == [690.0, 690.0, 692.0]
+    # with it (the default), the first crop's piece [690, 708) x 30, cut by that crop's right edge and covered
+    # by the middle crop's whole box (30 x 30 >= 1.5 x 18 x 30), is dropped; the third crop's [692, 720) is
+    # cut too but only 30 / 28 smaller than the whole box, so it stays for the merge
+    det = TwoStageDetector(FixedProposer([[[100, 100, 1300, 400]]]), model, policy=NONE, merge="none")
+    assert sorted(det([img])[0]["boxes"][:, 0].tolist()) == [690.0, 692.0]
 
 
 def test_crops_of_several_images_are_batched_together():
