@@ -16,7 +16,8 @@ Rows (``--rows`` picks a subset):
 
 * ``full_res``: the native image, one forward pass.
 * ``resized_640``: longest side resized to 640, one pass, boxes mapped back.
-* ``sliced``: 640 tiles, 20 % overlap on the native image (the thesis's "SAHI" row).
+* ``sliced``: 640 tiles, 20 % overlap on the native image plus one pass of the frame resized to 640 (the thesis's
+  "SAHI" row: the common tools' sliced prediction runs this "standard prediction" by default).
 * ``dss_v1``, ``dss_v2``, ``dss_formula``: each altitude-aware scale policy, then the same slicing.
 * ``two_stage_vae``, ``two_stage_otsu``: ROI proposals, then the detector on crops (when
   :class:`maritime_sod.models.TwoStageDetector` is available).
@@ -174,6 +175,9 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
     sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, **merge)
+    # the SAHI row: tiles + the full-frame pass (on by default in the common tools the thesis measured); the DSS
+    # rows' frames are mostly a few tiles, where the extra pass costs more than it finds
+    sahi = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, full_image_pass=True, **merge)
     whole = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=1, **merge)
 
     def full_res(image, meta):
@@ -202,7 +206,8 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
         elif name == "resized_640":
             out.append(Setup(name, *altitude_row("longest_side", size=640)))
         elif name == "sliced":
-            out.append(Setup(name, lambda im, m: sliced([im])[0], lambda h, w, m: count_tiles(h, w, TILE, OVERLAP)))
+            out.append(Setup(name, lambda im, m: sahi([im])[0],
+                             lambda h, w, m: count_tiles(h, w, TILE, OVERLAP) + (max(h, w) > TILE)))
         elif name in ("dss_v1", "dss_v2"):
             out.append(Setup(name, *altitude_row(name)))
         elif name == "dss_formula":

@@ -11,8 +11,8 @@ with the whole object's box is small. Two facts tell a fragment from a small obj
 A small object near a tile edge is seen whole in the neighbouring tile (the overlap is wider than it) and a
 swimmer beside a boat is not cut by a window edge, so both are kept; only boxes with both marks are dropped.
 
-All functions are batched tensor code on the input's device; `suppress_fragments` reads one number back (how many
-boxes are cut) to size its chunks.
+All functions are batched tensor code on the input's device; `suppress_fragments` finds its candidate pairs with
+the merge engine's band sweep (`maritime_sod.tiling.merge.match_pairs`), which reads a few counts back.
 """
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ from torch import Tensor
 
 from ..validation import check_number
 from .boxes import box_area, check_boxes
+from .merge import match_pairs
 
 __all__ = ["window_cut_mask", "suppress_fragments", "FragmentFilter", "resolve_fragments"]
 
@@ -63,7 +64,7 @@ def _check_rule(margin: float, containment: float, area_ratio: float, score_rati
 
 def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: int, width: int,
                        margin: float = 32.0, containment: float = 0.8, area_ratio: float = 1.5,
-                       score_ratio: float = 0.5, chunk: int = 1024, validate: bool = True) -> Tensor:
+                       score_ratio: float = 0.5, validate: bool = True) -> Tensor:
     """Keep mask that drops the fragments of larger objects (module docstring).
 
     A box is dropped when (1) its window cuts it (`window_cut_mask` with `margin`) and (2) some other box of any
@@ -79,7 +80,6 @@ def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: i
         height, width: the image size.
         margin, containment, area_ratio, score_ratio: the rule above (`containment` in (0, 1],
             `area_ratio` >= 1, `score_ratio` >= 0).
-        chunk: cut boxes compared with all boxes at a time (memory: chunk x N).
         validate: check the box values (`maritime_sod.tiling.boxes.check_boxes`: one host read); the
             inference core passes False for its own boxes.
 
@@ -98,20 +98,17 @@ def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: i
     if boxes.shape[0] < 2:
         return keep
     b = boxes.float()
-    cut = torch.nonzero(window_cut_mask(b, windows, height, width, margin)).flatten()
+    cut = window_cut_mask(b, windows, height, width, margin)
+    # candidate pairs: intersection >= containment x the smaller box's area (IoS), any class, by the merge
+    # engine's sweep (memory grows with nearby pairs, not N^2)
+    i, j = match_pairs(b, None, containment, "ios", class_agnostic=True)
     area = box_area(b)
+    small_is_i = area[i] <= area[j]
+    small = torch.where(small_is_i, i, j)
+    big = torch.where(small_is_i, j, i)
     s = scores.float()
-    for start in range(0, int(cut.shape[0]), chunk):
-        idx = cut[start:start + chunk]
-        frag = b[idx]
-        lt = torch.maximum(frag[:, None, :2], b[None, :, :2])
-        rb = torch.minimum(frag[:, None, 2:], b[None, :, 2:])
-        inter = (rb - lt).clamp(min=0).prod(-1)
-        covered = inter >= containment * area[idx, None]
-        larger = area[None, :] >= area_ratio * area[idx, None]
-        strong = s[None, :] >= score_ratio * s[idx, None]
-        dropped = (covered & larger & strong).any(1) & (area[idx] > 0)
-        keep[idx] = ~dropped
+    drop = cut[small] & (area[big] >= area_ratio * area[small]) & (s[big] >= score_ratio * s[small]) & (area[small] > 0)
+    keep[small[drop]] = False
     return keep
 
 

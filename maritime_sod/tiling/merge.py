@@ -55,7 +55,7 @@ from torch import Tensor
 from ..registry import Registry
 from .boxes import BOX_METRICS, broadcast_metric, check_boxes, upcast_boxes
 
-__all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS", "class_consensus"]
+__all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS", "class_consensus", "match_pairs"]
 
 
 # Upper bound on candidate pairs scored at once (memory: a few tens of bytes per pair).
@@ -244,6 +244,28 @@ def _match_pairs(
     if not out_i:
         return empty, empty
     return torch.cat(out_i), torch.cat(out_j)
+
+
+def match_pairs(boxes: Tensor, labels: Optional[Tensor] = None, threshold: float = 0.5, metric: str = "iou",
+                class_agnostic: bool = False) -> Tuple[Tensor, Tensor]:
+    """Every pair of boxes whose `metric` is >= `threshold` (> 0), found by the merge engine's band sweep (no
+    N x N matrix: memory grows with the number of nearby pairs).
+
+    Args:
+        boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid: see `check_boxes`; not checked here).
+        labels (Tensor[N] | None): pairs only within a label unless `class_agnostic` (None: one class).
+        threshold: in (0, 1].
+        metric: `"iou"` or `"ios"`.
+
+    Returns:
+        two LongTensor[P]: `i` and `j` with `i < j`, in no particular order.
+    """
+    if not 0.0 < float(threshold) <= 1.0:
+        raise ValueError(f"threshold: expected a float in (0, 1], got {threshold!r}")
+    BOX_METRICS.check(metric, arg="metric")
+    if labels is None:
+        labels = torch.zeros(boxes.shape[0], dtype=torch.int64, device=boxes.device)
+    return _match_pairs(boxes, labels, float(threshold), metric, strict=False, class_agnostic=class_agnostic)
 
 
 def _greedy_blocked(boxes: Tensor, labels: Tensor, threshold: float, metric: str, strict: bool,

@@ -37,8 +37,9 @@ def test_rows_json_and_table(tiny_setup, capsys):
     # Fixed slicing costs the grid of the native frame: 640 px tiles at 20 % overlap step 512 px, so a side of L
     # > 640 px needs 1 + ceil((L - 640) / 512) tiles. By hand for the "quick" recipe's two cameras: 1920 x 1080
     # (M210 1080p) 1 + ceil(2.5) = 4 columns x 1 + ceil(0.86) = 2 rows = 8 tiles; 1230 x 930 (multispectral;
-    # SeaDronesSee frames are 1231 x 933) 1 + ceil(1.15) = 3 columns x 1 + ceil(0.57) = 2 rows = 6 tiles.
-    by_hand = {(1080, 1920): 8, (930, 1230): 6, (933, 1231): 6}
+    # SeaDronesSee frames are 1231 x 933) 1 + ceil(1.15) = 3 columns x 1 + ceil(0.57) = 2 rows = 6 tiles; the
+    # SAHI row adds its one full-frame pass to each (both frames are larger than a tile).
+    by_hand = {(1080, 1920): 8 + 1, (930, 1230): 6 + 1, (933, 1231): 6 + 1}
     sizes = [(im["height"], im["width"]) for im in json.loads(ann.read_text())["images"]]
     assert set(sizes) <= set(by_hand), sizes
     expected = sum(by_hand[s] for s in sizes) / len(sizes)

@@ -60,16 +60,22 @@ def test_empty_one_box_and_chunks():
     one = suppress_fragments(torch.tensor([[600.0, 0.0, 640.0, 40.0]]), torch.tensor([0.9]),
                              torch.tensor([LEFT]), 600, 1000)
     assert one.tolist() == [True]
-    # random boxes: chunked and unchunked give the same mask
+    # random boxes: the same mask as a brute-force N x N reference written out here
     g = torch.Generator().manual_seed(0)
     xy = torch.rand(300, 2, generator=g) * 900
     wh = torch.rand(300, 2, generator=g) * 200 + 1
     boxes = torch.cat([xy, xy + wh], 1)
     windows = torch.tensor([LEFT, RIGHT])[torch.randint(0, 2, (300,), generator=g)]
     scores = torch.rand(300, generator=g)
-    a = suppress_fragments(boxes, scores, windows, 600, 1000, chunk=7)
-    b = suppress_fragments(boxes, scores, windows, 600, 1000, chunk=4096)
-    assert torch.equal(a, b) and 0 < int((~a).sum()) < 300
+    got = suppress_fragments(boxes, scores, windows, 600, 1000)
+    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    lt = torch.maximum(boxes[:, None, :2], boxes[None, :, :2])
+    rb = torch.minimum(boxes[:, None, 2:], boxes[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(-1).double()
+    covered = inter >= 0.8 * area[:, None].double()
+    rule = covered & (area[None, :] >= 1.5 * area[:, None]) & (scores[None, :] >= 0.5 * scores[:, None])
+    expected = ~(window_cut_mask(boxes, windows, 600, 1000) & rule.any(1))
+    assert torch.equal(got, expected) and 0 < int((~got).sum()) < 300
 
 
 def test_errors_name_the_argument():
