@@ -7,10 +7,12 @@ class-aware). Reported: milliseconds per frame (median over repeats), all varian
 one process so that background load hits them alike:
 
 * `SlicedDetector`: `SlicedDetector(stand_in, 640, 0.2, batch_size, merge="greedy_nmm", match_metric="ios")` called
-  on the float frame, exactly what a user calls (input conversion and the default float range check of
-  `to_float_image`, a row sample, included);
+  on the float frame, exactly what a user calls (input conversion, the default float range check of
+  `to_float_image` on a row sample, and the default fragment filter of `maritime_sod.tiling.fragments` included);
 * `SlicedDetector validate=False`: the same with the range check skipped (`validate=False`, for frames known to be
   in [0, 1]);
+* `SlicedDetector fragments=False`: the defaults without the fragment filter: the same work as the common tools'
+  loop, which has no such filter (its output equals the naive loop's);
 * `naive`: a per-tile loop with per-box Python objects and a keeper-by-keeper merge, as the common tools do (the
   per-image overhead they add around the same stand-in model), at K = 100;
 * slicer variants (`float32`, `float32+buffer`, `uint8`, `uint8+buffer`: `iter_tile_batches` gathering tiles into
@@ -285,8 +287,11 @@ def run(ks: List[int], device: torch.device, repeat: int, naive_repeat: int, bat
         detector = StandIn(predictions)
         sliced = {name: SlicedDetector(StandInModel(predictions), tile_size=TILE, overlap=OVERLAP,
                                        batch_size=batch_size, merge="greedy_nmm", match_metric="ios",
-                                       match_threshold=0.5, validate=validate)
-                  for name, validate in (("SlicedDetector", True), ("SlicedDetector validate=False", False))}
+                                       match_threshold=0.5, validate=validate, fragments=fragments)
+                  for name, validate, fragments in (
+                      ("SlicedDetector", True, "default"),
+                      ("SlicedDetector validate=False", False, "default"),
+                      ("SlicedDetector fragments=False", True, False))}
         runs: Dict[str, List[Dict[str, float]]] = {name: [] for name in list(sliced) + list(variants)}
         for name, det in sliced.items():
             sliced_detector_run(det, image_f)  # warm-up

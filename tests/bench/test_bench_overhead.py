@@ -13,11 +13,15 @@ def test_time_conversions_reports_each_job():
 def test_run_times_sliced_detector_itself_next_to_the_naive_loop():
     out = bench_overhead.run([100], torch.device("cpu"), repeat=1, naive_repeat=1, batch_size=8, slicers=False)
     by = {r["variant"]: r for r in out["rows"]}
-    assert set(by) == {"SlicedDetector", "SlicedDetector validate=False", "naive"}
-    # 32 tiles x 100 boxes go in; SlicedDetector and the naive loop merge them alike (greedy NMM, IoS 0.5)
+    assert set(by) == {"SlicedDetector", "SlicedDetector validate=False", "SlicedDetector fragments=False", "naive"}
+    # 32 tiles x 100 boxes go in; without the fragment filter SlicedDetector and the naive loop merge them alike
+    # (greedy NMM, IoS 0.5); the filter (default) only removes boxes
     assert by["SlicedDetector"]["boxes_in"] == by["naive"]["boxes_in"] == 3200
-    assert by["SlicedDetector"]["boxes_out"] == by["SlicedDetector validate=False"]["boxes_out"] == by["naive"]["boxes_out"]
-    assert set(out["ratio_naive"]) == {"SlicedDetector", "SlicedDetector validate=False"}
+    assert by["SlicedDetector fragments=False"]["boxes_out"] == by["naive"]["boxes_out"]
+    assert by["SlicedDetector"]["boxes_out"] == by["SlicedDetector validate=False"]["boxes_out"]
+    assert by["SlicedDetector"]["boxes_out"] < by["naive"]["boxes_out"]
+    assert set(out["ratio_naive"]) == {"SlicedDetector", "SlicedDetector validate=False",
+                                       "SlicedDetector fragments=False"}
 
 
 def test_stand_in_model_is_what_sliced_detector_calls():
