@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from maritime_sod import outputs
+from maritime_sod.models.checkpoint import default_weights_path
 from maritime_sod.outputs import LOCK_NAME, RunLock
 
 from .conftest import enospc, write_image
@@ -188,6 +189,11 @@ def test_train_commands_check_out_before_training(tmp_path, cli, monkeypatch):
          "--metrics-out"),
         ("train-detector", ["--train", coco, "--out", tmp_path / "d.pt", "--resume", outputs.__file__],
          "--resume"),
+        ("train-detector", ["--train", coco, "--out", tmp_path / "d.pt", "--init", outputs.__file__], "--init"),
+        ("train-detector", ["--train", coco, "--out", tmp_path / "d.pt", "--init", outputs.__file__,
+                            "--resume", outputs.__file__], "expected --init or --resume, got both"),
+        ("train-detector", ["--train", coco, "--out", tmp_path / "d.pt", "--init", default_weights_path(),
+                            "--preset", "fcos_small"], "holds a 'fcos_tiny' model, expected --preset 'fcos_small'"),
         ("train-vae", ["--data", coco, "--out", tmp_path / "ckpt_dir"], "expected a file name, got an existing folder"),
     ]
     for command, argv, match in cases:
