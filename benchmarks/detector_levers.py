@@ -82,7 +82,7 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
     # one model run per frame: the tiles' and the full-frame pass's boxes with their windows, unmerged
     raw = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, full_image_pass=True, fragments=False,
                          **merge)
-    spec = MergeSpec(**{"merge": "nms", "match_metric": "iou", "match_threshold": 0.5})
+    spec = MergeSpec(**merge)  # the merge of `raw`, replayed on its unmerged boxes
     dss = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, fragments=False,
                                                **merge), policy="dss_v2", size_prior=None)
     dss_frag = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, **merge),

@@ -54,7 +54,7 @@ def test_the_rule_thresholds():
     assert suppress_fragments(shifted, s, windows, 600, 1000, containment=0.76).tolist() == [True, True]
 
 
-def test_empty_one_box_and_chunks():
+def test_empty_one_box_and_a_brute_force_reference():
     e = suppress_fragments(torch.zeros(0, 4), torch.zeros(0), torch.zeros(0, 4), 600, 1000)
     assert e.shape == (0,) and e.dtype == torch.bool
     one = suppress_fragments(torch.tensor([[600.0, 0.0, 640.0, 40.0]]), torch.tensor([0.9]),
