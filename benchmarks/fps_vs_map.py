@@ -16,9 +16,12 @@ Rows (``--rows`` picks a subset):
 
 * ``full_res``: the native image, one forward pass.
 * ``resized_640``: longest side resized to 640, one pass, boxes mapped back.
-* ``sliced``: 640 tiles, 20 % overlap on the native image plus one pass of the frame resized to 640 (the thesis's
-  "SAHI" row: the common tools' sliced prediction runs this "standard prediction" by default).
-* ``dss_v1``, ``dss_v2``, ``dss_formula``: each altitude-aware scale policy, then the same slicing.
+* ``sliced``: 640 tiles, 20 % overlap on the native image (the common tools' fixed grid) plus one pass of the frame
+  resized to 640 (the thesis's "SAHI" row: the common tools' sliced prediction runs this "standard prediction" by
+  default).
+* ``dss_v1``, ``dss_v2``, ``dss_formula``: each altitude-aware scale policy, then 640 px tiles at 20 % overlap
+  fitted to the scaled frame as `maritime-sod detect` cuts it (`STRETCH`: up to 25 % larger where that saves a row
+  or column; `maritime_sod.tiling.grid.fit_tile_size`).
 * ``two_stage_vae``, ``two_stage_otsu``: ROI proposals, then the detector on crops (when
   :class:`maritime_sod.models.TwoStageDetector` is available).
 
@@ -54,6 +57,7 @@ from benchmarks._common import machine_summary, pyplot
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
+from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
 
 REPO = Path(__file__).resolve().parents[1]
@@ -68,6 +72,8 @@ FULL_SET = {"recipe": "default", "seed": 2023, "num_images": 200}
 ALL_ROWS = ["full_res", "resized_640", "sliced", "dss_v1", "dss_v2", "dss_formula", "two_stage_vae", "two_stage_otsu"]
 TILE = 640
 OVERLAP = 0.2
+#: Tile stretch of the DSS and two-stage rows (`maritime-sod detect`'s); the SAHI row keeps the fixed grid.
+STRETCH = DEFAULT_MAX_STRETCH
 #: How the rows merge tile predictions (``--merge``, ``--match-metric``, ``--match-threshold``). NMS + IoU, not
 #: the common tools' greedy NMM + IoS: with a from-scratch detector that also emits large low-score boxes, the
 #: union of an IoS group swallows the small true boxes (measured in the README's benchmark notes).
@@ -174,10 +180,13 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
     from maritime_sod.models.sliced import prepare_images
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
-    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, **merge)
-    # the SAHI row: tiles + the full-frame pass (on by default in the common tools the thesis measured); the DSS
-    # rows' frames are mostly a few tiles, where the extra pass costs more than it finds
-    sahi = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, full_image_pass=True, **merge)
+    # the DSS and two-stage rows cut their scaled frames as `maritime-sod detect` does: tiles fitted to the frame
+    # (DEFAULT_MAX_STRETCH), since DSS sizes are on the tile ladder in width but not in height
+    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, max_stretch=STRETCH, **merge)
+    # the SAHI row: the common tools' fixed grid + the full-frame pass (on by default in the tools the thesis
+    # measured); the DSS rows' frames are mostly a few tiles, where the extra pass costs more than it finds
+    sahi = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, full_image_pass=True,
+                          max_stretch=0.0, **merge)
     whole = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=1, **merge)
 
     def full_res(image, meta):
@@ -195,7 +204,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
         def tiles(h, w, meta):
             nh, nw = det.target_sizes([torch.empty(0, h, w)], metas=[meta])[0]
-            return count_tiles(nh, nw, TILE, OVERLAP)
+            return count_tiles(nh, nw, TILE, OVERLAP, STRETCH if policy_name != "longest_side" else 0.0)
 
         return run, tiles
 

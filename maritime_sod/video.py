@@ -315,12 +315,13 @@ def resolve_video_camera(camera: Union[str, Camera, None], width: int, height: i
 def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_v2",
                          camera: Union[str, Camera, None] = None, device: Optional[Union[str, torch.device]] = None,
                          low_threshold: float = DEFAULT_LOW_THRESHOLD, tile_size: int = 640, overlap: float = 0.2,
-                         batch_size: int = 8) -> Tuple[torch.nn.Module, float]:
+                         batch_size: int = 8, max_stretch: Optional[float] = None) -> Tuple[torch.nn.Module, float]:
     """The detector of `maritime-sod track` and its operating threshold.
 
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
-    tiles, 20 % overlap, NMS at IoU 0.5, the metric size prior), class-agnostic merging (one box per object, for
-    the tracker) and every box down to `low_threshold` kept.
+    tiles, 20 % overlap, tiles fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`),
+    NMS at IoU 0.5, the metric size prior), class-agnostic merging (one box per object, for the tracker) and every
+    box down to `low_threshold` kept.
 
     Returns:
         (detector, operating threshold): the threshold stored in the checkpoint by `maritime-sod
@@ -329,7 +330,7 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     """
     from .models import AltitudeAwareDetector, SlicedDetector
     from .models.checkpoint import default_weights_path, load_checkpoint
-    from .models.pipeline import FALLBACK_THRESHOLD, stored_operating_threshold
+    from .models.pipeline import DEFAULT_MAX_STRETCH, FALLBACK_THRESHOLD, stored_operating_threshold
 
     if isinstance(low_threshold, bool) or not isinstance(low_threshold, (int, float)) or not 0 <= low_threshold <= 1:
         raise ValueError(f"low_threshold: expected a number in [0, 1], got {low_threshold!r}")
@@ -340,7 +341,8 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     if hasattr(model, "score_thresh"):
         model.score_thresh = min(float(model.score_thresh), low)
     sliced = SlicedDetector(model, tile_size=tile_size, overlap=overlap, batch_size=batch_size, merge="nms",
-                            match_metric="iou", match_threshold=0.5, class_agnostic=True, score_threshold=low)
+                            match_metric="iou", match_threshold=0.5, class_agnostic=True, score_threshold=low,
+                            max_stretch=DEFAULT_MAX_STRETCH if max_stretch is None else max_stretch)
     return AltitudeAwareDetector(sliced, policy=policy, camera=camera), operating
 
 

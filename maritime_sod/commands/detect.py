@@ -74,6 +74,8 @@ _EXTENSIONS: List[Tuple[Callable[[argparse.ArgumentParser], None], Callable[...,
 #: maritime_sod.models.pipeline.FALLBACK_THRESHOLD as the help text writes it (importing the models package here
 #: would cost every `maritime-sod` start a second; tests/commands/test_detect.py keeps the two equal).
 FALLBACK_THRESHOLD_TEXT = "0.4"
+#: maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH as the help text writes it (kept equal by the same test file).
+MAX_STRETCH_TEXT = "0.25"
 
 #: Per-image lines of the final count table; longer runs print the total only (images.json has every image).
 _TABLE_ROWS = 20
@@ -126,6 +128,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--tile-size", type=positive_int, default=640, help="tile side in pixels (default 640)")
     p.add_argument("--overlap", type=finite_float, default=0.2,
                    help="tile overlap ratio in [0, 1) (default 0.2; at most 10,000 tiles per frame)")
+    p.add_argument("--max-stretch", type=finite_float, default=None,
+                   help=f"let tiles grow by up to this share of --tile-size where that saves a row or column of "
+                        f"tiles, the overlap in pixels kept (default {MAX_STRETCH_TEXT}; 0: the fixed grid of the "
+                        f"common tools)")
     p.add_argument("--batch-size", type=positive_int, default=8, help="tiles per forward pass")
     p.add_argument("--merge", default="nms", choices=names("merge method"),
                    help="merging of tile predictions (default nms: best AP with the shipped weights)")
@@ -187,6 +193,9 @@ def check_options(args: argparse.Namespace) -> None:
         raise ValueError("--class-agnostic: asks for one box per object (the default), --no-consensus for "
                          "per-class boxes; give one of them")
     check_tile_options(args.tile_size, args.overlap)
+    stretch = getattr(args, "max_stretch", None)
+    if stretch is not None and not (math.isfinite(stretch) and stretch >= 0):
+        raise ValueError(f"--max-stretch: expected a share >= 0 (e.g. 0.25), got {stretch!r}")
     if args.merge != "none":
         check_unit_interval(args.match_threshold, "--match-threshold", open_low=args.merge != "nms")
     if args.camera is not None and args.camera not in CAMERAS:
@@ -242,6 +251,7 @@ class DetectPipeline:
         self.policy = args.policy
         self.tile_size = args.tile_size
         self.overlap = args.overlap
+        self.max_stretch = field_detector_stretch(field_detector)
         self.full_image_pass = bool(getattr(args, "full_image_pass", False))
         self.two_stage = bool(getattr(args, "two_stage", False))
         # plans with the detector's own rules (maritime_sod.meta keys, camera choice), nothing is run
@@ -266,7 +276,7 @@ class DetectPipeline:
         h, w = int(image.shape[-2]), int(image.shape[-1])
         ((alt, cam, pitch),) = self._planner.frame_geometry([image], [altitude], [meta])
         nh, nw = (int(v) for v in self._planner.policy.target_size(h, w, altitude_m=alt, camera=cam))
-        tiles = count_tiles(nh, nw, self.tile_size, self.overlap)
+        tiles = count_tiles(nh, nw, self.tile_size, self.overlap, self.max_stretch)
         if self.full_image_pass and max(nh, nw) > self.tile_size:
             tiles += 1
         return FramePlan(w, h, alt, cam, pitch, (nw, nh), tiles)
@@ -277,6 +287,13 @@ class DetectPipeline:
             stats = getattr(self.field.detector, "last_stats", {}) or {}
             return int(stats.get("crops", 0) + stats.get("sliced_tiles", 0)), "crop"
         return plan.tiles, "tile"
+
+
+def field_detector_stretch(field_detector: Any) -> float:
+    """The `max_stretch` of the SlicedDetector inside a built pipeline (0.0 when there is none)."""
+    inner = getattr(field_detector, "detector", None)
+    sliced = getattr(inner, "sliced", None)
+    return float(getattr(sliced, "max_stretch", 0.0))
 
 
 def operating_threshold(args: argparse.Namespace) -> Tuple[float, str]:
@@ -322,7 +339,8 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
         score_threshold=threshold, consensus_iou=None if args.no_consensus else args.consensus_iou,
         tile_size=args.tile_size, overlap=args.overlap, batch_size=args.batch_size, merge=args.merge,
         match_metric=args.match_metric, match_threshold=args.match_threshold,
-        full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options)
+        full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options,
+        **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}))
     return DetectPipeline(field_detector, threshold, source, args)
 
 

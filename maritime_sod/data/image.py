@@ -241,7 +241,9 @@ def _value_range(image: Tensor, full: bool) -> Tuple[float, float]:
         parts = [image]
     else:
         stride = -(-h // SAMPLE_ROWS)  # ceil: at most SAMPLE_ROWS rows from row 0, every row when h <= SAMPLE_ROWS
-        parts = [image[:, ::stride], image[:, :, ::max(w - 1, 1)]]  # the rows; the first and last columns
+        # the rows, the first and last columns; copied first: a reduction over a strided view is several times
+        # slower than the copy plus a contiguous reduction (and degrades badly with threads on a busy CPU)
+        parts = [image[:, ::stride].contiguous(), image[:, :, ::max(w - 1, 1)].contiguous()]
         if (h - 1) % stride:
             parts.append(image[:, -1:])
     ranges = torch.stack([v for p in parts for v in torch.aminmax(p)]).tolist()  # (lo, hi) per part

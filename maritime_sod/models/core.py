@@ -42,7 +42,7 @@ from torch import Tensor, nn
 from ..data.image import to_float_image, to_uint8_image
 from ..tiling.boxes import BOX_METRICS, clip_boxes, clip_to_windows
 from ..tiling.fragments import FragmentFilter
-from ..tiling.grid import iter_tile_views, shift_boxes
+from ..tiling.grid import check_tile_count, fit_tile_size, iter_tile_views, overlap_pixels, shift_boxes
 from ..tiling.merge import MERGE_METHODS, merge_predictions
 from ..tiling.scaling import resize_image, unscale_boxes
 from ..validation import check_fraction
@@ -275,13 +275,34 @@ def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, i
 
 
 def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
-                 overlap: Union[float, int] = 0.2, batch_size: int = 8) -> Detections:
+                 overlap: Union[float, int] = 0.2, batch_size: int = 8, max_stretch: float = 0.0) -> Detections:
     """The model on the tiles of `images` (`maritime_sod.tiling.grid.iter_tile_views`: zero-copy views, batches
     of `batch_size` tiles across images; the model normalises and batches its inputs anyway, so a gather into a
-    tile tensor first would only add a copy of every pixel). Returns `Detections` in frame pixels."""
+    tile tensor first would only add a copy of every pixel). With `max_stretch` > 0 each frame is cut with the
+    tile size of `maritime_sod.tiling.grid.fit_tile_size` (tiles up to that share larger where that saves a row
+    or column, the overlap in pixels kept); frames of one fitted size are batched together. Returns `Detections`
+    in frame pixels."""
     device = images[0].device
-    parts = [detect_windows(model, batch.tiles, batch.windows, batch.image_index)
-             for batch in iter_tile_views(list(images), tile_size=tile_size, overlap=overlap, batch_size=batch_size)]
+    images = list(images)
+    if not max_stretch:
+        groups = [(tile_size, overlap, list(range(len(images))))]
+    else:
+        pixels = overlap_pixels(tile_size, overlap)
+        fitted: Dict[Tuple[int, int], List[int]] = {}
+        for i, im in enumerate(images):
+            # the tile cap is checked on the fixed grid (the fitted one has at most one row and column fewer), so
+            # its error names the tile size and overlap as given
+            check_tile_count(int(im.shape[-2]), int(im.shape[-1]), tile_size, overlap)
+            size = fit_tile_size(int(im.shape[-2]), int(im.shape[-1]), tile_size, overlap, max_stretch)
+            fitted.setdefault(size, []).append(i)
+        groups = [(size, pixels, members) for size, members in fitted.items()]
+    parts = []
+    for size, ovl, members in groups:
+        index = None if len(members) == len(images) else torch.tensor(members, dtype=torch.int64, device=device)
+        for batch in iter_tile_views([images[i] for i in members], tile_size=size, overlap=ovl,
+                                     batch_size=batch_size):
+            frame = batch.image_index if index is None else index[batch.image_index]
+            parts.append(detect_windows(model, batch.tiles, batch.windows, frame))
     return Detections.cat(parts, device)
 
 

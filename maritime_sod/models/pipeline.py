@@ -20,12 +20,18 @@ from torch import Tensor, nn
 from ..classes import NUM_CLASSES
 from ..tiling.merge import class_consensus
 
-__all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "stored_operating_threshold",
-           "predict_frames", "calibrate_operating_threshold"]
+__all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "DEFAULT_MAX_STRETCH",
+           "stored_operating_threshold", "predict_frames", "calibrate_operating_threshold"]
 
 #: Score threshold when a checkpoint stores no operating threshold (the thesis's confidence for sliced inference
 #: was 0.4: the setting of its Approach 1 experiments, thesis sections 3.4 and 4.1).
 FALLBACK_THRESHOLD: float = 0.4
+
+#: Tile stretch of `maritime-sod detect` / `track` (`SlicedDetector(max_stretch=...)`): tiles may grow by a quarter
+#: where that saves a row or column. DSS sizes are on the tile ladder in width but not in height (a 1152 x 648
+#: frame is 2 x 2 fixed tiles, 2 fitted ones); chosen on the benchmark's validation seeds, see the README's
+#: "Fitted tiles".
+DEFAULT_MAX_STRETCH: float = 0.25
 
 
 def stored_operating_threshold(checkpoint: Mapping[str, Any]) -> Optional[float]:
@@ -97,7 +103,8 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
                          tile_size: int = 640, overlap: float = 0.2, batch_size: int = 8, merge: str = "nms",
                          match_metric: Optional[str] = None, match_threshold: float = 0.5,
                          full_image_pass: bool = False, two_stage: Optional[str] = None,
-                         two_stage_options: Optional[Mapping[str, Any]] = None) -> FieldDetector:
+                         two_stage_options: Optional[Mapping[str, Any]] = None,
+                         max_stretch: float = DEFAULT_MAX_STRETCH) -> FieldDetector:
     """The pipeline of `maritime-sod detect` (its defaults are these defaults).
 
     Args:
@@ -107,7 +114,8 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
         score_threshold: "auto" (the checkpoint's calibrated operating threshold, else `FALLBACK_THRESHOLD`), a
             number, or None (keep every box the model returns).
         consensus_iou: as in FieldDetector.
-        tile_size, overlap, batch_size, merge, match_metric, match_threshold, full_image_pass: the SlicedDetector.
+        tile_size, overlap, batch_size, merge, match_metric, match_threshold, full_image_pass, max_stretch: the
+            SlicedDetector (`max_stretch` default `DEFAULT_MAX_STRETCH`; 0 cuts the fixed grid of the common tools).
         two_stage: None, or a proposer name (e.g. "vae", "otsu") for a TwoStageDetector first stage;
             `two_stage_options`: the proposer's keyword arguments.
     """
@@ -131,7 +139,8 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
         model.score_thresh = min(float(model.score_thresh), 0.05 if threshold is None else min(threshold, 0.05))
     metric = match_metric or ("iou" if merge == "nms" else "ios")
     sliced = SlicedDetector(model, tile_size=tile_size, overlap=overlap, batch_size=batch_size, merge=merge,
-                            match_metric=metric, match_threshold=match_threshold, full_image_pass=full_image_pass)
+                            match_metric=metric, match_threshold=match_threshold, full_image_pass=full_image_pass,
+                            max_stretch=max_stretch)
     if two_stage:
         from .two_stage import TwoStageDetector
 

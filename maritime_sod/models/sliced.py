@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from ..data.image import check_validate
 from ..meta import FrameGeometry, frame_geometry
 from ..tiling.fragments import FragmentFilter, resolve_fragments
+from ..tiling.grid import fit_tile_size
 from ..tiling.scaling import target_sizes
 from ..validation import check_int, check_number
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
@@ -35,6 +36,10 @@ class SlicedDetector(nn.Module):
             whole along that axis (the model pads its inputs to its stride itself).
         overlap: overlap ratio in [0, 1) (or int pixels), as `maritime_sod.tiling.grid.tile_grid`.
         batch_size: tiles per model call.
+        max_stretch: let tiles grow by up to this share of `tile_size` along an axis where that saves a row or
+            column of tiles, the overlap in pixels kept (`maritime_sod.tiling.grid.fit_tile_size`): a
+            1152 x 648 frame is then cut into two 648 x 640 tiles instead of 2 x 2 tiles of 640 whose rows
+            overlap by 632 px. 0.0 (the default) keeps the fixed grid of the common tools.
         merge: `"greedy_nmm"`, `"nmm"`, `"nms"` or `"none"`
             (`maritime_sod.tiling.merge.merge_predictions`). For COCO AP at low score thresholds use
             `"nms"` with `"iou"`: greedy NMM/IoS unions of low-score boxes swallow the good ones.
@@ -85,6 +90,7 @@ class SlicedDetector(nn.Module):
         score_threshold: Optional[float] = None,
         validate: Union[bool, str] = True,
         fragments: Union[bool, str, FragmentFilter, None] = "default",
+        max_stretch: float = 0.0,
     ) -> None:
         super().__init__()
         if not isinstance(model, nn.Module):
@@ -102,6 +108,8 @@ class SlicedDetector(nn.Module):
         self.score_threshold = None if score_threshold is None else float(score_threshold)
         self.validate = check_validate(validate)  # True, False or "full"
         self.fragments = resolve_fragments(fragments)
+        fit_tile_size(1, 1, tile_size, overlap, max_stretch)  # checks the three, naming the bad one
+        self.max_stretch = float(max_stretch)
 
     # The merge settings live in `merge_spec` (a frozen MergeSpec, checked); these read and replace them.
     merge = property(lambda self: self.merge_spec.merge,
@@ -122,7 +130,7 @@ class SlicedDetector(nn.Module):
         return (f"tile_size={self.tile_size}, overlap={self.overlap}, batch_size={self.batch_size}, "
                 f"merge={self.merge!r}, match_metric={self.match_metric!r}, match_threshold={self.match_threshold}, "
                 f"class_agnostic={self.class_agnostic}, full_image_pass={self.full_image_pass}, "
-                f"score_threshold={self.score_threshold}, fragments={self.fragments}")
+                f"score_threshold={self.score_threshold}, fragments={self.fragments}, max_stretch={self.max_stretch}")
 
     def train(self, mode: bool = True) -> "SlicedDetector":
         """Inference-only wrapper: the wrapped model always stays in eval mode."""
@@ -144,7 +152,7 @@ class SlicedDetector(nn.Module):
     @torch.inference_mode()
     def detections(self, images: Sequence[Tensor]) -> Detections:
         """The unmerged boxes of every tile (and of the full-frame pass), in image pixels, clipped to their tile."""
-        parts = [detect_tiles(self.model, images, self.tile_size, self.overlap, self.batch_size)]
+        parts = [detect_tiles(self.model, images, self.tile_size, self.overlap, self.batch_size, self.max_stretch)]
         if self.full_image_pass:
             parts.append(detect_resized(self.model, images, self.tile_size, self.batch_size))
         return Detections.cat(parts)

@@ -34,7 +34,7 @@ from ..meta import frame_geometry
 from ..proposers import PROPOSERS, check_proposals, get_proposer, register_proposer
 from ..tiling.boxes import clip_to_windows
 from ..tiling.crops import crop_and_resize, merge_rois, plan_crops, roi_regions
-from ..tiling.grid import count_tiles, gather_windows
+from ..tiling.grid import count_tiles, fit_tile_size, gather_windows
 from ..tiling.scaling import target_sizes
 from ..validation import check_choice, check_int, check_number, check_positive_int
 from .core import (Detections, ImagesLike, LazyFrames, StageTimer, apply_size_prior, detect_windows, image_sizes,
@@ -158,7 +158,7 @@ class TwoStageDetector(nn.Module):
             match_threshold=pick(match_threshold, "match_threshold", 0.5),
             class_agnostic=pick(None, "class_agnostic", False), full_image_pass=pick(None, "full_image_pass", False),
             score_threshold=pick(None, "score_threshold", None), validate=pick(None, "validate", True),
-            fragments=pick(None, "fragments", "default"))
+            fragments=pick(None, "fragments", "default"), max_stretch=pick(None, "max_stretch", 0.0))
         self.policy = resolve_policy(policy)
         self.camera = resolve_camera_arg(camera)
         self.size_prior = resolve_size_prior(size_prior)
@@ -240,7 +240,8 @@ class TwoStageDetector(nn.Module):
             results = apply_size_prior(results, geometry, sizes, self.size_prior)
         sliced_tiles = sum(self._tiles(targets[i]) for i in full)
         n_crops = sum(p.shape[0] for p in plans.values())
-        ratio = (n_crops * self.crop_size ** 2 + sliced_tiles * self._tile_pixels()) / sum(h * w for h, w in targets)
+        pass_pixels = sum(self._pass_pixels(targets[i]) for i in full)
+        ratio = (n_crops * self.crop_size ** 2 + pass_pixels) / sum(h * w for h, w in targets)
         self.last_stats = {
             "images": len(imgs), **stats, "crops": n_crops, "sliced_images": len(full), "direct_images": len(direct),
             "sliced_tiles": sliced_tiles, **timer.totals, "detector_pixel_ratio": ratio,
@@ -252,17 +253,17 @@ class TwoStageDetector(nn.Module):
 
     def _tiles(self, size: Tuple[int, int]) -> int:
         """Tiles of the full sliced pass of a scaled frame of `size`."""
-        return count_tiles(size[0], size[1], self.sliced.tile_size, self.sliced.overlap)
+        return count_tiles(size[0], size[1], self.sliced.tile_size, self.sliced.overlap, self.sliced.max_stretch)
 
-    def _tile_pixels(self) -> int:
-        """Pixels of one tile of the full sliced pass."""
-        t = self.sliced.tile_size
-        th, tw = (t, t) if isinstance(t, int) else t
-        return int(th) * int(tw)
+    def _pass_pixels(self, size: Tuple[int, int]) -> int:
+        """Detector-input pixels of the full sliced pass of a scaled frame of `size` (tiles x tile area, the tile
+        fitted to the frame when the SlicedDetector has a `max_stretch`)."""
+        th, tw = fit_tile_size(size[0], size[1], self.sliced.tile_size, self.sliced.overlap, self.sliced.max_stretch)
+        return self._tiles(size) * th * tw
 
     def _crop_cap(self, size: Tuple[int, int]) -> int:
         """Fewest crops costing at least as many detector-input pixels as the full sliced pass of `size`."""
-        full = self._tiles(size) * self._tile_pixels()
+        full = self._pass_pixels(size)
         return max(1, -(-full // self.crop_size ** 2))
 
     def _propose(self, frames: LazyFrames, staged: List[int], geometry: list) -> Dict[int, Tuple[Tensor, Tensor]]:

@@ -47,6 +47,7 @@ __all__ = [
     "DEFAULT_MAX_TILES",
     "TileLimitError",
     "check_tile_count",
+    "fit_tile_size",
 ]
 
 #: Most tiles one frame may be cut into (`max_tiles` default): a 4K frame at 640 px / 20 % has 32; 10,000 tiles
@@ -140,11 +141,16 @@ def grid_shape(height: int, width: int, tile_size: SizeArg = 640, overlap: Overl
     return _axis_count(height, th, oy), _axis_count(width, tw, ox)
 
 
-def count_tiles(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2) -> int:
+def count_tiles(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
+                max_stretch: float = 0.0) -> int:
     """Number of tiles of :func:`tile_grid` (``rows * cols``), computed without allocating anything.
 
-    Args: as :func:`tile_grid`.
+    Args: as :func:`tile_grid`; with `max_stretch` > 0 the count of the grid cut with the tile size of
+    :func:`fit_tile_size` (what `SlicedDetector(max_stretch=...)` runs).
     """
+    if max_stretch:
+        size = fit_tile_size(height, width, tile_size, overlap, max_stretch)
+        tile_size, overlap = size, overlap_pixels(tile_size, overlap)
     rows, cols = grid_shape(height, width, tile_size, overlap)
     return rows * cols
 
@@ -181,6 +187,49 @@ def check_tile_count(height: int, width: int, tile_size: SizeArg = 640, overlap:
         exc.height, exc.width = height, width
         raise exc
     return n
+
+
+def _fit_axis(length: int, tile: int, overlap_px: int, longest: int) -> int:
+    """Tile side along one axis for :func:`fit_tile_size` (arguments checked there)."""
+    n = _axis_count(length, tile, overlap_px)
+    if n < 2:
+        return tile
+    # n - 1 tiles that overlap by at least `overlap_px`: (n - 1) * side - (n - 2) * overlap_px >= length
+    side = length if n == 2 else -(-(length + (n - 2) * overlap_px) // (n - 1))
+    return side if side <= longest else tile
+
+
+def fit_tile_size(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
+                  max_stretch: float = 0.0) -> Tuple[int, int]:
+    """The tile size that saves a row or column of the fixed grid when tiles may grow by up to `max_stretch`.
+
+    A fixed grid spends a whole row or column of tiles on a few pixels of remainder: a 1152 x 648 frame (the DSS
+    size of a 4K frame at 30-60 m) has 2 x 2 tiles of 640 px at 20 % overlap, the two rows overlapping by 632 px.
+    Per axis with `n` >= 2 fixed tiles, this gives the side with which `n - 1` tiles cover the axis at an overlap
+    of at least the original `overlap_px`, `ceil((L + (n - 2) * overlap_px) / (n - 1))`, when that side is at
+    most `floor(tile * (1 + max_stretch))`; otherwise (and on an axis of one tile) the tile side is kept. That
+    1152 x 648 frame gets 648 x 640 tiles, one row (2 tiles, 0.83 MP of detector input instead of 1.64 MP).
+    Cut the image with the returned size and the overlap in pixels (:func:`overlap_pixels` of the original
+    tile): :func:`tile_grid` then gives one tile fewer along every stretched axis.
+
+    Args:
+        height, width: image size in pixels (> 0).
+        tile_size: tile side, or `(tile_h, tile_w)`.
+        overlap: as :func:`tile_grid`.
+        max_stretch: how much a tile side may grow, as a share of it (>= 0; 0 keeps `tile_size`).
+
+    Returns:
+        `(tile_h, tile_w)`.
+    """
+    height = check_positive_int("height", height)
+    width = check_positive_int("width", width)
+    th, tw = _tile_hw(tile_size)
+    oy, ox = overlap_pixels((th, tw), overlap)
+    if isinstance(max_stretch, bool) or not isinstance(max_stretch, numbers.Real) or not max_stretch >= 0 \
+            or not math.isfinite(max_stretch):
+        raise ValueError(f"max_stretch: expected a finite number >= 0, got {max_stretch!r}")
+    return (_fit_axis(height, th, oy, int(math.floor(th * (1.0 + max_stretch)))),
+            _fit_axis(width, tw, ox, int(math.floor(tw * (1.0 + max_stretch)))))
 
 
 def tile_grid(

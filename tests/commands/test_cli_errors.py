@@ -70,6 +70,8 @@ def stub(monkeypatch):
     (["detect", "IMG", "--out", "OUT", "--overlap", "1"], "detect", "--overlap: expected a ratio in [0, 1), got 1.0"),
     (["detect", "IMG", "--out", "OUT", "--tile-size", "0"], "detect",
      "argument --tile-size: expected a positive integer, got '0' (see maritime-sod detect --help)"),
+    (["detect", "IMG", "--out", "OUT", "--max-stretch", "-0.5"], "detect",
+     "--max-stretch: expected a share >= 0 (e.g. 0.25), got -0.5"),
     (["detect", "IMG", "--out", "OUT", "--match-threshold", "1.5"], "detect",
      "--match-threshold: expected a number in [0, 1], got 1.5"),
     (["detect", "IMG", "--out", "OUT", "--camera", "gopro"], "detect", "--camera: expected one of ["),

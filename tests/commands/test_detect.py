@@ -152,6 +152,13 @@ def test_the_operating_threshold_comes_from_the_checkpoint(tmp_path, cli, use_mo
     assert FALLBACK_THRESHOLD_TEXT == f"{FALLBACK_THRESHOLD:g}"
 
 
+def test_the_max_stretch_help_names_the_pipeline_default():
+    from maritime_sod.commands.detect import MAX_STRETCH_TEXT
+    from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH
+
+    assert MAX_STRETCH_TEXT == f"{DEFAULT_MAX_STRETCH:g}"
+
+
 def test_the_size_prior_drops_sizes_no_object_has_when_the_altitude_is_known(tmp_path, cli, use_model):
     # a 200 px "swimmer" on a 384 px wide Mavic frame at 10 m: GSD 2 * 10 * tan(32.5 deg) / 384 = 0.0332 m/px,
     # so 6.6 m long (swimmers: 0.28 to 4.2 m); a 30 px one is 1.0 m
@@ -460,3 +467,20 @@ def test_extensions_wrap_the_field_detector(tmp_path, cli, use_model, monkeypatc
     assert cli("detect", image, "--out", tmp_path / "o", "--no-progress", "--no-draw", "--drop-all")[0] == 0
     assert json.loads((tmp_path / "o" / "detections.json").read_text()) == []
     assert seen == [["boxes", "class_scores", "labels", "scores"]]  # the extension sees the consensus output
+
+
+def test_detect_fits_tiles_to_the_scaled_frame_and_max_stretch_0_keeps_the_fixed_grid(tmp_path, cli, use_model):
+    # 45 m on the Mavic 4K: DSS v2's [30, 60) m bin -> 1152x648 (thesis Table 3.2). The fixed grid of 640 px tiles
+    # at 20 % overlap (step 512) is 2 columns x 2 rows (648 > 640); one row of 648 px tiles covers it (8 px of
+    # stretch, under the default 25 %): 2 tiles.
+    model = use_model(BrightBoxModel())
+    image = square_image(tmp_path / "in" / "a.png", centre=(100, 100), side=32)
+    for extra, out_dir, tiles in (((), "o1", 2), (("--max-stretch", "0"), "o2", 4)):
+        model.calls.clear()
+        rc, _, _ = cli("detect", image, "--altitude", "45", "--camera", "dji_mavic_4k", "--out", tmp_path / out_dir,
+                       "--no-progress", "--no-draw", "--no-size-prior", *extra)
+        assert rc == 0
+        (entry,) = json.loads((tmp_path / out_dir / "images.json").read_text())
+        assert (entry["scaled_size"], entry["tiles"]) == ([1152, 648], tiles)
+        assert sum(len(c) for c in model.calls) == tiles
+        assert entry["counts"] == {"swimmer": 1}

@@ -286,3 +286,26 @@ def test_sliced_detector_drops_fragments_by_default():
     # the full-frame pass's whole box survives: within 3 px of the object (one resized pixel is 2.35 px)
     err = (kept - torch.tensor([20.0, 30.0, 250.0, 180.0])).abs().amax(dim=1)
     assert int((err <= 3.0).sum()) == 1
+
+
+def test_max_stretch_cuts_fitted_tiles_and_maps_boxes_back_per_image():
+    # 162 x 288 with 128 px tiles at 25 % (overlap 32, step 96): fixed rows 1 + ceil(34 / 96) = 2, cols
+    # 1 + ceil(160 / 96) = 3. At 30 % stretch (longest 166): rows 1 tile of 162; cols 2 tiles of
+    # ceil((288 + 32) / 2) = 160. The second image (128 x 200) keeps 128 rows; cols 1 + ceil(72 / 96) = 2 fixed,
+    # 1 tile would be 200 > 166: 2 tiles of 128.
+    a = _image_with_rect(162, 288, 140, 120, 170, 150)  # across the two columns' overlap
+    b = _image_with_rect(128, 200, 10, 10, 30, 20)
+    model = BrightBoxModel()
+    out = SlicedDetector(model, tile_size=128, overlap=0.25, batch_size=8, max_stretch=0.3)([a, b])
+    shapes = sorted(s for c in model.calls for s in c)
+    assert shapes == sorted([(3, 162, 160)] * 2 + [(3, 128, 128)] * 2)
+    torch.testing.assert_close(out[0]["boxes"], torch.tensor([[140.0, 120.0, 170.0, 150.0]]))
+    torch.testing.assert_close(out[1]["boxes"], torch.tensor([[10.0, 10.0, 30.0, 20.0]]))
+    fixed = BrightBoxModel()
+    SlicedDetector(fixed, tile_size=128, overlap=0.25, batch_size=8)([a, b])
+    assert sum(len(c) for c in fixed.calls) == 2 * 3 + 2
+
+
+def test_max_stretch_bad_value_names_the_argument():
+    with pytest.raises(ValueError, match="max_stretch"):
+        SlicedDetector(BrightBoxModel(), max_stretch=-1)
