@@ -24,7 +24,8 @@ Pipeline: `maritime_sod.video`. Writes into `OUT`:
 
 Several inputs (`track A.MP4 B.MP4 ... --out OUT`): each is tracked on its own (its own tracker, ids from 1) in
 sorted order into `OUT/<stem>/` (colliding stems get distinct names: `a.mp4`, `a.mov` -> `a__mp4`, `a__mov`),
-with the telemetry of the SRT beside it (`A.SRT` or `A.srt`; `--srt` is for one input only). An input that cannot
+with the telemetry of the SRT beside it (`A.SRT` or `A.srt`; `--srt` is for one input only, and one input without
+`--srt` also uses the SRT beside it). An input that cannot
 be tracked (an unreadable video, a damaged SRT) is reported and skipped, the others are tracked, `videos.json`
 lists it as "skipped" and the exit status is 1; `--strict` stops instead (status 2). One input keeps the layout
 above (its files straight in `OUT`) and its errors stop the run.
@@ -60,8 +61,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("input", metavar="VIDEO_OR_FRAME_DIR", nargs="+",
                    help="a video file or a folder of frames; several: each is tracked on its own into OUT/<its stem>/")
     p.add_argument("--srt", metavar="FILE",
-                   help="DJI subtitle telemetry of the video (.SRT); one input only: with several, each input's "
-                        "telemetry is the SRT beside it (NAME.SRT or NAME.srt), if there is one")
+                   help="DJI subtitle telemetry of the video (.SRT), one input only (default: the SRT beside each "
+                        "input, NAME.SRT or NAME.srt, if there is one)")
     p.add_argument("--camera", metavar="PRESET", help="camera preset of the frames (default: guessed from their size)")
     p.add_argument("--policy", default="dss_v2", choices=["dss_v2", "dss_v1", "formula", "none"],
                    help="rescaling policy before slicing, from each frame's altitude (default dss_v2)")
@@ -324,7 +325,7 @@ def _check_layout(out: Path, folders: Mapping[Path, str], frame_dirs: Sequence[P
 def _protected(inputs: Sequence[Path], args: argparse.Namespace) -> Tuple[List[Path], List[Path]]:
     """(files no output may overwrite, folders of frames --out may not be)."""
     files = list(inputs) + [Path(p) for p in (args.srt, args.weights) if p]
-    if len(inputs) > 1:
+    if args.srt is None:
         files += [s for p in inputs for s in srt_candidates(p)]
     return files, [p for p in inputs if p.is_dir()]
 
@@ -389,12 +390,15 @@ def run(args: argparse.Namespace) -> int:
                     return fn() if not several else batch.read(source, fn)
 
                 srt = Path(args.srt) if args.srt is not None else None
-                if several:  # each input's telemetry: the SRT beside it
+                if srt is None:  # the input's telemetry: the SRT beside it, if there is one
                     found = attempt(lambda: (srt_beside(source),))
                     if found is None:
                         entries.append({**entry, "status": "skipped", "error": batch.skipped[-1]["error"]})
                         continue
                     srt = found[0]
+                    if srt is not None and not several:
+                        print(f"telemetry: {srt} (the SRT beside the video; --srt FILE names another)",
+                              file=sys.stderr)
                 entry["srt"] = None if srt is None else str(srt)
                 opened = attempt(lambda: _open_input(source, srt, args))
                 if opened is None:

@@ -95,7 +95,10 @@ def test_track_writes_every_output(flight, stand_in, tmp_path, capsys):
 
 def test_track_without_telemetry_says_why_no_map(flight, stand_in, tmp_path, capsys):
     out = tmp_path / "out"
-    rc, stdout, err = run([flight / "flight.mp4", "--out", out, "--no-video"], capsys)
+    alone = tmp_path / "alone" / "flight.mp4"  # the video without the SRT beside it
+    alone.parent.mkdir()
+    alone.write_bytes((flight / "flight.mp4").read_bytes())
+    rc, stdout, err = run([alone, "--out", out, "--no-video"], capsys)
     assert rc == 0 and "(pixel tracking)" in stdout
     assert "no tracks.geojson / tracks.kml written: no telemetry (no SRT)" in err
     assert not (out / "tracks.geojson").exists() and not (out / "tracks.kml").exists()
@@ -118,6 +121,17 @@ def test_track_flags_frames_beyond_a_short_srt(flight, stand_in, tmp_path, capsy
         late = [r for r in csv.DictReader(fh) if int(r["frame"]) >= 4]
     assert [(r["frame"], r["track"], r["flag"], r["lat"]) for r in late] == [
         (str(k), "0", "beyond_srt", "") for k in (4, 5, 6)]
+
+
+def test_one_video_without_srt_option_uses_the_srt_beside_it(flight, stand_in, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc, stdout, err = run([flight / "flight.mp4", "--camera", "dji_m210_1080p", "--out", out, "--no-video"], capsys)
+    assert rc == 0 and "(pixel tracking)" not in stdout
+    assert f"telemetry: {flight / 'flight.srt'} (the SRT beside the video" in err
+    (entry,) = json.loads((out / "videos.json").read_text())
+    assert (entry["srt"], entry["mode"]) == (str(flight / "flight.srt"), "ground")
+    assert (out / "tracks.geojson").exists()
+    assert all(a is not None for a in stand_in.altitudes)
 
 
 def test_track_errors(flight, stand_in, tmp_path, capsys):
