@@ -198,8 +198,11 @@ class Detections:
 
     def select(self, keep: Tensor) -> "Detections":
         """The boxes where `keep` (BoolTensor[N] or LongTensor of indices)."""
-        return Detections(self.boxes[keep], self.scores[keep], self.labels[keep], self.image[keep],
-                          None if self.window is None else self.window[keep])
+        if keep.dtype == torch.bool:
+            keep = keep.nonzero().squeeze(1)  # once, instead of once per field
+        return Detections(self.boxes.index_select(0, keep), self.scores.index_select(0, keep),
+                          self.labels.index_select(0, keep), self.image.index_select(0, keep),
+                          None if self.window is None else self.window.index_select(0, keep))
 
 
 @dataclass(frozen=True)
@@ -246,11 +249,18 @@ def run_model(model: Callable[[List[Tensor]], List[Mapping[str, Tensor]]], input
     """
     outs = model(list(inputs))
     device = inputs[0].device
-    counts = torch.tensor([o["boxes"].shape[0] for o in outs], device=device)
-    boxes = torch.cat([o["boxes"].to(device).float().reshape(-1, 4) for o in outs])
-    scores = torch.cat([o["scores"].to(device).float().reshape(-1) for o in outs])
-    labels = torch.cat([o["labels"].to(device).long().reshape(-1) for o in outs])
-    index = torch.repeat_interleave(torch.arange(len(outs), device=device), counts, output_size=int(boxes.shape[0]))
+    sizes = [int(o["boxes"].shape[0]) for o in outs]
+    # one conversion of each concatenation (outputs on another device, e.g. a runtime's CPU tensors for CUDA
+    # inputs, are moved first; torch.cat promotes mixed dtypes)
+    def field(key: str, shape: Tuple[int, ...], dtype: torch.dtype) -> Tensor:
+        parts = [o[key] if o[key].device == device else o[key].to(device) for o in outs]
+        return torch.cat([p.reshape(shape) for p in parts]).to(dtype)
+
+    boxes = field("boxes", (-1, 4), torch.float32)
+    scores = field("scores", (-1,), torch.float32)
+    labels = field("labels", (-1,), torch.int64)
+    counts = torch.tensor(sizes, device=device)
+    index = torch.repeat_interleave(torch.arange(len(outs), device=device), counts, output_size=sum(sizes))
     return Detections(boxes, scores, labels, index)
 
 
