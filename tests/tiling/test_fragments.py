@@ -54,6 +54,15 @@ def test_the_rule_thresholds():
     assert suppress_fragments(shifted, s, windows, 600, 1000, containment=0.76).tolist() == [True, True]
 
 
+def _random_boxes(n, max_side, seed):
+    """(boxes, scores, windows): `n` random boxes in a 1000 x 600 frame, each in the LEFT or RIGHT window."""
+    g = torch.Generator().manual_seed(seed)
+    xy = torch.rand(n, 2, generator=g) * 900
+    wh = torch.rand(n, 2, generator=g) * max_side + 1
+    windows = torch.tensor([LEFT, RIGHT])[torch.randint(0, 2, (n,), generator=g)]
+    return torch.cat([xy, xy + wh], 1), torch.rand(n, generator=g), windows
+
+
 def test_empty_one_box_and_a_brute_force_reference():
     e = suppress_fragments(torch.zeros(0, 4), torch.zeros(0), torch.zeros(0, 4), 600, 1000)
     assert e.shape == (0,) and e.dtype == torch.bool
@@ -61,12 +70,7 @@ def test_empty_one_box_and_a_brute_force_reference():
                              torch.tensor([LEFT]), 600, 1000)
     assert one.tolist() == [True]
     # random boxes: the same mask as a brute-force N x N reference written out here
-    g = torch.Generator().manual_seed(0)
-    xy = torch.rand(300, 2, generator=g) * 900
-    wh = torch.rand(300, 2, generator=g) * 200 + 1
-    boxes = torch.cat([xy, xy + wh], 1)
-    windows = torch.tensor([LEFT, RIGHT])[torch.randint(0, 2, (300,), generator=g)]
-    scores = torch.rand(300, generator=g)
+    boxes, scores, windows = _random_boxes(300, 200, seed=0)
     got = suppress_fragments(boxes, scores, windows, 600, 1000)
     area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     lt = torch.maximum(boxes[:, None, :2], boxes[None, :, :2])
@@ -94,3 +98,13 @@ def test_errors_name_the_argument():
         resolve_fragments("sometimes")
     assert resolve_fragments(True) == FragmentFilter() and resolve_fragments(None) is None
 
+
+
+def test_chunked_candidate_pairs_give_the_same_mask(monkeypatch):
+    import maritime_sod.tiling.fragments as fragments
+
+    boxes, scores, windows = _random_boxes(400, 150, seed=1)
+    whole = suppress_fragments(boxes, scores, windows, 600, 1000)
+    monkeypatch.setattr(fragments, "_PAIRS_PER_CHUNK", 7)  # many chunks, ranges split at chunk borders
+    assert torch.equal(suppress_fragments(boxes, scores, windows, 600, 1000), whole)
+    assert int((~whole).sum()) > 0
