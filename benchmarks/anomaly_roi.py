@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m benchmarks.anomaly_roi [--limit N] [--weights CKPT] [--data COCO] [--threshold yen] [--no-plot]
+    python -m benchmarks.anomaly_roi [--limit N] [--weights CKPT] [--data COCO] [--threshold frame] [--no-plot]
     python -m benchmarks.anomaly_roi --fine 1024     # also the VAE on finer patches (the committed results)
 
 Evaluation resolution: every image is first resized (bilinear, antialiased) so its longer side is at most
@@ -265,14 +265,18 @@ def run(args: argparse.Namespace) -> dict:
     image_dir = Path(args.images) if args.images else ann.parent / "images"
     images = coco["images"][: args.limit] if args.limit else coco["images"]
     vae = load_vae(args.weights)
-    vae_prop = RoiProposer(vae, threshold=args.threshold, samples=args.samples, pool=args.pool,
+    # threshold, frame quantile and error: RoiProposer's defaults (the shipped ones) unless given
+    given = {k: v for k, v in (("threshold", args.threshold), ("frame_quantile", args.frame_quantile),
+                               ("error", args.error)) if v is not None}
+    vae_prop = RoiProposer(vae, samples=args.samples, pool=args.pool,
                            smoothing=None if args.smoothing == "none" else args.smoothing, min_score=args.min_score,
-                           min_peak=args.min_peak, background_quantile=args.background_quantile)
+                           min_peak=args.min_peak, background_quantile=args.background_quantile, **given)
     otsu = OtsuProposer()
     methods = [("vae", vae_prop), ("otsu", otsu)]
     if args.fine:
         fine = RoiProposer(vae, threshold=args.fine_threshold, samples=args.samples, pool=args.pool, smoothing=None,
-                           min_score=args.min_score, scaling=args.fine)
+                           min_score=args.min_score, scaling=args.fine, error=vae_prop.error,
+                           error_kwargs=vae_prop.error_kwargs)
         methods.insert(1, ("vae_fine", fine))
     acc = {name: Accumulator() for name, _ in methods}
     gen = torch.Generator().manual_seed(0)
@@ -296,9 +300,11 @@ def run(args: argparse.Namespace) -> dict:
         "data": str(ann.relative_to(ROOT)) if ann.is_relative_to(ROOT) else str(ann),
         "images": len(images),
         "weights": str(args.weights or "maritime_sod/weights/vae_compact.pt"),
-        "vae_settings": {"threshold": args.threshold, "pool": args.pool, "smoothing": args.smoothing,
-                         "samples": args.samples, "min_score": vae_prop.min_score, "min_peak": vae_prop.min_peak,
-                         "background_quantile": args.background_quantile, "scaling": "thesis (Table 3.3)"},
+        "vae_settings": {"threshold": vae_prop.threshold, "frame_quantile": vae_prop.frame_quantile,
+                         "error": vae_prop.error, "error_kwargs": vae_prop.error_kwargs, "pool": args.pool,
+                         "smoothing": args.smoothing, "samples": args.samples, "min_score": vae_prop.min_score,
+                         "min_peak": vae_prop.min_peak, "background_quantile": args.background_quantile,
+                         "scaling": "thesis (Table 3.3)"},
         "baseline": "OpenCV Otsu on the 8-bit grayscale image, minority class as foreground",
         "eval_max_side": args.max_side,
         "methods": {},
@@ -388,7 +394,13 @@ def main(argv=None) -> int:
     p.add_argument("--images", default=None, help="image folder (default: <data dir>/images)")
     p.add_argument("--seed", type=int, default=0, help="seed of the generated default set")
     p.add_argument("--weights", default=None, help="VAE checkpoint (default: shipped compact)")
-    p.add_argument("--threshold", default="yen", help="yen | otsu | triangle | percentile | float")
+    p.add_argument("--threshold", default=None,
+                   help="yen | otsu | triangle | percentile | background | frame | float (default: RoiProposer's, "
+                        "frame)")
+    p.add_argument("--frame-quantile", type=float, default=None,
+                   help="percentile of each frame's block map for --threshold frame (default: RoiProposer's, 97)")
+    p.add_argument("--error", default=None, choices=["mse", "glitter"],
+                   help="per-pixel error of the VAE score (default: the checkpoint's calibrated one)")
     p.add_argument("--min-score", type=float, default=None, help="absolute floor (default: calibrated)")
     p.add_argument("--min-peak", type=float, default=None, help="drop ROIs whose peak is below (default: off)")
     p.add_argument("--background-quantile", type=float, default=97.5, help="for --threshold background")
@@ -403,10 +415,11 @@ def main(argv=None) -> int:
     p.add_argument("--fine", type=int, default=None, metavar="SIDE",
                    help="also run the VAE with the shorter side scaled to SIDE (e.g. 1024: 4x the patches of "
                         "Table 3.3) as method 'vae_fine'")
-    p.add_argument("--fine-threshold", default="otsu", help="threshold of the 'vae_fine' run (default otsu)")
+    p.add_argument("--fine-threshold", default="frame",
+                   help="threshold of the 'vae_fine' run (default frame, RoiProposer's default)")
     args = p.parse_args(argv)
     try:
-        args.threshold = float(args.threshold)
+        args.threshold = None if args.threshold is None else float(args.threshold)
     except ValueError:
         pass
     result = run(args)

@@ -1,7 +1,8 @@
 """One registry helper for every named, pluggable part of the package.
 
 A `Registry` maps names to objects (camera presets, scale-policy factories, DSS tables, ROI proposers, detector
-and VAE presets, synthetic recipes and sea conditions, histogram thresholds, smoothing filters, merge methods).
+and VAE presets, synthetic recipes and sea conditions, histogram thresholds, smoothing filters, per-pixel VAE
+errors, merge methods).
 It is a `MutableMapping`, so the module-level registries (`CAMERAS`, `SCALE_POLICIES`, `PROPOSERS`, ...) still
 read like the dicts they used to be (`name in CAMERAS`, `CAMERAS[name]`, `sorted(CAMERAS)`), and adds:
 
@@ -166,6 +167,7 @@ HOMES: Dict[str, str] = {
     "sea condition": "maritime_sod.data.synthetic.sea",
     "histogram threshold": "maritime_sod.vae.thresholds",
     "smoothing": "maritime_sod.vae.roi",
+    "pixel error": "maritime_sod.vae.scores",
 }
 
 

@@ -78,6 +78,7 @@ def test_copy_is_independent():
                        "dark"}),
     ("histogram threshold", {"otsu", "triangle", "yen"}),
     ("smoothing", {"none", "median", "knn"}),
+    ("pixel error", {"mse", "glitter"}),
 ])
 def test_every_registry_of_the_package(kind, expected):
     assert set(names(kind)) >= expected

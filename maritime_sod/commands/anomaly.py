@@ -25,7 +25,7 @@ __all__ = ["register", "run"]
 
 def _threshold_names():
     """Named thresholds of RoiProposer (maritime_sod.vae.proposers.THRESHOLD_MODES: the histogram-threshold
-    registry plus "percentile" and "background")."""
+    registry plus "percentile", "background" and "frame")."""
     from ..vae.proposers import THRESHOLD_MODES
 
     return THRESHOLD_MODES
@@ -62,8 +62,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("input", metavar="IMAGE_OR_DIR", help="an image file or a folder of images")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--weights", metavar="CKPT", help="VAE checkpoint (default: the shipped compact weights)")
-    p.add_argument("--threshold", type=_threshold, default="yen",
-                   help=f"{' | '.join(_threshold_names())} (default yen) | a float (absolute score)")
+    p.add_argument("--threshold", type=_threshold, default="frame",
+                   help=f"{' | '.join(_threshold_names())} (default frame: the frame's own 97th percentile, "
+                        f"raised to the calibrated floor) | a float (absolute score)")
     p.add_argument("--min-score", type=nonnegative_float, default=None,
                    help="absolute floor of the threshold (default: the checkpoint's calibrated value)")
     p.add_argument("--pool", type=positive_int, default=4, help="block max-pooling size (default 4; 1 = off)")

@@ -8,7 +8,10 @@ least `boxes (Tensor[K, 4])` (x1, y1, x2, y2 in original-image pixels) and `scor
 also returns `heatmap (Tensor[H, W])`.
 
 `RoiProposer` pipeline per image: Table 3.3 scaling and 64x64 patches (`patchify`) -> per-pixel
-feature score with `samples` reconstructions (`feature_score`, all patches of all images batched together)
+feature score with `samples` reconstructions (`feature_score`, all patches of all images batched together; the
+per-pixel `error` is "mse", the squared error, or "glitter", `glitter_aware_error`: the grey part of the residual,
+which sun glitter, whitecaps and foam make, down-weighted against its colour part; the default is the error the
+checkpoint was calibrated for, `calibration["error"]`, "glitter" for the shipped weights)
 -> `unpatchify` -> block max pooling (`pool`: one value per `pool x pool` block) -> smoothing of the
 block map (None by default, "knn" or "median"; a 3x3 window covers 3x3 blocks) -> threshold -> connected components of blocks
 -> boxes scaled to the original image; the returned heat map is the block map expanded to the scaled size and resized
@@ -17,7 +20,10 @@ block map (None by default, "knn" or "median"; a 3x3 window covers 3x3 blocks) -
 Threshold: "yen", "otsu", "triangle" (per image, on the 8-bit map), "percentile" (the checkpoint's mixed-set
 threshold, absolute), "background" (absolute: the `background_quantile` percentile of post-processed block
 scores on held-out background patches, from the checkpoint's calibration; it flags about `100 - q` % of a clean
-sea and does not depend on what else is in the image) or a float (absolute). Every threshold is raised to `min_score`, an *absolute* floor that
+sea and does not depend on what else is in the image), "frame" (per-frame background statistics: the
+`frame_quantile` percentile of this image's own block map, `frame_quantile_threshold`; it flags at most about
+`100 - frame_quantile` % of the blocks of a rough or glittering frame, where an absolute threshold would flag whole
+glitter patches, while the floor below keeps a calm sea silent) or a float (absolute). Every threshold is raised to `min_score`, an *absolute* floor that
 defaults to the checkpoint's calibrated `min_score` (the 90th percentile of post-processed block scores on held-out
 background patches of all sea conditions; see `maritime_sod.vae.train`): a histogram threshold splits any map
 in two, so without the floor a clean sea would still give ROIs; with it, a calm or clean sea gives none. Whitecaps,
@@ -39,14 +45,15 @@ import torch
 from torch import Tensor, nn
 
 from ..proposers import OtsuProposer, Proposer, grayscale, proposer_images
+from ..validation import check_number
 from .patches import patchify, unpatchify
 from .roi import expand_blocks, extract_rois, max_pool_heatmap, smooth_heatmap
-from .scores import feature_score
-from .thresholds import HISTOGRAM_THRESHOLDS
+from .scores import PIXEL_ERRORS, feature_score
+from .thresholds import HISTOGRAM_THRESHOLDS, frame_quantile_threshold
 
 __all__ = ["Proposer", "RoiProposer", "OtsuProposer", "THRESHOLD_MODES", "grayscale", "altitude_scaling"]
 
-THRESHOLD_MODES = tuple(HISTOGRAM_THRESHOLDS.names()) + ("percentile", "background")
+THRESHOLD_MODES = tuple(HISTOGRAM_THRESHOLDS.names()) + ("percentile", "background", "frame")
 
 #: Smallest target of the search (a swimmer's head seen from above, metres) and the pixels it must span.
 SMALLEST_TARGET_M = 0.3
@@ -93,14 +100,23 @@ class RoiProposer(nn.Module):
 
     Args:
         vae: a `maritime_sod.vae.ConvVAE`; None loads the shipped compact checkpoint (`load_vae`).
-        threshold: "yen" (default), "otsu", "triangle", "percentile", "background" or a float (module doc).
+        threshold: "frame" (default), "yen", "otsu", "triangle", "percentile", "background" or a float (module
+            doc).
         background_quantile: percentile used by `threshold="background"` (a key of the checkpoint's
             `calibration["block_quantiles"]`).
+        frame_quantile: percentile of each frame's block map used by `threshold="frame"` (in [0, 100]).
         pool: block max-pooling size in scaled-image pixels (1 = off); ROIs are unions of such blocks.
         smoothing: None (default: max pooling alone, the thesis's ROI method), "knn" or "median" (on the block map).
         smoothing_kwargs: passed to the smoothing function (`k`/`window` or `kernel`).
         samples: stochastic reconstructions averaged per patch.
         batch_size: patches per VAE forward pass.
+        error: per-pixel error of `feature_score`, "mse" or "glitter" (`maritime_sod.vae.scores.PIXEL_ERRORS`);
+            None (default): the checkpoint's `calibration["error"]` ("mse" if it has none). The calibrated
+            thresholds (`min_score`, "percentile", "background") are in the units of that error: with another
+            error, a calibrated checkpoint needs an explicit `min_score` and a histogram, "frame" or float
+            threshold (else a ValueError).
+        error_kwargs: keyword arguments of the error (e.g. `bright_weight`, `dark_weight` of "glitter"); None:
+            the checkpoint's `calibration["error_kwargs"]` when `error` is the calibrated one, else the defaults.
         min_score: absolute floor of the threshold; None: `vae.calibration["min_score"]` if the VAE has one, else
             0 (no floor).
         min_peak: ROIs whose peak heat is `<= min_peak` are dropped (hysteresis; default None: off). Use it with
@@ -118,12 +134,13 @@ class RoiProposer(nn.Module):
     scaling (module docstring) when both are known.
     """
 
-    def __init__(self, vae: Optional[nn.Module] = None, threshold: Union[str, float] = "yen", pool: int = 4,
+    def __init__(self, vae: Optional[nn.Module] = None, threshold: Union[str, float] = "frame", pool: int = 4,
                  smoothing: Optional[str] = None, smoothing_kwargs: Optional[dict] = None, samples: int = 4,
                  batch_size: int = 256, min_score: Optional[float] = None, min_area: int = 1, score: str = "max",
                  scaling: Union[str, int, None] = "thesis", background_quantile: float = 97.5,
                  min_peak: Optional[float] = None, target_m: float = SMALLEST_TARGET_M,
-                 target_px: float = SMALLEST_TARGET_PX) -> None:
+                 target_px: float = SMALLEST_TARGET_PX, error: Optional[str] = None,
+                 error_kwargs: Optional[Dict[str, float]] = None, frame_quantile: float = 97.0) -> None:
         super().__init__()
         if vae is None:
             from .train import load_vae
@@ -134,6 +151,24 @@ class RoiProposer(nn.Module):
         if not isinstance(threshold, str) and not isinstance(threshold, (int, float)):
             raise ValueError(f"threshold: expected a float or one of {THRESHOLD_MODES}, got {threshold!r}")
         calibration = dict(getattr(vae, "calibration", {}) or {})
+        calibrated_error = calibration.get("error") or "mse"
+        if error is None:
+            error = calibrated_error
+        PIXEL_ERRORS.check(error)
+        uses_calibration = (min_score is None and "min_score" in calibration) or threshold in ("percentile",
+                                                                                             "background")
+        if error != calibrated_error and uses_calibration:
+            raise ValueError(f"error: {error!r} is not the error the checkpoint was calibrated for "
+                             f"({calibrated_error!r}); give min_score and a histogram or float threshold, or "
+                             f"recalibrate the checkpoint (maritime_sod.vae.train.recalibrate(..., error={error!r}))")
+        if error_kwargs is None:
+            error_kwargs = dict(calibration.get("error_kwargs") or {}) if error == calibrated_error else {}
+        error_kwargs = dict(error_kwargs)
+        try:  # unknown names or bad weights fail here, not at the first image
+            PIXEL_ERRORS.get(error)(torch.zeros(1, 3, 1, 1), torch.zeros(1, 3, 1, 1), **error_kwargs)
+        except TypeError as exc:
+            raise ValueError(f"error_kwargs: expected keyword arguments of the {error!r} error, got "
+                             f"{sorted(error_kwargs)} ({exc})") from exc
         if threshold == "percentile":
             if "mixed_threshold" not in calibration:
                 raise ValueError("threshold: 'percentile' needs a checkpoint calibrated on a mixed set "
@@ -145,11 +180,15 @@ class RoiProposer(nn.Module):
                 raise ValueError(f"background_quantile: expected one of {sorted(float(k) for k in table)} (the "
                                  f"checkpoint's calibration['block_quantiles']), got {background_quantile!r}")
             threshold = float(table[str(float(background_quantile))])
+        self.frame_quantile = check_number("frame_quantile", frame_quantile, 0.0, 100.0,
+                                           what="a percentile in [0, 100]")
         if smoothing not in (None, "none", "knn", "median"):
             raise ValueError(f"smoothing: expected 'knn', 'median' or None, got {smoothing!r}")
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size: expected an int >= 1, got {batch_size!r}")
         self.vae = vae
+        self.error = error
+        self.error_kwargs = error_kwargs
         self.threshold = threshold
         self.pool = pool
         self.smoothing = smoothing
@@ -203,7 +242,8 @@ class RoiProposer(nn.Module):
             chunks.append(p)
         if not chunks:
             return []
-        scores = feature_score(self.vae, torch.cat(chunks), self.samples, self.batch_size)
+        scores = feature_score(self.vae, torch.cat(chunks), self.samples, self.batch_size, self.error,
+                               self.error_kwargs)
         out = []
         for layout, fs in zip(layouts, scores.split([lay.num_patches for lay in layouts])):
             m = max_pool_heatmap(unpatchify(fs, layout), self.pool, expand=False)
@@ -218,7 +258,10 @@ class RoiProposer(nn.Module):
             m, layout = item["map"], item["layout"]
             (H, W), (h, w) = layout.original_size, layout.size
             sy, sx = (1.0, 1.0) if layout.padded else (H / h, W / w)
-            rois = extract_rois(m, self.threshold, method=self.score, min_area=self.min_area,
+            threshold = self.threshold
+            if threshold == "frame":
+                threshold = frame_quantile_threshold(m, self.frame_quantile)
+            rois = extract_rois(m, threshold, method=self.score, min_area=self.min_area,
                                 min_score=self.min_score, box_scale=(sy * self.pool, sx * self.pool),
                                 min_peak=self.min_peak)
             boxes = rois["boxes"]

@@ -2,7 +2,14 @@
 
 * feature score: per-pixel squared reconstruction error averaged over ``samples`` stochastic reconstructions
   (each from a fresh latent sample) and -- unlike alibi-detect, which keeps channels -- over the colour channels,
-  giving one score map per patch.
+  giving one score map per patch (`error="mse"`, `squared_error`).
+* glitter-aware feature score (`error="glitter"`, `glitter_aware_error`, beyond the thesis): the residual
+  `r = x - x_hat` of each pixel is split into its grey part `a = mean_c r` (brighter or darker than the
+  reconstruction, equally in every channel) and its colour part `r - a`; the score is
+  `mean_c (r - a)^2 + dark_weight * min(a, 0)^2 + bright_weight * max(a, 0)^2`. Sun-glitter facets, whitecaps
+  and foam are *brighter and white* -- a grey residual -- while the targets (life jackets, boats, swimmers,
+  debris) differ in colour or are darker, so down-weighting the grey part (above all the bright one) makes glitter
+  normal without retraining. With both weights 1 it is exactly the squared error.
 * instance score: mean of the top ``outlier_perc`` % of an instance's feature scores.
 * threshold: the ``threshold_perc`` percentile (linear interpolation, as ``numpy.percentile``) of scores on a
   (mixed) reference set; a score is an outlier when it is ``> threshold``.
@@ -10,16 +17,76 @@
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Callable, Dict, Optional
 
 import torch
 from torch import Tensor, nn
 
-__all__ = ["feature_score", "instance_score", "infer_threshold", "percentile"]
+from ..registry import Registry
+from ..validation import check_number
+
+__all__ = ["feature_score", "instance_score", "infer_threshold", "percentile", "squared_error", "glitter_aware_error",
+           "PIXEL_ERRORS", "GLITTER_BRIGHT_WEIGHT", "GLITTER_DARK_WEIGHT"]
+
+#: Default weights of the grey (brightness) residual in `glitter_aware_error` (chosen on a validation set, see
+#: maritime_sod/weights/VAE_README.md); the colour residual has weight 1.
+GLITTER_BRIGHT_WEIGHT = 0.03
+GLITTER_DARK_WEIGHT = 0.1
+
+
+def _check_pair(x: Tensor, x_hat: Tensor) -> None:
+    if not isinstance(x, Tensor) or x.ndim != 4:
+        shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+        raise ValueError(f"x: expected a Tensor[N, C, S, S], got {shape}")
+    if not isinstance(x_hat, Tensor) or tuple(x_hat.shape) != tuple(x.shape):
+        shape = tuple(x_hat.shape) if isinstance(x_hat, Tensor) else type(x_hat).__name__
+        raise ValueError(f"x_hat: expected the shape of x {tuple(x.shape)}, got {shape}")
+
+
+def squared_error(x: Tensor, x_hat: Tensor) -> Tensor:
+    """Channel-mean squared reconstruction error (alibi-detect's feature score, averaged over channels).
+
+    Args:
+        x (Tensor[N, C, S, S]): inputs; x_hat (Tensor[N, C, S, S]): reconstructions.
+
+    Returns:
+        Tensor[N, 1, S, S]: `mean_c (x - x_hat)^2`.
+    """
+    _check_pair(x, x_hat)
+    return (x - x_hat).pow(2).mean(1, keepdim=True)
+
+
+def glitter_aware_error(x: Tensor, x_hat: Tensor, bright_weight: float = GLITTER_BRIGHT_WEIGHT,
+                        dark_weight: float = GLITTER_DARK_WEIGHT) -> Tensor:
+    """Reconstruction error with the grey part of the residual down-weighted (module doc).
+
+    Args:
+        x (Tensor[N, C, S, S]): inputs; x_hat (Tensor[N, C, S, S]): reconstructions.
+        bright_weight: weight (>= 0) of `max(a, 0)^2`, `a = mean_c (x - x_hat)` (pixel brighter than its
+            reconstruction in all channels: glitter, whitecaps).
+        dark_weight: weight (>= 0) of `min(a, 0)^2` (pixel darker than its reconstruction).
+
+    Returns:
+        Tensor[N, 1, S, S]: `mean_c (r - a)^2 + dark_weight * min(a, 0)^2 + bright_weight * max(a, 0)^2` with
+        `r = x - x_hat`; both weights 1 give `squared_error`; a one-channel input has no colour part.
+    """
+    bright_weight = check_number("bright_weight", bright_weight, 0.0)
+    dark_weight = check_number("dark_weight", dark_weight, 0.0)
+    _check_pair(x, x_hat)
+    r = x - x_hat
+    a = r.mean(1, keepdim=True)
+    colour = (r - a).pow(2).mean(1, keepdim=True)
+    return colour + dark_weight * a.clamp(max=0).pow(2) + bright_weight * a.clamp(min=0).pow(2)
+
+
+#: Per-pixel error functions `f(x, x_hat, **kwargs) -> Tensor[N, 1, S, S]` of `feature_score` by name.
+PIXEL_ERRORS: Registry = Registry("pixel error", {"mse": squared_error, "glitter": glitter_aware_error},
+                                  arg="error")
 
 
 @torch.no_grad()
-def feature_score(model: nn.Module, patches: Tensor, samples: int = 4, batch_size: Optional[int] = 256) -> Tensor:
+def feature_score(model: nn.Module, patches: Tensor, samples: int = 4, batch_size: Optional[int] = 256,
+                  error: str = "mse", error_kwargs: Optional[Dict[str, float]] = None) -> Tensor:
     """Per-pixel outlier score of each patch.
 
     Args:
@@ -27,10 +94,15 @@ def feature_score(model: nn.Module, patches: Tensor, samples: int = 4, batch_siz
         patches (Tensor[N, C, S, S]): inputs in [0, 1]; moved to the model's device/dtype.
         samples: number of stochastic reconstructions averaged.
         batch_size: patches per forward pass (each pass holds ``batch_size * samples`` reconstructions); None: all.
+        error: per-pixel error, a name of `PIXEL_ERRORS`: "mse" (default, `squared_error`) or "glitter"
+            (`glitter_aware_error`); error_kwargs: its keyword arguments (e.g. `bright_weight`).
 
     Returns:
-        Tensor[N, 1, S, S]: ``mean_samples mean_channels (x - x_hat)^2``, on the model's device.
+        Tensor[N, 1, S, S]: the error averaged over the samples (for "mse" ``mean_samples mean_channels
+        (x - x_hat)^2``), on the model's device.
     """
+    err_fn: Callable[..., Tensor] = PIXEL_ERRORS.get(error)
+    kwargs = dict(error_kwargs or {})
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"samples: expected an int >= 1, got {samples!r}")
     if patches.ndim != 4:
@@ -47,7 +119,7 @@ def feature_score(model: nn.Module, patches: Tensor, samples: int = 4, batch_siz
         x = patches[start:start + step].to(device=param.device, dtype=param.dtype)
         xr = x.repeat(samples, 1, 1, 1)
         x_hat = model(xr)[0]
-        err = (xr - x_hat).pow(2).mean(1, keepdim=True)
+        err = err_fn(xr, x_hat, **kwargs)
         out[start:start + x.shape[0]] = err.reshape(samples, x.shape[0], 1, h, w).mean(0)
     model.train(was_training)
     return out

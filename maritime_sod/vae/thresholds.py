@@ -15,6 +15,11 @@ Yen's method (Yen, Chang and Chang 1995; the formula scikit-image uses) on the n
 ``log((P1[t] (1 - P1[t]))^2 / (S1[t] S2[t + 1]))`` over ``t = 0..254`` (undefined terms, from empty end bins, are
 skipped).
 
+:func:`frame_quantile_threshold` is no histogram method but a per-frame background statistic: the ``q``-th
+percentile of each map itself. Objects cover a tiny share of a sea frame, so that percentile measures the frame's
+own background level (high on a glittering or whitecapped sea, low on a calm one) and a threshold there flags about
+``100 - q`` % of the frame, whatever the sea (an absolute floor keeps a calm sea silent).
+
 The OpenCV paths copy the map to the host (they are per-image post-processing, not a batched hot path); Yen runs on
 the map's device.
 """
@@ -30,7 +35,7 @@ from torch import Tensor
 from ..registry import Registry
 
 __all__ = ["to_uint8", "otsu_threshold", "triangle_threshold", "yen_threshold", "yen_level", "histogram_threshold",
-           "HISTOGRAM_THRESHOLDS"]
+           "HISTOGRAM_THRESHOLDS", "frame_quantile_threshold"]
 
 
 def _check_map(heatmap: Tensor) -> None:
@@ -125,3 +130,34 @@ def histogram_threshold(heatmap: Tensor, method: str = "yen", vmin: Optional[flo
                         vmax: Optional[float] = None) -> Tensor:
     """Dispatch to ``method`` in :data:`HISTOGRAM_THRESHOLDS` ("otsu", "triangle", "yen")."""
     return HISTOGRAM_THRESHOLDS.get(method)(heatmap, vmin, vmax)
+
+
+def frame_quantile_threshold(heatmaps: Tensor, q: float) -> Tensor:
+    """The ``q``-th percentile of each map (linear interpolation, as ``numpy.percentile``): a per-frame threshold.
+
+    Args:
+        heatmaps (Tensor[H, W] or Tensor[B, H, W]): float maps (e.g. block maps, one per frame).
+        q: percentile in [0, 100].
+
+    Returns:
+        Tensor[] or Tensor[B] (float32): the threshold of each map (the mask is ``map > threshold``); NaN for an
+        empty map (nothing is above it).
+    """
+    from ..validation import check_number
+
+    q = check_number("q", q, 0.0, 100.0, what="a percentile in [0, 100]")
+    _check_map(heatmaps)
+    if heatmaps.ndim not in (2, 3):
+        raise ValueError(f"heatmaps: expected a Tensor[H, W] or Tensor[B, H, W], got shape {tuple(heatmaps.shape)}")
+    batch = heatmaps.shape[0] if heatmaps.ndim == 3 else 1
+    flat = heatmaps.float().reshape(batch, heatmaps.shape[-2] * heatmaps.shape[-1])
+    n = flat.shape[1]
+    if n == 0:
+        out = flat.new_full((flat.shape[0],), float("nan"))
+    else:
+        v = flat.sort(dim=1).values
+        pos = (n - 1) * q / 100.0
+        lo = int(pos)
+        hi = min(lo + 1, n - 1)
+        out = v[:, lo] + (v[:, hi] - v[:, lo]) * (pos - lo)
+    return out.reshape(()) if heatmaps.ndim == 2 else out

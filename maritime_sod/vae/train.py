@@ -8,7 +8,9 @@ Checkpoint (``torch.save`` dict): ``format`` ("maritime_sod.vae"), ``version`` (
 (:class:`VAEConfig` as a dict), ``input_size``, ``state_dict`` (float32), ``calibration`` (dict, below) and
 ``training`` (metadata: data, patches, epochs, steps, minutes, lr, batch size, losses, seed, versions).
 
-Calibration (all from held-out *background* patches, so all-background images can be recognised):
+Calibration (all from held-out *background* patches, so all-background images can be recognised; every score is
+the per-pixel ``error`` of :func:`feature_score` named in ``calibration["error"]``, with ``error_kwargs``, which
+:class:`RoiProposer` then uses by default):
 
 * ``pixel_quantiles``: percentiles {50, 90, 99, 99.9} of the per-pixel feature score;
 * ``patch_max_quantiles``: percentiles {50, 90, 99, 99.5, 99.9, 100} of the per-patch maximum of the
@@ -41,7 +43,7 @@ from ..validation import check_choice, check_int, check_number
 from .data import PatchDataset, build_mixed_set
 from .model import ConvVAE, get_vae_preset, vae_loss
 from .roi import max_pool_heatmap, smooth_heatmap
-from .scores import feature_score, infer_threshold, percentile
+from .scores import PIXEL_ERRORS, feature_score, infer_threshold, percentile
 
 __all__ = ["TrainConfig", "train_vae", "calibrate", "recalibrate", "save_checkpoint", "load_vae", "DEFAULT_WEIGHTS",
            "CHECKPOINT_FORMAT"]
@@ -75,6 +77,8 @@ class TrainConfig:
         mixed_data: optional COCO file(s) with objects for the mixed-set percentile threshold.
         mixed_ratio, threshold_perc: the mixed set's inlier:outlier ratio and percentile (thesis: 200:75, 90).
         pool, smoothing, min_score_quantile: post-processing and quantile behind ``calibration["min_score"]``.
+        error, error_kwargs: per-pixel error the calibration is made for (`maritime_sod.vae.scores.PIXEL_ERRORS`:
+            "mse" or "glitter"), recorded in the checkpoint and used by `RoiProposer` by default.
         margin, scaling: patching (see :func:`~maritime_sod.vae.data.image_patches`).
         seed: everything random.
         progress: progress bars on stderr (None: when stderr is a terminal; True: always).
@@ -107,6 +111,8 @@ class TrainConfig:
     pool: int = 4
     smoothing: Optional[str] = None
     min_score_quantile: float = 90.0
+    error: str = "mse"
+    error_kwargs: Dict[str, float] = field(default_factory=dict)
     margin: float = 4.0
     scaling: Union[str, int, None] = "thesis"
     seed: int = 0
@@ -132,6 +138,7 @@ class TrainConfig:
         check_number("lr", self.lr, 0.0, low_open=True, what="a float > 0")
         check_number("val_fraction", self.val_fraction, 0.0, 1.0, high_open=True, what="a float in [0, 1)")
         check_choice("min_score_quantile", self.min_score_quantile, BLOCK_QUANTILES)
+        PIXEL_ERRORS.check(self.error)
         get_vae_preset(self.preset)
 
 
@@ -145,23 +152,30 @@ def _as_list(x) -> List[str]:
 def calibrate(model: ConvVAE, background: Tensor, outliers: Optional[Tensor] = None, samples: int = 4,
               pool: int = 4, smoothing: Optional[str] = None, min_score_quantile: float = 90.0,
               mixed_ratio: Tuple[int, int] = (200, 75), threshold_perc: float = 90.0, batch_size: int = 256,
-              seed: int = 0) -> Dict[str, object]:
+              seed: int = 0, error: str = "mse", error_kwargs: Optional[Dict[str, float]] = None
+              ) -> Dict[str, object]:
     """Score statistics on held-out patches (see the module doc).
 
     Args:
         background (uint8 or float Tensor[N, C, S, S]): held-out inlier patches (N >= 1).
         outliers (Tensor[M, C, S, S] or None): object patches for ``mixed_threshold``.
+        error, error_kwargs: per-pixel error of :func:`feature_score` ("mse" or "glitter"), stored in the result.
     """
+    PIXEL_ERRORS.check(error)
+    error_kwargs = {k: float(v) for k, v in dict(error_kwargs or {}).items()}
     if background.shape[0] == 0:
         raise ValueError("background: expected at least one held-out background patch, got none")
     to_f = (lambda t: t.float() / 255.0) if background.dtype == torch.uint8 else (lambda t: t.float())
-    fs = feature_score(model, to_f(background), samples=samples, batch_size=batch_size)
+    fs = feature_score(model, to_f(background), samples=samples, batch_size=batch_size, error=error,
+                       error_kwargs=error_kwargs)
     post = smooth_heatmap(max_pool_heatmap(fs, pool, expand=False), smoothing)
     pmax = post.flatten(1).amax(1)
     cal: Dict[str, object] = {
         "samples": samples,
         "pool": pool,
         "smoothing": smoothing,
+        "error": error,
+        "error_kwargs": error_kwargs,
         "num_patches": int(background.shape[0]),
         "pixel_quantiles": {str(q): float(percentile(fs, q)) for q in PIXEL_QUANTILES},
         "patch_max_quantiles": {str(q): float(percentile(pmax, q)) for q in PATCH_MAX_QUANTILES},
@@ -173,7 +187,8 @@ def calibrate(model: ConvVAE, background: Tensor, outliers: Optional[Tensor] = N
     cal["min_score"] = cal["block_quantiles"][str(float(min_score_quantile))]
     if outliers is not None and outliers.shape[0] > 0:
         items, _ = build_mixed_set(background, outliers, ratio=mixed_ratio, seed=seed)
-        mfs = feature_score(model, to_f(items), samples=samples, batch_size=batch_size)
+        mfs = feature_score(model, to_f(items), samples=samples, batch_size=batch_size, error=error,
+                            error_kwargs=error_kwargs)
         cal["mixed_threshold"] = float(infer_threshold(mfs, threshold_perc))
         cal["mixed_ratio"] = list(mixed_ratio)
         cal["threshold_perc"] = threshold_perc
@@ -254,19 +269,22 @@ def recalibrate(path: Union[str, Path], out: Optional[Union[str, Path]] = None,
 
     The held-out background patches are rebuilt from the training data and split stored in the checkpoint's
     metadata; ``mixed_data`` (object images) adds ``mixed_threshold``; ``overrides`` change calibration settings
-    (``pool``, ``smoothing``, ``min_score_quantile``, ``mixed_ratio``, ``threshold_perc``).
+    (``pool``, ``smoothing``, ``min_score_quantile``, ``mixed_ratio``, ``threshold_perc``, ``error``,
+    ``error_kwargs``).
     """
     model = load_vae(path)
     training = dict(model.checkpoint["training"])
     tc = dict(training.get("config") or {})
     if not tc:
         raise ValueError(f"VAE checkpoint {path}: expected training metadata (written by train_vae), got none")
-    keys = ("pool", "smoothing", "min_score_quantile", "mixed_ratio", "threshold_perc")
+    keys = ("pool", "smoothing", "min_score_quantile", "mixed_ratio", "threshold_perc", "error", "error_kwargs")
     unknown = set(overrides) - set(keys)
     if unknown:
         raise ValueError(f"overrides: expected some of {keys}, got {sorted(unknown)}")
     settings = {k: overrides.get(k, tc.get(k)) for k in keys}
     settings["mixed_ratio"] = tuple(settings["mixed_ratio"])
+    settings["error"] = settings["error"] or "mse"  # checkpoints from before the option
+    settings["error_kwargs"] = dict(settings["error_kwargs"] or {})
     scaling = tc.get("scaling", "thesis")
     scaling = int(scaling) if isinstance(scaling, str) and scaling.isdigit() else (None if scaling in (None, "None") else scaling)
     ds = PatchDataset(_as_list(tc["data"]), tc.get("image_dir"), kind="inlier", patch_size=model.input_size,
@@ -380,7 +398,8 @@ def _train_vae(config: TrainConfig) -> Dict[str, object]:
     model.eval()
     cal = calibrate(model, val_patches, outliers, pool=config.pool, smoothing=config.smoothing,
                     min_score_quantile=config.min_score_quantile, mixed_ratio=config.mixed_ratio,
-                    threshold_perc=config.threshold_perc, seed=config.seed)
+                    threshold_perc=config.threshold_perc, seed=config.seed, error=config.error,
+                    error_kwargs=config.error_kwargs)
     meta["total_minutes"] = round((time.perf_counter() - t_start) / 60.0, 2)
     save_checkpoint(config.out, model, cal, meta)
     meta["calibration"] = cal

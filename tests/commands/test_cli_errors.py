@@ -78,7 +78,7 @@ def stub(monkeypatch):
     (["anomaly", "IMG", "--out", "OUT", "--threshold", "nan"], "anomaly",
      "argument --threshold: expected a finite absolute score >= 0, got 'nan' (see maritime-sod anomaly --help)"),
     (["anomaly", "IMG", "--out", "OUT", "--threshold", "yenn"], "anomaly",
-     "argument --threshold: expected one of otsu, triangle, yen, percentile, background or a number, got 'yenn'"),
+     "argument --threshold: expected one of otsu, triangle, yen, percentile, background, frame or a number, got 'yenn'"),
     (["detect", "IMG", "--out", "OUT", "--no-such-option"], "detect", "unrecognized arguments: --no-such-option"),
 ])
 def test_bad_options_are_one_line_naming_the_option(run, image, tmp_path, argv, command, expected):

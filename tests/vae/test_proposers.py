@@ -100,3 +100,60 @@ def test_shipped_weights_clean_sea_and_one_object():
     assert len(found["boxes"]) == 1
     x1, y1, x2, y2 = found["boxes"][0].tolist()
     assert x1 <= 300 and y1 <= 200 and x2 >= 312 and y2 >= 212 and (x2 - x1) * (y2 - y1) < 30 * 30
+
+
+def test_frame_threshold_is_the_frames_own_percentile(trained_ckpt):
+    from maritime_sod.vae.thresholds import frame_quantile_threshold
+
+    vae = load_vae(trained_ckpt[0])
+    img = torch.from_numpy(sea(62, 200, 300)).permute(2, 0, 1).contiguous()
+    torch.manual_seed(0)
+    prop = RoiProposer(vae, threshold="frame", frame_quantile=90.0, min_score=0.0)
+    block = prop.heatmaps([img])[0]["map"]
+    # independently: numpy's percentile of the block map
+    expected = float(np.percentile(block.numpy(), 90.0))
+    torch.manual_seed(0)
+    res = prop([img])[0]
+    assert res["threshold"].item() == pytest.approx(expected, rel=1e-5)
+    assert frame_quantile_threshold(block, 90.0).item() == pytest.approx(expected, rel=1e-5)
+    # the floor still wins when it is higher: nothing above the map's maximum
+    torch.manual_seed(0)
+    high = RoiProposer(vae, threshold="frame", min_score=float(block.max()) * 2)([img])[0]
+    assert high["boxes"].shape == (0, 4)
+    with pytest.raises(ValueError, match="frame_quantile: expected a percentile in"):
+        RoiProposer(vae, threshold="frame", frame_quantile=101.0)
+
+
+def test_error_option_and_its_calibration(trained_ckpt, tmp_path):
+    from maritime_sod.vae.train import recalibrate
+
+    vae = load_vae(trained_ckpt[0])
+    assert vae.calibration["error"] == "mse" and RoiProposer(vae).error == "mse"
+    # the calibrated floor is in mse units: another error needs an explicit floor and threshold
+    with pytest.raises(ValueError, match="error: 'glitter' is not the error the checkpoint was calibrated for"):
+        RoiProposer(vae, error="glitter")
+    with pytest.raises(ValueError, match="error: expected one of"):
+        RoiProposer(vae, error="ssim", min_score=0.0)
+    # an uncalibrated VAE has no floor in any units: any error goes
+    from maritime_sod.vae import ConvVAE
+
+    assert RoiProposer(ConvVAE("compact"), error="glitter").error == "glitter"
+    with pytest.raises(ValueError, match="error_kwargs: expected keyword arguments"):
+        RoiProposer(vae, error="glitter", min_score=0.0, error_kwargs={"gamma": 1.0})
+    with pytest.raises(ValueError, match="bright_weight"):
+        RoiProposer(vae, error="glitter", min_score=0.0, error_kwargs={"bright_weight": -1.0})
+    # weights 1 make the glitter error the squared error: same map as "mse"
+    img = torch.from_numpy(sea(63, 128, 128)).permute(2, 0, 1).contiguous()
+    torch.manual_seed(0)
+    a = RoiProposer(vae, min_score=0.0).heatmaps([img])[0]["map"]
+    torch.manual_seed(0)
+    b = RoiProposer(vae, error="glitter", min_score=0.0, threshold="yen",
+                    error_kwargs={"bright_weight": 1.0, "dark_weight": 1.0}).heatmaps([img])[0]["map"]
+    assert torch.allclose(a, b, atol=1e-6)
+    # a checkpoint recalibrated for the glitter error makes it the proposer's default, kwargs included
+    out = tmp_path / "glitter.pt"
+    cal = recalibrate(trained_ckpt[0], out=out, error="glitter", error_kwargs={"bright_weight": 0.05})
+    assert cal["error"] == "glitter" and cal["error_kwargs"] == {"bright_weight": 0.05}
+    prop = RoiProposer(load_vae(out))
+    assert prop.error == "glitter" and prop.error_kwargs == {"bright_weight": 0.05}
+    assert prop.min_score == cal["min_score"] > 0

@@ -75,3 +75,57 @@ def test_infer_threshold_is_numpy_percentile():
     with pytest.raises(ValueError, match="scores: expected at least one"):
         infer_threshold(s[:0])
     assert torch.isnan(percentile(s[:0], 50))
+
+
+def test_glitter_aware_error_splits_grey_and_colour_residuals():
+    from maritime_sod.vae.scores import glitter_aware_error, squared_error
+
+    x_hat = torch.full((1, 3, 1, 4), 0.5)
+    x = x_hat.clone()
+    x[0, :, 0, 0] = 0.8                               # glitter: +0.3 in every channel (grey, brighter)
+    x[0, :, 0, 1] = torch.tensor([0.8, 0.5, 0.2])     # colour only: r = (0.3, 0, -0.3), a = 0
+    x[0, :, 0, 2] = 0.3                               # darker grey: -0.2 in every channel
+    #                                                   pixel 3: perfect reconstruction
+    out = glitter_aware_error(x, x_hat, bright_weight=0.1, dark_weight=0.5)
+    assert out.shape == (1, 1, 1, 4)
+    # by hand: grey pixel 0.1 * 0.3^2; colour pixel (0.09 + 0 + 0.09) / 3; dark pixel 0.5 * 0.2^2; exact pixel 0
+    expected = torch.tensor([0.1 * 0.09, 0.18 / 3, 0.5 * 0.04, 0.0]).reshape(1, 1, 1, 4)
+    assert torch.allclose(out, expected, atol=1e-7)
+    # weights 1: exactly the channel-mean squared error (mean_c r^2 = mean_c (r - a)^2 + a^2)
+    mse = torch.tensor([0.09, 0.06, 0.04, 0.0]).reshape(1, 1, 1, 4)
+    assert torch.allclose(glitter_aware_error(x, x_hat, 1.0, 1.0), mse, atol=1e-7)
+    assert torch.allclose(squared_error(x, x_hat), mse, atol=1e-7)
+    # one channel: no colour part, only the weighted grey residual
+    g = glitter_aware_error(x[:, :1], x_hat[:, :1], 0.1, 0.5)
+    assert torch.allclose(g, torch.tensor([0.1 * 0.09, 0.1 * 0.09, 0.5 * 0.04, 0.0]).reshape(1, 1, 1, 4), atol=1e-7)
+    # empty batch and a constant (perfectly reconstructed) map
+    assert glitter_aware_error(x[:0], x_hat[:0]).shape == (0, 1, 1, 4)
+    assert torch.equal(glitter_aware_error(x_hat, x_hat), torch.zeros(1, 1, 1, 4))
+
+
+def test_glitter_aware_error_errors():
+    from maritime_sod.vae.scores import glitter_aware_error, squared_error
+
+    x = torch.zeros(2, 3, 4, 4)
+    with pytest.raises(ValueError, match="bright_weight: expected"):
+        glitter_aware_error(x, x, bright_weight=-0.1)
+    with pytest.raises(ValueError, match="dark_weight: expected"):
+        glitter_aware_error(x, x, dark_weight=float("nan"))
+    with pytest.raises(ValueError, match=r"x_hat: expected the shape of x \(2, 3, 4, 4\), got \(2, 3, 4, 5\)"):
+        glitter_aware_error(x, torch.zeros(2, 3, 4, 5))
+    with pytest.raises(ValueError, match=r"x: expected a Tensor\[N, C, S, S\], got \(3, 4, 4\)"):
+        squared_error(x[0], x[0])
+
+
+def test_feature_score_with_the_glitter_error():
+    x = torch.zeros(1, 3, 2, 2)
+    x[0, :, 0, 0] = 0.9                                    # white speck on black: grey residual +0.7 vs 0.2
+    x[0, :, 1, 1] = torch.tensor([0.8, 0.2, 0.2])          # red pixel: r = (0.6, 0, 0), a = 0.2
+    fs = feature_score(Constant(0.2), x, samples=2, error="glitter",
+                       error_kwargs={"bright_weight": 0.0, "dark_weight": 1.0})
+    # by hand: speck 0 (grey and bright, weight 0); red (0.4^2 + 0.2^2 + 0.2^2) / 3 = 0.08 + 0 * 0.04;
+    # background pixels r = -0.2 in every channel: dark grey, 1.0 * 0.04
+    expected = torch.tensor([[0.0, 0.04], [0.04, 0.08]]).reshape(1, 1, 2, 2)
+    assert torch.allclose(fs, expected, atol=1e-6)
+    with pytest.raises(ValueError, match="error: expected one of"):
+        feature_score(Constant(0.2), x, error="ssim")

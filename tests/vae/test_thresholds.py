@@ -63,3 +63,23 @@ def test_constant_empty_and_fixed_range():
         histogram_threshold(h, "li")
     with pytest.raises(ValueError, match="heatmap: expected a float"):
         yen_threshold(torch.zeros(3, 3, dtype=torch.int64))
+
+
+def test_frame_quantile_threshold_per_map():
+    from maritime_sod.vae.thresholds import frame_quantile_threshold
+
+    maps = torch.stack([torch.arange(10.0).reshape(2, 5), torch.full((2, 5), 3.0)])
+    # by hand, 10 sorted values 0..9: the 50th percentile lies at position 4.5 -> 4.5; the 90th at 8.1 -> 8.1
+    assert frame_quantile_threshold(maps, 50).tolist() == pytest.approx([4.5, 3.0])
+    assert frame_quantile_threshold(maps, 90).tolist() == pytest.approx([8.1, 3.0])
+    assert frame_quantile_threshold(maps, 100).tolist() == [9.0, 3.0]
+    one = frame_quantile_threshold(maps[0], 0)
+    assert one.shape == () and one.item() == 0.0
+    # a constant map: its value, so nothing is above it; an empty map: NaN, nothing is above it either
+    assert (maps[1] > frame_quantile_threshold(maps[1], 97)).sum() == 0
+    empty = frame_quantile_threshold(torch.zeros(2, 0, 5), 50)
+    assert empty.shape == (2,) and torch.isnan(empty).all()
+    with pytest.raises(ValueError, match="q: expected a percentile in"):
+        frame_quantile_threshold(maps, 101)
+    with pytest.raises(ValueError, match=r"heatmaps: expected a Tensor\[H, W\] or Tensor\[B, H, W\]"):
+        frame_quantile_threshold(torch.zeros(5), 50)
