@@ -27,6 +27,11 @@ heat map at the original size and ROI boxes. Measured, overall and per ``sea_con
   heat inside the object's box is above it; flagged: pixels above it), and ``recall_at_10pct``, the recall where <= 10 % of the
   pixels are flagged.
 
+``vae_altitude`` (beyond the thesis, sections 3.5.2 / 5.2): the same proposer called with each image's altitude and
+camera from its meta, so it patchifies at the altitude-aware scale where a 0.3 m swimmer's head spans 4 px
+(`maritime_sod.vae.proposers.altitude_scaling`) instead of Table 3.3; images without altitude keep Table 3.3.
+Every method reports ``ms_by_altitude``: its mean ms per image in the altitude bins of ``benchmarks.fps_vs_map``.
+
 Writes ``benchmarks/results/anomaly_roi.json`` and, with matplotlib, ``benchmarks/results/anomaly_roi.png``.
 """
 from __future__ import annotations
@@ -255,6 +260,7 @@ def run(args: argparse.Namespace) -> dict:
     from maritime_sod.data.image import load_image
     from maritime_sod.utils.progress import progress
     from maritime_sod.tiling.scaling import resize_image
+    from maritime_sod.eval.coco_eval import altitude_label, altitude_order
     from maritime_sod.vae import OtsuProposer, RoiProposer, load_vae
 
     torch.manual_seed(0)
@@ -278,7 +284,10 @@ def run(args: argparse.Namespace) -> dict:
                            min_score=args.min_score, scaling=args.fine, error=vae_prop.error,
                            error_kwargs=vae_prop.error_kwargs)
         methods.insert(1, ("vae_fine", fine))
+    if not args.no_altitude:
+        methods.insert(1, ("vae_altitude", vae_prop))
     acc = {name: Accumulator() for name, _ in methods}
+    ms_bins: Dict[str, Dict[str, List[float]]] = {name: defaultdict(list) for name, _ in methods}
     gen = torch.Generator().manual_seed(0)
     t0 = time.perf_counter()
     for im in progress(images, desc="anomaly_roi", force=True, min_interval=15.0):
@@ -289,11 +298,17 @@ def run(args: argparse.Namespace) -> dict:
         if scale < 1.0:
             image = resize_image(image, (max(1, round(H * scale)), max(1, round(W * scale))))[0].clamp(0, 1)
         obj, left_out, boxes, areas = gt_masks(coco, im, scale)
+        meta = im.get("meta") or {}
+        altitude, camera = meta.get("altitude_m"), meta.get("camera")
         for name, prop in methods:
             t = time.perf_counter()
-            res = prop([image])[0]
+            if name == "vae_altitude":
+                res = prop([image], altitudes=[altitude], cameras=[camera])[0]
+            else:
+                res = prop([image])[0]
             sec = time.perf_counter() - t
             acc[name].add(cond, res["heatmap"].cpu(), res, obj, left_out, boxes, areas, gen, sec)
+            ms_bins[name][altitude_label(altitude)].append(1000.0 * sec)
     conds = sorted({c for a in acc.values() for c in a.flag_boxes})
     result = {
         "benchmark": "anomaly_roi",
@@ -311,12 +326,15 @@ def run(args: argparse.Namespace) -> dict:
         "seconds_total": round(time.perf_counter() - t0, 1),
         "machine": f"{platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads",
     }
+    order = altitude_order()
     for name, a in acc.items():
         result["methods"][name] = {
             "overall": a.summary(conds),
             "by_sea_condition": {c: a.summary([c]) for c in conds},
             "sweep": a.sweep(),
             "seconds_per_image": round(float(np.mean(a.seconds)), 3),
+            "ms_by_altitude": {b: {"images": len(v), "ms_per_image": round(float(np.mean(v)), 1)}
+                               for b, v in sorted(ms_bins[name].items(), key=lambda kv: order.index(kv[0]))},
         }
     o = result["methods"]["otsu"]
     result["targets"] = {}
@@ -341,7 +359,7 @@ def plot(result: dict, path: Path) -> Optional[Path]:
         return None
     names = list(result["methods"])
     fine = result.get("vae_fine_settings", {})
-    labels_of = {"vae": "VAE, Table 3.3 scaling", "vae_fine": f"VAE, shorter side {fine.get('side')}",
+    labels_of = {"vae": "VAE, Table 3.3 scaling", "vae_altitude": "VAE, altitude-aware scale", "vae_fine": f"VAE, shorter side {fine.get('side')}",
                  "otsu": "Otsu on gray (baseline)"}
     conds = list(result["methods"]["vae"]["by_sea_condition"])
     fig, axes = plt.subplots(1, 3, figsize=(18, 5))
@@ -406,12 +424,14 @@ def main(argv=None) -> int:
     p.add_argument("--background-quantile", type=float, default=97.5, help="for --threshold background")
     p.add_argument("--pool", type=int, default=4)
     p.add_argument("--smoothing", default="none", choices=["knn", "median", "none"])
-    p.add_argument("--samples", type=int, default=4)
+    p.add_argument("--samples", type=int, default=1, help="VAE reconstructions per patch (default 1, the proposer's)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--max-side", type=int, default=1920,
                    help="evaluate at the original size capped to this longest side (default 1920; 0 = original)")
     p.add_argument("--out", default=str(RESULTS / "anomaly_roi.json"))
     p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--no-altitude", action="store_true",
+                   help="skip the vae_altitude row (the VAE at the altitude-aware scale of each image's meta)")
     p.add_argument("--fine", type=int, default=None, metavar="SIDE",
                    help="also run the VAE with the shorter side scaled to SIDE (e.g. 1024: 4x the patches of "
                         "Table 3.3) as method 'vae_fine'")

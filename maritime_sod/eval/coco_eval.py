@@ -73,6 +73,8 @@ from maritime_sod.tiling.camera import camera_for_image
 __all__ = [
     "PROTOCOLS",
     "DEFAULT_ALTITUDE_EDGES",
+    "altitude_label",
+    "altitude_order",
     "METRIC_KEYS",
     "evaluate_coco",
     "load_predictions",
@@ -242,7 +244,9 @@ def _altitude_edges(by_altitude: Any) -> Optional[List[float]]:
     return edges
 
 
-def _altitude_label(altitude: Optional[float], edges: Sequence[float]) -> str:
+def altitude_label(altitude: Optional[float], edges: Sequence[float] = DEFAULT_ALTITUDE_EDGES) -> str:
+    """The altitude bin of `altitude` (m) for `edges`: "<=0", "0-50" (lower edge open, upper closed), ..., ">150",
+    or "unknown" for None (the groups of `evaluate_coco(by_altitude=...)`)."""
     if altitude is None:
         return "unknown"
     i = bisect.bisect_left(edges, altitude)  # altitude in (edges[i-1], edges[i]]
@@ -254,7 +258,8 @@ def _altitude_label(altitude: Optional[float], edges: Sequence[float]) -> str:
     return f"{fmt(edges[i - 1])}-{fmt(edges[i])}"
 
 
-def _altitude_order(edges: Sequence[float]) -> List[str]:
+def altitude_order(edges: Sequence[float] = DEFAULT_ALTITUDE_EDGES) -> List[str]:
+    """Every label `altitude_label` gives for `edges`, low to high, then "unknown"."""
     fmt = lambda e: f"{e:g}"  # noqa: E731
     return ([f"<={fmt(edges[0])}"] + [f"{fmt(a)}-{fmt(b)}" for a, b in zip(edges, edges[1:])]
             + [f">{fmt(edges[-1])}", "unknown"])
@@ -432,8 +437,8 @@ def evaluate_coco(
 
     images = data["images"]
     if edges is not None:
-        labels = [_altitude_label(read_altitude(im, from_filename=altitude_from_filename), edges) for im in images]
-        result["by_altitude"] = _groups(images, labels, _altitude_order(edges), block, keep_empty=True)
+        labels = [altitude_label(read_altitude(im, from_filename=altitude_from_filename), edges) for im in images]
+        result["by_altitude"] = _groups(images, labels, altitude_order(edges), block, keep_empty=True)
     if by_source:
         sources = [read_source(im) or "unknown" for im in images]
         result["by_source"] = _groups(images, sources, sorted(set(sources)), block)

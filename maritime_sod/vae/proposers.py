@@ -108,7 +108,9 @@ class RoiProposer(nn.Module):
         pool: block max-pooling size in scaled-image pixels (1 = off); ROIs are unions of such blocks.
         smoothing: None (default: max pooling alone, the thesis's ROI method), "knn" or "median" (on the block map).
         smoothing_kwargs: passed to the smoothing function (`k`/`window` or `kernel`).
-        samples: stochastic reconstructions averaged per patch.
+        samples: stochastic reconstructions averaged per patch (default 1: on the validation set, default recipe
+            seed 1, 1 and 4 gave the same pixel AUROC, recall and flagged share, 0.906 / 0.918 / 5.5 %, and the VAE
+            costs a quarter; the thesis's alibi-detect averaged several).
         batch_size: patches per VAE forward pass.
         error: per-pixel error of `feature_score`, "mse" or "glitter" (`maritime_sod.vae.scores.PIXEL_ERRORS`);
             None (default): the checkpoint's `calibration["error"]` ("mse" if it has none). The calibrated
@@ -135,7 +137,7 @@ class RoiProposer(nn.Module):
     """
 
     def __init__(self, vae: Optional[nn.Module] = None, threshold: Union[str, float] = "frame", pool: int = 4,
-                 smoothing: Optional[str] = None, smoothing_kwargs: Optional[dict] = None, samples: int = 4,
+                 smoothing: Optional[str] = None, smoothing_kwargs: Optional[dict] = None, samples: int = 1,
                  batch_size: int = 256, min_score: Optional[float] = None, min_area: int = 1, score: str = "max",
                  scaling: Union[str, int, None] = "thesis", background_quantile: float = 97.5,
                  min_peak: Optional[float] = None, target_m: float = SMALLEST_TARGET_M,

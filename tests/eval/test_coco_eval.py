@@ -309,3 +309,14 @@ def test_table_and_cli_json(tmp_path, capsys):
     assert "0-100" in text and "mavic" in text and "protocol: seadronessee" in text
     assert main(["evaluate", str(tmp_path / "gt.json"), str(tmp_path / "nope.json")]) == 2
     assert "nope.json" in capsys.readouterr().err
+
+
+def test_altitude_label_bins_are_lower_open_upper_closed():
+    from maritime_sod.eval.coco_eval import altitude_label, altitude_order
+
+    # default edges 0, 50, 100, 150 m: (0, 50] -> "0-50", exactly 50 m is still "0-50", 50.5 m "50-100"
+    assert [altitude_label(a) for a in (None, 0.0, 10.0, 50.0, 50.5, 150.0, 151.0)] == [
+        "unknown", "<=0", "0-50", "0-50", "50-100", "100-150", ">150"]
+    assert altitude_label(30.0, (20.0, 40.0)) == "20-40"
+    assert altitude_order() == ["<=0", "0-50", "50-100", "100-150", ">150", "unknown"]
+    assert altitude_order((20.0, 40.0)) == ["<=20", "20-40", ">40", "unknown"]

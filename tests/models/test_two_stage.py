@@ -131,6 +131,11 @@ def test_plan_crops_cover_every_roi_on_random_inputs():
 # ---------------------------------------------------------------------------------------------------------------
 
 
+def _det640(*args, **kwargs):
+    """A TwoStageDetector with 640 px crops (the expected values below are derived for that crop size)."""
+    return TwoStageDetector(*args, crop_size=640, **kwargs)
+
+
 def test_no_roi_gives_nothing_without_calling_the_detector():
     model = BrightBoxModel()
     det = TwoStageDetector(FixedProposer([[], []]), model, policy=NONE, direct_max_tiles=0)
@@ -157,12 +162,12 @@ def test_no_roi_sliced_is_the_full_dss_sliced_pass():
 def test_a_frame_scaled_to_one_tile_skips_the_proposer():
     img = 0.9 * _rect_image(2160, 3840, (1900, 1000, 2000, 1100))
     prop = FixedProposer([[[1900, 1000, 2000, 1100]]])
-    det = TwoStageDetector(prop, BrightBoxModel())
+    det = _det640(prop, BrightBoxModel())
     got = det([img], altitudes=[20.0])[0]  # dss_v2: 640 x 360, one tile
     ref = AltitudeAwareDetector(SlicedDetector(BrightBoxModel()))([img], altitudes=[20.0])[0]
     torch.testing.assert_close(got["boxes"], ref["boxes"])
     assert prop.calls == 0 and det.last_stats["direct_images"] == 1 and det.last_stats["sliced_tiles"] == 1
-    det = TwoStageDetector(prop, BrightBoxModel(), direct_max_tiles=0)
+    det = _det640(prop, BrightBoxModel(), direct_max_tiles=0)
     det([img], altitudes=[20.0])
     assert prop.calls == 1 and det.last_stats["crops"] == 0 and det.last_stats["sliced_images"] == 1  # capped
 
@@ -171,7 +176,7 @@ def test_a_frame_scaled_to_one_tile_skips_the_proposer():
 def test_boxes_map_back_exactly_through_the_dss_scale(extract):
     # 3840 x 2160 at 45 m: dss_v2 gives 1152 x 648, scale 0.3 exactly
     model = FixedBoxModel([[10.0, 20.0, 50.0, 60.0]])
-    det = TwoStageDetector(FixedProposer([[[1900, 1000, 2000, 1100]]]), model, extract=extract)
+    det = _det640(FixedProposer([[[1900, 1000, 2000, 1100]]]), model, extract=extract)
     out = det([torch.zeros(3, 2160, 3840)], altitudes=[45.0])[0]
     # ROI scaled: [570, 300, 600, 330], grown by 32: [538, 268, 632, 362]; crop centred and shifted inside:
     # x0 = 538 + (94 - 640) // 2 = 265, y0 = max(268 - 273, 0) = 0
@@ -227,14 +232,14 @@ def test_proposer_on_the_scaled_frame():
 def test_rois_touching_the_border_and_an_image_smaller_than_a_crop():
     img = _rect_image(1000, 1500, (0, 0, 30, 20))
     model = BrightBoxModel()
-    det = TwoStageDetector(FixedProposer([[[0, 0, 30, 20]]]), model, policy=NONE)
+    det = _det640(FixedProposer([[[0, 0, 30, 20]]]), model, policy=NONE)
     torch.testing.assert_close(det([img])[0]["boxes"], torch.tensor([[0.0, 0.0, 30.0, 20.0]]))
     corner = _rect_image(1000, 1500, (1480, 990, 1500, 1000))
-    det = TwoStageDetector(FixedProposer([[[1470, 980, 1500, 1000]]]), model, policy=NONE)
+    det = _det640(FixedProposer([[[1470, 980, 1500, 1000]]]), model, policy=NONE)
     torch.testing.assert_close(det([corner])[0]["boxes"], torch.tensor([[1480.0, 990.0, 1500.0, 1000.0]]))
     # 300 x 400 image, the crop is padded; a box reaching into the padding is clipped to the image
     small = _rect_image(300, 400, (380, 250, 400, 300))
-    det = TwoStageDetector(FixedProposer([[[370, 240, 400, 300]]]), FixedBoxModel([[380.0, 250.0, 600.0, 620.0]]),
+    det = _det640(FixedProposer([[[370, 240, 400, 300]]]), FixedBoxModel([[380.0, 250.0, 600.0, 620.0]]),
                            policy=NONE, direct_max_tiles=0, cap_crops=False)
     torch.testing.assert_close(det([small])[0]["boxes"], torch.tensor([[380.0, 250.0, 400.0, 300.0]]))
     assert det.last_stats["crops"] == 1 and det.last_stats["direct_images"] == 0
@@ -255,26 +260,26 @@ def test_roi_larger_than_a_crop_is_tiled_and_a_straddling_object_merged():
     # crop's right edge (708) and the third crop's left edge (692)
     img = _rect_image(1000, 1500, (690, 200, 720, 230))
     model = BrightBoxModel()
-    det = TwoStageDetector(FixedProposer([[[100, 100, 1300, 400]]]), model, policy=NONE, merge="greedy_nmm")
+    det = _det640(FixedProposer([[[100, 100, 1300, 400]]]), model, policy=NONE, merge="greedy_nmm")
     out = det([img])[0]
     assert det.last_stats["crops"] == 3
     torch.testing.assert_close(out["boxes"], torch.tensor([[690.0, 200.0, 720.0, 230.0]]))
     # without merging or fragment suppression, the boxes of the three crops come back separately
     sliced = SlicedDetector(model, merge="none", fragments=False)
-    det = TwoStageDetector(FixedProposer([[[100, 100, 1300, 400]]]), sliced, policy=NONE)
+    det = _det640(FixedProposer([[[100, 100, 1300, 400]]]), sliced, policy=NONE)
     frags = sorted(det([img])[0]["boxes"][:, 0].tolist())
     assert frags == [690.0, 690.0, 692.0]
     # with it (the default), the first crop's piece [690, 708) x 30, cut by that crop's right edge and covered
     # by the middle crop's whole box (30 x 30 >= 1.5 x 18 x 30), is dropped; the third crop's [692, 720) is
     # cut too but only 30 / 28 smaller than the whole box, so it stays for the merge
-    det = TwoStageDetector(FixedProposer([[[100, 100, 1300, 400]]]), model, policy=NONE, merge="none")
+    det = _det640(FixedProposer([[[100, 100, 1300, 400]]]), model, policy=NONE, merge="none")
     assert sorted(det([img])[0]["boxes"][:, 0].tolist()) == [690.0, 692.0]
 
 
 def test_crops_of_several_images_are_batched_together():
     rois = [[100, 100, 120, 120], [1200, 100, 1220, 120], [700, 900, 720, 920]]  # three separate crops
     model = BrightBoxModel()
-    det = TwoStageDetector(FixedProposer([rois, rois, rois]), model, policy=NONE, batch_size=4)
+    det = _det640(FixedProposer([rois, rois, rois]), model, policy=NONE, batch_size=4)
     imgs = torch.zeros(3, 3, 1000, 1500)
     det(imgs)
     assert [len(c) for c in model.calls] == [4, 4, 1]
@@ -286,12 +291,12 @@ def test_dense_rois_fall_back_to_the_sliced_pass_unless_disabled():
     rois = [[x, y, x + 10, y + 10] for x in range(0, 1400, 200) for y in range(0, 900, 300)]
     img = _rect_image(1000, 1500, (400, 300, 410, 310))
     model = BrightBoxModel()
-    det = TwoStageDetector(FixedProposer([rois]), model, policy=NONE)
+    det = _det640(FixedProposer([rois]), model, policy=NONE)
     out = det([img])[0]
     assert det.last_stats["sliced_images"] == 1 and det.last_stats["crops"] == 0
     assert sum(len(c) for c in model.calls) == count_tiles(1000, 1500, 640, 0.2)
     torch.testing.assert_close(out["boxes"], torch.tensor([[400.0, 300.0, 410.0, 310.0]]))
-    det = TwoStageDetector(FixedProposer([rois]), model, policy=NONE, cap_crops=False)
+    det = _det640(FixedProposer([rois]), model, policy=NONE, cap_crops=False)
     det([img])
     assert det.last_stats["sliced_images"] == 0 and det.last_stats["crops"] >= count_tiles(1000, 1500, 640, 0.2)
 
@@ -300,7 +305,8 @@ def test_a_sliced_detector_lends_its_model_and_settings():
     model = BrightBoxModel()
     sliced = SlicedDetector(model, tile_size=320, overlap=0.25, batch_size=2, merge="nms", score_threshold=0.95)
     det = TwoStageDetector(FixedProposer([[[100, 100, 120, 120]]]), sliced, policy=NONE)
-    assert det.model is model and det.crop_size == 320
+    assert det.model is model and det.crop_size == 320  # the default crop size (not the tile's)
+    assert TwoStageDetector(FixedProposer([[[1, 1, 2, 2]]]), SlicedDetector(model, tile_size=640)).crop_size == 320
     assert det.sliced.merge == "nms" and det.sliced.batch_size == 2
     out = det([_rect_image(1000, 1500, (100, 100, 120, 120))])[0]
     assert model.calls[-1] == [(3, 320, 320)]
@@ -310,7 +316,7 @@ def test_a_sliced_detector_lends_its_model_and_settings():
 def test_min_roi_score_and_per_image_cameras_and_metas():
     img = _rect_image(2160, 3840, (1900, 1000, 2000, 1100))
     prop = FixedProposer([[[1890, 990, 2010, 1110], [10, 10, 20, 20]]])  # scores 1.0 and 0.5
-    det = TwoStageDetector(prop, BrightBoxModel(), min_roi_score=0.8)
+    det = _det640(prop, BrightBoxModel(), min_roi_score=0.8)
     out = det([img], cameras=["dji_mavic_4k"], metas=[{"altitude_m": 45.0}])[0]
     assert det.last_stats["rois"] == 1
     assert det.last_stats["detector_pixel_ratio"] == pytest.approx(640 * 640 / (648 * 1152))
@@ -405,5 +411,5 @@ def test_benchmark_rows_report_crops_and_stage_times():
     assert setup.tiles(700, 900, meta) == 1  # one crop instead of the 4 tiles of the frame
     stats = setup.stats()
     assert set(stats) == {"detector_pixel_ratio", "proposer_ms", "detector_ms"}
-    assert stats["detector_pixel_ratio"] == pytest.approx(640 * 640 / (700 * 900))
+    assert stats["detector_pixel_ratio"] == pytest.approx(320 * 320 / (700 * 900))  # one 320 px crop (the default)
     assert stats["proposer_ms"] > 0 and stats["detector_ms"] > 0

@@ -66,11 +66,11 @@ def test_max_rois_keeps_the_best_scored():
     prop = ScoredProposer(SIX[:3], [0.2, 0.9, 0.5])
     det = TwoStageDetector(prop, BrightBoxModel(), policy=NONE, direct_max_tiles=0, max_rois=2)
     out = det([img])[0]
-    assert det.last_stats["rois"] == 2 and det.last_stats["crops"] == 2
+    assert det.last_stats["rois"] == 2 and det.last_stats["rois_dropped"] == 1 and det.last_stats["crops"] == 2
     assert sorted(out["boxes"][:, 0].tolist()) == [750.0, 1440.0]  # ROI 0 (score 0.2) dropped
     det = TwoStageDetector(prop, BrightBoxModel(), policy=NONE, direct_max_tiles=0, max_rois=None)
     assert det([img])[0]["boxes"].shape == (3, 4)
-    assert TwoStageDetector(prop, BrightBoxModel()).max_rois == 64
+    assert TwoStageDetector(prop, BrightBoxModel()).max_rois == 32
     with pytest.raises(ValueError, match="max_rois"):
         TwoStageDetector(prop, BrightBoxModel(), max_rois=0)
 
