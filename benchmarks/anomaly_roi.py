@@ -261,6 +261,7 @@ def run(args: argparse.Namespace) -> dict:
     from maritime_sod.utils.progress import progress
     from maritime_sod.tiling.scaling import resize_image
     from maritime_sod.eval.coco_eval import altitude_label, altitude_order
+    from maritime_sod.meta import frame_geometry
     from maritime_sod.vae import OtsuProposer, RoiProposer, load_vae
 
     torch.manual_seed(0)
@@ -298,8 +299,8 @@ def run(args: argparse.Namespace) -> dict:
         if scale < 1.0:
             image = resize_image(image, (max(1, round(H * scale)), max(1, round(W * scale))))[0].clamp(0, 1)
         obj, left_out, boxes, areas = gt_masks(coco, im, scale)
-        meta = im.get("meta") or {}
-        altitude, camera = meta.get("altitude_m"), meta.get("camera")
+        # altitude and camera as the detectors read them (meta keys, camera guessed from the original size)
+        ((altitude, camera, _),) = frame_geometry([(int(im["height"]), int(im["width"]))], None, [im])
         for name, prop in methods:
             t = time.perf_counter()
             if name == "vae_altitude":
