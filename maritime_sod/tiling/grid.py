@@ -7,7 +7,8 @@ Grid semantics are those of the common sliced-inference tools (so results are co
   ``0, step, 2 * step, ...``, the last one shifted back to end exactly at the border (``L - tile``);
 * tiles are listed row-major (all tiles of the top row from left to right, then the next row).
 
-Every tile has exactly the requested size. On an axis shorter than the tile, the single tile ``[0, tile)``
+Every tile has exactly the requested size. `fit_tile_size` picks a larger size (up to `max_stretch`) that saves a
+row or column of that grid; cut with it and the overlap in pixels, the rules above hold for the larger size. On an axis shorter than the tile, the single tile ``[0, tile)``
 extends beyond the image and the extraction pads the missing part (bottom / right) with ``pad_value``: 0.0 by
 default (black, as torchvision's padding transforms; a black band is the least object-like fill for a detector
 on sea images), or ``"mean"`` (the image's per-channel mean). Predictions falling in the padding should be
