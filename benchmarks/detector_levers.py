@@ -67,7 +67,8 @@ def ensure_set(seed: int, num_images: Optional[int] = None) -> Path:
     return ann
 
 
-def _score(gt: dict, preds: List[Dict[str, Any]]) -> Dict[str, Any]:
+def score_predictions(gt: dict, preds: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """AP, AP50, AP50 by size, swimmer recall at <= 1 false alarm per image and the box count of `preds`."""
     m = evaluate_coco(gt, predictions_to_coco_results(preds))
     row = {k: round(float(m[k]), 4) for k in ("AP", "AP50", "AP50_small", "AP50_medium", "AP50_large") if k in m}
     for key in ("swimmer_recall_at_1fppi", "swimmer_recall_1fppi"):
@@ -139,7 +140,7 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
     gt = {**gt, "images": [im for im in gt["images"] if im["id"] in ids],
           "annotations": [a for a in gt["annotations"] if a["image_id"] in ids]}
     n_gt = sum(1 for a in gt["annotations"] if a["category_id"] > 0)
-    out = {name: _score(gt, preds) for name, preds in rows.items()}
+    out = {name: score_predictions(gt, preds) for name, preds in rows.items()}
     out["detect defaults"]["boxes_per_object"] = round(out["detect defaults"]["boxes"] / max(n_gt, 1), 3)
     out["detect defaults"]["threshold"] = field.score_threshold
     return {"weights": str(weights), "annotations": str(ann), "images": n, "objects": n_gt,

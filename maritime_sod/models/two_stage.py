@@ -58,8 +58,8 @@ class TwoStageDetector(nn.Module):
         camera: a Camera or preset name for every image; None: per image from `cameras`, else the meta's
             `camera`, else guessed from the image size and meta `source`.
         crop_size: crop side in scaled pixels (default 320, the detector's training crop size: on validation
-            frames 320 px crops with `max_rois=32` took 0.72x the time of 640 px crops with 64 ROIs, at a higher
-            AP50).
+            frames 320 px crops with `max_rois=32` took 0.73x the time of 640 px crops with 64 ROIs, at a higher
+            AP50; `python -m benchmarks.two_stage_settings`).
         context_px: margin added around every ROI, in scaled pixels (>= 0).
         min_roi_score: drop ROIs scoring below this (None: keep all).
         no_roi: "none" (an image without ROIs gets no detections) or "sliced" (the full DSS-sliced pass).

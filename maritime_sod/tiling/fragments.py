@@ -12,7 +12,8 @@ A small object near a tile edge is seen whole in the neighbouring tile (the over
 swimmer beside a boat is not cut by a window edge, so both are kept; only boxes with both marks are dropped.
 
 All functions are batched tensor code on the input's device; `suppress_fragments` finds its candidate pairs (each cut
-box against the boxes near it) with a band sweep like the merge engine's, which reads a few counts back.
+box against the boxes near it) with the merge engine's band sweep (`maritime_sod.tiling.merge.overlap_candidates`),
+which reads a few counts back.
 """
 from __future__ import annotations
 
@@ -23,7 +24,8 @@ import torch
 from torch import Tensor
 
 from ..validation import check_number
-from .boxes import box_area, check_boxes
+from .boxes import box_area, broadcast_metric, check_boxes
+from .merge import overlap_candidates
 
 __all__ = ["window_cut_mask", "suppress_fragments", "FragmentFilter", "resolve_fragments"]
 
@@ -104,74 +106,12 @@ def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: i
     s = scores.float()
     # candidate pairs (cut box, any box of positive area that intersects it) by a band sweep: memory grows with
     # the nearby pairs, not N^2
-    for q, j in _intersecting(b, area, cut):
-        inter = _intersection(b[q], b[j])
-        drop = (inter >= containment * area[q].double()) & (area[j] >= area_ratio * area[q]) & \
-            (s[j] >= score_ratio * s[q])
+    for q, j in overlap_candidates(b, cut):
+        # the covering box is the larger one (area_ratio >= 1), so IoS is the share of the fragment it covers
+        drop = (area[j] >= area_ratio * area[q]) & (s[j] >= score_ratio * s[q]) & \
+            (broadcast_metric(b[q], b[j], "ios") >= containment)
         keep[q[drop]] = False
     return keep
-
-
-#: Most candidate pairs `_intersecting` materialises at once.
-_PAIRS_PER_CHUNK = 1 << 20
-
-
-def _intersection(a: Tensor, b: Tensor) -> Tensor:
-    """Intersection areas of paired boxes (Tensor[P, 4] each), float64."""
-    lt = torch.maximum(a[:, :2], b[:, :2])
-    rb = torch.minimum(a[:, 2:], b[:, 2:])
-    return (rb - lt).clamp(min=0).double().prod(1)
-
-
-def _intersecting(boxes: Tensor, area: Tensor, queries: Tensor):
-    """Pairs `(q, j)` (LongTensor[P] each, chunks) with `q` in `queries` and `j != q` a box of positive area whose
-    x- and y-ranges overlap the query's (a superset of the intersecting pairs; the caller tests the exact area).
-
-    Boxes are put in horizontal bands taller than any box (a box only meets boxes of its own band and the two
-    neighbouring ones) and sorted by (band, x1); per query and band, the boxes that start within
-    `[x1 - max_width, x2]` form one range of the sorted order, found by `searchsorted`. Keys are float64 with the
-    band as an offset; the ranges are inclusive, so no overlapping pair is missed.
-    """
-    valid = (area > 0).nonzero().squeeze(1)
-    d = boxes.index_select(0, valid).double()
-    x1, y1, x2, y2 = d.unbind(1)
-    xmin, ymin = x1.min(), y1.min()
-    span = (x2.max() - xmin) + 1.0
-    band_h = (y2 - y1).max() * (1.0 + 1e-6)
-    wmax = (x2 - x1).max()
-    band = torch.floor((y1 - ymin) / band_h)
-    key = band * span + (x1 - xmin)
-    key, order = torch.sort(key)
-    qd = boxes.index_select(0, queries).double()
-    qband = torch.floor((qd[:, 1] - ymin) / band_h)
-    lo_x = (qd[:, 0] - xmin - wmax).clamp(min=0.0)
-    hi_x = qd[:, 2] - xmin
-    nb = torch.stack((qband - 1.0, qband, qband + 1.0)).reshape(-1) * span  # [3 * M]: the three bands
-    start = torch.searchsorted(key, nb + lo_x.repeat(3))
-    count = (torch.searchsorted(key, nb + hi_x.repeat(3), right=True) - start).clamp_(min=0)
-    csum = count.cumsum(0)
-    total = int(csum[-1])  # one host read
-    if total == 0:
-        return
-    m = queries.numel()
-    bounds = [0]
-    if total > _PAIRS_PER_CHUNK:  # split the ranges into chunks of about _PAIRS_PER_CHUNK pairs (a host read)
-        cuts = torch.searchsorted(csum, torch.arange(1, -(-total // _PAIRS_PER_CHUNK), device=csum.device)
-                                  * _PAIRS_PER_CHUNK, right=True).tolist()
-        bounds += sorted({c for c in cuts if 0 < c < 3 * m})
-    bounds.append(3 * m)
-    first = csum - count
-    for r0, r1 in zip(bounds[:-1], bounds[1:]):
-        p0 = int(first[r0]) if r0 < 3 * m else total
-        p1 = int(csum[r1 - 1])
-        if p1 <= p0:
-            continue
-        rows = torch.repeat_interleave(torch.arange(r0, r1, device=key.device), count[r0:r1], output_size=p1 - p0)
-        cols = start[rows] + (torch.arange(p0, p1, device=key.device) - first[rows])
-        q = queries[rows % m]
-        j = valid[order[cols]]
-        other = j != q
-        yield q[other], j[other]
 
 
 @dataclass(frozen=True)

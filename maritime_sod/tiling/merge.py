@@ -55,7 +55,8 @@ from torch import Tensor
 from ..registry import Registry
 from .boxes import BOX_METRICS, broadcast_metric, check_boxes, upcast_boxes
 
-__all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS", "class_consensus", "match_pairs"]
+__all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS", "class_consensus", "match_pairs",
+           "overlap_candidates"]
 
 
 # Upper bound on candidate pairs scored at once (memory: a few tens of bytes per pair).
@@ -194,6 +195,46 @@ def _candidate_chunks(plan: dict, chunk: int) -> Iterator[Tuple[Tensor, Tensor]]
         rows = query[ranges]
         cols = start[ranges] + (torch.arange(pair_ids[c], pair_ids[c + 1], device=device) - excl[ranges])
         yield rows, cols
+
+
+def overlap_candidates(boxes: Tensor, queries: Tensor, chunk: int = _PAIR_CHUNK) -> Iterator[Tuple[Tensor, Tensor]]:
+    """Pairs `(q, j)` with `q` in `queries` and `j != q` a box of positive area whose x- and y-ranges may overlap
+    the query's, in chunks of about `chunk` pairs: the band sweep of `_match_pairs` for a set of query boxes
+    against all boxes (a superset of the intersecting pairs; the caller scores them).
+
+    Boxes are put in horizontal bands taller than any box (a box only meets boxes of its own band and the two
+    neighbouring ones) and sorted by (band, x1); per query and band, the boxes that start within
+    `[x1 - max_width, x2]` form one range of the sorted order (`searchsorted`). Keys are float64 with the band as
+    an offset; the ranges are inclusive, so no overlapping pair is missed.
+
+    Args:
+        boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid, see `check_boxes`; not checked here).
+        queries (LongTensor[M]): indices into `boxes` (of positive area).
+
+    Yields:
+        `(q, j)`, two LongTensor[P] of indices into `boxes`.
+    """
+    valid = ((boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])).nonzero().squeeze(1)
+    m = queries.numel()
+    if m == 0 or valid.numel() == 0:
+        return
+    x1, y1, x2, y2 = boxes.index_select(0, valid).double().unbind(1)
+    xmin, ymin = x1.min(), y1.min()
+    span = (x2.max() - xmin) + 1.0
+    band_h = (y2 - y1).max() * (1.0 + 1e-6)
+    wmax = (x2 - x1).max()
+    key, order = torch.sort(torch.floor((y1 - ymin) / band_h) * span + (x1 - xmin))
+    qd = boxes.index_select(0, queries).double()
+    qband = torch.floor((qd[:, 1] - ymin) / band_h)
+    nb = torch.stack((qband - 1.0, qband, qband + 1.0)).reshape(-1) * span  # [3 * M]: the three bands
+    start = torch.searchsorted(key, nb + (qd[:, 0] - xmin - wmax).clamp(min=0.0).repeat(3))
+    count = (torch.searchsorted(key, nb + (qd[:, 2] - xmin).repeat(3), right=True) - start).clamp_(min=0)
+    csum = count.cumsum(0)
+    plan = {"query": queries.repeat(3), "start": start, "count": count, "csum": csum, "total": int(csum[-1])}
+    for q, cols in _candidate_chunks(plan, chunk):
+        j = valid[order[cols]]
+        other = j != q
+        yield q[other], j[other]
 
 
 def _match_pairs(

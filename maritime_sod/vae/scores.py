@@ -148,22 +148,23 @@ def instance_score(feature_scores: Tensor, outlier_perc: float = 100.0) -> Tenso
     return flat.topk(k, dim=1).values.mean(1)
 
 
-def percentile(values: Tensor, q: float) -> Tensor:
-    """``q``-th percentile (q in [0, 100]) of all of ``values`` with linear interpolation (numpy's default).
+def percentile(values: Tensor, q: float, dim: Optional[int] = None) -> Tensor:
+    """``q``-th percentile (q in [0, 100]) with linear interpolation (numpy's default): of all of ``values``, or
+    along ``dim`` (one per slice, that dimension removed).
 
-    Sort-based, so it has no size limit (unlike ``torch.quantile``). An empty input gives NaN.
+    Sort-based, so it has no size limit (unlike ``torch.quantile``). An empty input (or dimension) gives NaN.
     """
     if not 0 <= q <= 100:
         raise ValueError(f"q: expected a float in [0, 100], got {q}")
-    v = values.reshape(-1)
-    if v.numel() == 0:
-        return values.new_tensor(float("nan"), dtype=torch.float32)
-    v = v.float().sort().values
-    pos = (v.numel() - 1) * q / 100.0
+    v = values.reshape(-1) if dim is None else values.movedim(dim, -1)
+    n = v.shape[-1]
+    if n == 0:
+        return v.new_full(v.shape[:-1], float("nan"), dtype=torch.float32)
+    v = v.float().sort(dim=-1).values
+    pos = (n - 1) * q / 100.0
     lo = int(math.floor(pos))
-    hi = min(lo + 1, v.numel() - 1)
-    frac = pos - lo
-    return v[lo] + (v[hi] - v[lo]) * frac
+    hi = min(lo + 1, n - 1)
+    return v[..., lo] + (v[..., hi] - v[..., lo]) * (pos - lo)
 
 
 def infer_threshold(scores: Tensor, threshold_perc: float = 90.0) -> Tensor:

@@ -33,6 +33,8 @@ import torch
 from torch import Tensor
 
 from ..registry import Registry
+from ..validation import check_number
+from .scores import percentile
 
 __all__ = ["to_uint8", "otsu_threshold", "triangle_threshold", "yen_threshold", "yen_level", "histogram_threshold",
            "HISTOGRAM_THRESHOLDS", "frame_quantile_threshold"]
@@ -143,21 +145,8 @@ def frame_quantile_threshold(heatmaps: Tensor, q: float) -> Tensor:
         Tensor[] or Tensor[B] (float32): the threshold of each map (the mask is ``map > threshold``); NaN for an
         empty map (nothing is above it).
     """
-    from ..validation import check_number
-
     q = check_number("q", q, 0.0, 100.0, what="a percentile in [0, 100]")
     _check_map(heatmaps)
     if heatmaps.ndim not in (2, 3):
         raise ValueError(f"heatmaps: expected a Tensor[H, W] or Tensor[B, H, W], got shape {tuple(heatmaps.shape)}")
-    batch = heatmaps.shape[0] if heatmaps.ndim == 3 else 1
-    flat = heatmaps.float().reshape(batch, heatmaps.shape[-2] * heatmaps.shape[-1])
-    n = flat.shape[1]
-    if n == 0:
-        out = flat.new_full((flat.shape[0],), float("nan"))
-    else:
-        v = flat.sort(dim=1).values
-        pos = (n - 1) * q / 100.0
-        lo = int(pos)
-        hi = min(lo + 1, n - 1)
-        out = v[:, lo] + (v[:, hi] - v[:, lo]) * (pos - lo)
-    return out.reshape(()) if heatmaps.ndim == 2 else out
+    return percentile(heatmaps.flatten(-2), q, dim=-1)

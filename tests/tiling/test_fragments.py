@@ -97,14 +97,3 @@ def test_errors_name_the_argument():
     with pytest.raises(ValueError, match="fragments: expected True, False, None"):
         resolve_fragments("sometimes")
     assert resolve_fragments(True) == FragmentFilter() and resolve_fragments(None) is None
-
-
-
-def test_chunked_candidate_pairs_give_the_same_mask(monkeypatch):
-    import maritime_sod.tiling.fragments as fragments
-
-    boxes, scores, windows = _random_boxes(400, 150, seed=1)
-    whole = suppress_fragments(boxes, scores, windows, 600, 1000)
-    monkeypatch.setattr(fragments, "_PAIRS_PER_CHUNK", 7)  # many chunks, ranges split at chunk borders
-    assert torch.equal(suppress_fragments(boxes, scores, windows, 600, 1000), whole)
-    assert int((~whole).sum()) > 0

@@ -384,3 +384,25 @@ def test_device_parity(device):
         assert out[0].device.type == device.type
         assert_same(tuple(t.cpu() for t in out), f(boxes, scores, labels, 0.5))
     assert torch.equal(nms(*moved, 0.5).cpu(), nms(boxes, scores, labels, 0.5))
+
+
+def test_overlap_candidates_cover_every_intersecting_pair_in_any_chunking():
+    from maritime_sod.tiling.merge import overlap_candidates
+
+    g = torch.Generator().manual_seed(3)
+    xy = torch.rand(300, 2, generator=g) * 900
+    wh = torch.rand(300, 2, generator=g) * 120 + 1
+    boxes = torch.cat([xy, xy + wh], 1)
+    boxes[5, 2] = boxes[5, 0]  # zero width: never a candidate
+    queries = torch.arange(0, 300, 3)
+    # brute force: (q, j), j != q, with a positive intersection
+    lt = torch.maximum(boxes[queries, None, :2], boxes[None, :, :2])
+    rb = torch.minimum(boxes[queries, None, 2:], boxes[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(-1) > 0
+    inter[torch.arange(len(queries)), queries] = False
+    expected = {(int(queries[a]), int(b)) for a, b in inter.nonzero().tolist()}
+    for chunk in (1 << 20, 7):
+        got = [(int(q), int(j)) for qs, js in overlap_candidates(boxes, queries, chunk) for q, j in zip(qs, js)]
+        assert len(got) == len(set(got))  # no pair twice
+        assert expected <= set(got) and all(j != 5 and q != j for q, j in got)
+    assert list(overlap_candidates(boxes, queries[:0])) == []
