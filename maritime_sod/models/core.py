@@ -13,9 +13,9 @@ these steps (each a pure function of tensors, batched, on the model's device):
 3. **Windows**: tiles (`maritime_sod.tiling.grid.iter_tile_views`), planned crops
    (`maritime_sod.tiling.crops.plan_crops`) and the full-frame pass (`detect_resized`).
 4. **Model on batches of windows** (`run_model`, `detect_windows`, `detect_tiles`, `iter_window_batches`): a
-   torchvision-style model on lists of window tensors; its boxes shifted to frame pixels
-   (`maritime_sod.tiling.grid.shift_boxes`) and clipped to their window, flat across windows and frames
-   (`Detections`).
+   torchvision-style model on lists of window tensors; its boxes, flat across windows and frames
+   (`flatten_outputs`, `Detections`), shifted to frame pixels (`maritime_sod.tiling.grid.shift_boxes`) and
+   clipped to their window (`to_frames`; `detect_tiles` maps the boxes of all its batches at once).
 5. **Merge per image** (`merge_per_image`): clipped to the frame, empty boxes and low scores dropped, merged
    (`maritime_sod.tiling.merge.merge_predictions` through a `MergeSpec`), one dict per image.
 6. **Map back** (`unscale_results`, `apply_size_prior`): boxes in original pixels; the metric size prior.
@@ -43,14 +43,14 @@ from ..data.image import to_float_image, to_uint8_image
 from ..tiling.boxes import BOX_METRICS, clip_boxes, clip_to_windows
 from ..tiling.fragments import FragmentFilter
 from ..tiling.grid import check_tile_count, fit_tile_size, iter_tile_views, overlap_pixels, shift_boxes
-from ..tiling.merge import MERGE_METHODS, merge_predictions
+from ..tiling.merge import MERGE_METHODS, candidate_pairs, merge_predictions, restrict_pairs, takes_pairs
 from ..tiling.scaling import resize_image, unscale_boxes
 from ..validation import check_fraction
 
 __all__ = [
     "ImagesLike", "model_device", "image_list", "prepare_images", "images_for_resize", "image_sizes",
-    "Detections", "MergeSpec", "run_model", "detect_windows", "detect_tiles", "detect_resized",
-    "iter_window_batches", "merge_per_image", "rescale", "size_scale", "unscale_results", "apply_size_prior",
+    "Detections", "MergeSpec", "run_model", "flatten_outputs", "to_frames", "detect_windows", "detect_tiles",
+    "detect_resized", "iter_window_batches", "merge_per_image", "rescale", "size_scale", "unscale_results", "apply_size_prior",
     "resolve_policy", "resolve_camera_arg", "resolve_size_prior", "LazyFrames", "StageTimer",
 ]
 
@@ -230,11 +230,18 @@ class MergeSpec:
         object.__setattr__(self, "match_threshold", check_fraction("match_threshold", self.match_threshold))
         object.__setattr__(self, "class_agnostic", bool(self.class_agnostic))
 
-    def __call__(self, boxes: Tensor, scores: Tensor, labels: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
-        """Merge one image's boxes (no value checks: the core's tensors are checked)."""
+    @property
+    def takes_pairs(self) -> bool:
+        """Whether the method uses candidate pairs found earlier (`maritime_sod.tiling.merge.takes_pairs`)."""
+        return takes_pairs(self.merge)
+
+    def __call__(self, boxes: Tensor, scores: Tensor, labels: Tensor,
+                 pairs: Optional[Tuple[Tensor, Tensor]] = None) -> Tuple[Tensor, Tensor, Tensor]:
+        """Merge one image's boxes (no value checks: the core's tensors are checked); `pairs`: their candidate
+        pairs (`maritime_sod.tiling.merge.candidate_pairs`), if known."""
         return merge_predictions(boxes, scores, labels, method=self.merge, metric=self.match_metric,
                                  threshold=self.match_threshold, class_agnostic=self.class_agnostic,
-                                 validate=False)
+                                 validate=False, pairs=pairs)
 
 
 def run_model(model: Callable[[List[Tensor]], List[Mapping[str, Tensor]]], inputs: Sequence[Tensor]) -> Detections:
@@ -247,9 +254,15 @@ def run_model(model: Callable[[List[Tensor]], List[Mapping[str, Tensor]]], input
     Returns:
         `Detections` in input pixels, `image` = position of the input in `inputs`, on the first input's device.
     """
-    outs = model(list(inputs))
-    device = inputs[0].device
+    return flatten_outputs(model(list(inputs)), inputs[0].device)
+
+
+def flatten_outputs(outs: Sequence[Mapping[str, Tensor]], device: Union[str, torch.device]) -> Detections:
+    """A torchvision-style detector's output dicts (one per input, perhaps of several calls) -> `Detections` on
+    `device`, `image` = position of the dict in `outs`."""
     sizes = [int(o["boxes"].shape[0]) for o in outs]
+    device = torch.device(device)
+
     # one conversion of each concatenation (outputs on another device, e.g. a runtime's CPU tensors for CUDA
     # inputs, are moved first; torch.cat promotes mixed dtypes)
     def field(key: str, shape: Tuple[int, ...], dtype: torch.dtype) -> Tensor:
@@ -264,8 +277,23 @@ def run_model(model: Callable[[List[Tensor]], List[Mapping[str, Tensor]]], input
     return Detections(boxes, scores, labels, index)
 
 
+def to_frames(dets: Detections, windows: Tensor, image_index: Tensor) -> Detections:
+    """Window-local detections (`image` = the window's position in `windows`) -> frame pixels: each box shifted by
+    its window's top-left corner (`maritime_sod.tiling.grid.shift_boxes`) and clipped to its window (a model
+    returning boxes outside its input is not trusted); `image` = the frame index, `window` = the window.
+
+    Args:
+        dets: `Detections` of the windows (`run_model`, `flatten_outputs`).
+        windows (LongTensor[n, 4]): x1, y1, x2, y2 of each window in its frame, on the detections' device.
+        image_index (LongTensor[n]): the frame of each window.
+    """
+    win = windows.index_select(0, dets.image)
+    boxes = clip_to_windows(shift_boxes(dets.boxes, win[:, :2]), win)
+    return Detections(boxes, dets.scores, dets.labels, image_index.index_select(0, dets.image), win.to(boxes.dtype))
+
+
 def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, image_index: Tensor) -> Detections:
-    """The model on a batch of windows (tiles or crops) of frames; boxes mapped to frame pixels.
+    """The model on a batch of windows (tiles or crops) of frames; boxes mapped to frame pixels (`to_frames`).
 
     Args:
         model: a torchvision-style detector.
@@ -274,14 +302,9 @@ def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, i
         image_index (LongTensor[n]): the frame of each window.
 
     Returns:
-        `Detections` in frame pixels: each box shifted by its window's top-left corner
-        (`maritime_sod.tiling.grid.shift_boxes`) and clipped to its window (a model returning boxes outside its
-        input is not trusted); `image` = the frame index.
+        `Detections` in frame pixels, `image` = the frame index.
     """
-    dets = run_model(model, inputs)
-    win = windows[dets.image]
-    boxes = clip_to_windows(shift_boxes(dets.boxes, win[:, :2]), win)
-    return Detections(boxes, dets.scores, dets.labels, image_index[dets.image], win.to(boxes.dtype))
+    return to_frames(run_model(model, inputs), windows, image_index)
 
 
 def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
@@ -306,14 +329,17 @@ def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int
             size = fit_tile_size(int(im.shape[-2]), int(im.shape[-1]), tile_size, overlap, max_stretch)
             fitted.setdefault(size, []).append(i)
         groups = [(size, pixels, members) for size, members in fitted.items()]
-    parts = []
+    outs, windows, frames = [], [], []  # the model per batch; the boxes of all batches mapped back at once
     for size, ovl, members in groups:
         index = None if len(members) == len(images) else torch.tensor(members, dtype=torch.int64, device=device)
         for batch in iter_tile_views([images[i] for i in members], tile_size=size, overlap=ovl,
                                      batch_size=batch_size):
-            frame = batch.image_index if index is None else index[batch.image_index]
-            parts.append(detect_windows(model, batch.tiles, batch.windows, frame))
-    return Detections.cat(parts, device)
+            outs.extend(model(list(batch.tiles)))
+            windows.append(batch.windows)
+            frames.append(batch.image_index if index is None else index[batch.image_index])
+    if not outs:
+        return Detections.empty(device)
+    return to_frames(flatten_outputs(outs, device), torch.cat(windows), torch.cat(frames))
 
 
 def detect_resized(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
@@ -412,11 +438,18 @@ def merge_per_image(dets: Detections, sizes: Sequence[Tuple[int, int]], spec: Me
     start = 0
     for c in counts:
         b, s, l = dets.boxes[start:start + c], dets.scores[start:start + c], dets.labels[start:start + c]
+        pairs = None
         if fragments is not None and dets.window is not None and c > 1:
             h, w = sizes[len(results)]
-            keep = fragments(b, s, dets.window[start:start + c], h, w)
-            b, s, l = b[keep], s[keep], l[keep]
-        b, s, l = spec(b, s, l)
+            # one candidate search for both passes when the merge can use it (the fragment filter's pairs are
+            # class-agnostic, a superset of a class-aware merge's)
+            pairs = candidate_pairs(b) if spec.takes_pairs else None
+            keep = fragments(b, s, dets.window[start:start + c], h, w, pairs=pairs)
+            if pairs is not None:
+                pairs = restrict_pairs(pairs, keep)
+            idx = keep.nonzero().squeeze(1)
+            b, s, l = b.index_select(0, idx), s.index_select(0, idx), l.index_select(0, idx)
+        b, s, l = spec(b, s, l, pairs=pairs)
         results.append({"boxes": b, "scores": s, "labels": l})
         start += c
     return results

@@ -12,20 +12,21 @@ A small object near a tile edge is seen whole in the neighbouring tile (the over
 swimmer beside a boat is not cut by a window edge, so both are kept; only boxes with both marks are dropped.
 
 All functions are batched tensor code on the input's device; `suppress_fragments` finds its candidate pairs (each cut
-box against the boxes near it) with the merge engine's band sweep (`maritime_sod.tiling.merge.overlap_candidates`),
-which reads a few counts back.
+box against the boxes near it) with the merge engine's grid (`maritime_sod.tiling.merge.overlap_candidates`), or
+takes the pairs the inference core shares with its merge (`maritime_sod.tiling.merge.candidate_pairs`); either
+reads a few counts back.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 import torch
 from torch import Tensor
 
 from ..validation import check_number
 from .boxes import box_area, broadcast_metric, check_boxes
-from .merge import overlap_candidates
+from .merge import check_pairs, overlap_candidates
 
 __all__ = ["window_cut_mask", "suppress_fragments", "FragmentFilter", "resolve_fragments"]
 
@@ -65,7 +66,8 @@ def _check_rule(margin: float, containment: float, area_ratio: float, score_rati
 
 def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: int, width: int,
                        margin: float = 32.0, containment: float = 0.8, area_ratio: float = 1.5,
-                       score_ratio: float = 0.5, validate: bool = True) -> Tensor:
+                       score_ratio: float = 0.5, validate: bool = True,
+                       pairs: Optional[Tuple[Tensor, Tensor]] = None) -> Tensor:
     """Keep mask that drops the fragments of larger objects (module docstring).
 
     A box is dropped when (1) its window cuts it (`window_cut_mask` with `margin`) and (2) some other box of any
@@ -81,8 +83,11 @@ def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: i
         height, width: the image size.
         margin, containment, area_ratio, score_ratio: the rule above (`containment` in (0, 1],
             `area_ratio` >= 1, `score_ratio` >= 0).
-        validate: check the box values (`maritime_sod.tiling.boxes.check_boxes`: one host read); the
+        validate: check the box values (`maritime_sod.tiling.boxes.check_boxes`: one host read) and `pairs`; the
             inference core passes False for its own boxes.
+        pairs: the candidate pairs of these boxes (`maritime_sod.tiling.merge.candidate_pairs`), when the caller
+            has them already (the inference core shares them with the merge that follows); None: the cut boxes'
+            neighbours are searched here (`maritime_sod.tiling.merge.overlap_candidates`). Same result.
 
     Returns:
         BoolTensor[N]: True for the boxes to keep.
@@ -92,6 +97,8 @@ def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: i
     """
     if validate:
         check_boxes(boxes)
+        if pairs is not None:
+            check_pairs(pairs, boxes.shape[0], boxes.device)
     if scores.shape != boxes.shape[:1]:
         raise ValueError(f"scores: expected shape ({boxes.shape[0]},), got {tuple(scores.shape)}")
     _check_rule(margin, containment, area_ratio, score_ratio)
@@ -104,13 +111,23 @@ def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: i
     if cut.numel() == 0:
         return keep
     s = scores.float()
-    # candidate pairs (cut box, any box of positive area that intersects it) by a band sweep: memory grows with
-    # the nearby pairs, not N^2
-    for q, j in overlap_candidates(b, cut):
+    if pairs is not None:  # both orientations of the given pairs, with a cut box first
+        q = torch.cat((pairs[0], pairs[1]))
+        j = torch.cat((pairs[1], pairs[0]))
+        mask = torch.zeros_like(keep).index_fill_(0, cut, True)
+        first = mask.index_select(0, q).nonzero().squeeze(1)
+        chunks = iter([(q.index_select(0, first), j.index_select(0, first))])
+    else:
+        # candidate pairs (cut box, any box of positive area near it) from the merge engine's grid: memory grows
+        # with the nearby pairs, not N^2
+        chunks = overlap_candidates(b, cut)
+    for q, j in chunks:
         # the covering box is the larger one (area_ratio >= 1), so IoS is the share of the fragment it covers
-        drop = (area[j] >= area_ratio * area[q]) & (s[j] >= score_ratio * s[q]) & \
-            (broadcast_metric(b[q], b[j], "ios") >= containment)
-        keep[q[drop]] = False
+        # (index_select: several times cheaper than advanced indexing on the CPU)
+        aq, aj = area.index_select(0, q), area.index_select(0, j)
+        drop = (aj >= area_ratio * aq) & (s.index_select(0, j) >= score_ratio * s.index_select(0, q)) & \
+            (broadcast_metric(b.index_select(0, q), b.index_select(0, j), "ios") >= containment)
+        keep.index_fill_(0, q.index_select(0, drop.nonzero().squeeze(1)), False)
     return keep
 
 
@@ -130,9 +147,10 @@ class FragmentFilter:
     def __post_init__(self) -> None:
         _check_rule(self.margin, self.containment, self.area_ratio, self.score_ratio)
 
-    def __call__(self, boxes: Tensor, scores: Tensor, windows: Tensor, height: int, width: int) -> Tensor:
+    def __call__(self, boxes: Tensor, scores: Tensor, windows: Tensor, height: int, width: int,
+                 pairs: Optional[Tuple[Tensor, Tensor]] = None) -> Tensor:
         return suppress_fragments(boxes, scores, windows, height, width, self.margin, self.containment,
-                                  self.area_ratio, self.score_ratio, validate=False)
+                                  self.area_ratio, self.score_ratio, validate=False, pairs=pairs)
 
 
 def resolve_fragments(fragments: Optional[object]) -> Optional[FragmentFilter]:

@@ -5,11 +5,13 @@ box pairs and no N x N matrix:
 
 1. Boxes are ranked by score, descending, with a **stable** sort: equal scores keep their input order (the
    earlier box ranks higher).
-2. Candidate pairs come from a band sweep (per class, unless class-agnostic): boxes are put in horizontal bands
-   taller than the tallest box and sorted by ``x1`` within each band, so a box is compared only with the boxes
-   of its own band that start inside its x-range and those of the next band that start near it; each range is
-   one ``searchsorted``. Pairs are generated and scored in bounded chunks, so memory grows with the number of
-   such nearby pairs (typically a few per box), never with N^2 unless every box overlaps every other.
+2. Candidate pairs come from a uniform grid (per class, unless class-agnostic): cells at least as large as the
+   largest box (larger where boxes are sparse, about two cells per box), boxes sorted by the cell of their
+   top-left corner, so a box is compared only with the boxes of its own and the neighbouring cells; a row of
+   three cells is one range of the sorted order, read from the cell table (no search). Pairs are generated and
+   scored in bounded chunks, so memory grows with the number of such nearby pairs (typically a few per box),
+   never with N^2 unless every box overlaps every other. The inference core finds one image's pairs once
+   (`candidate_pairs`) and shares them between the fragment filter and the merge (`pairs=`).
 3. The match metric (:func:`~maritime_sod.tiling.boxes.box_pair_metric`, bit-identical to the matrix
    functions) is compared with the threshold in float64, i.e. exactly.
 4. The greedy assignment is resolved on the sparse match list in "waves": a box whose higher-ranked matches
@@ -46,7 +48,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Iterator, List, Optional, Tuple
+from typing import Any, Iterator, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -56,7 +58,7 @@ from ..registry import Registry
 from .boxes import BOX_METRICS, broadcast_metric, check_boxes, upcast_boxes
 
 __all__ = ["nms", "greedy_nmm", "nmm", "merge_predictions", "MERGE_METHODS", "class_consensus", "match_pairs",
-           "overlap_candidates"]
+           "overlap_candidates", "candidate_pairs", "restrict_pairs", "takes_pairs", "check_pairs"]
 
 
 # Upper bound on candidate pairs scored at once (memory: a few tens of bytes per pair).
@@ -121,8 +123,65 @@ def _rank(scores: Tensor) -> Tensor:
     return torch.sort(scores, descending=True, stable=True)[1]
 
 
+def _grid(d: Tensor, labels: Optional[Tensor]) -> dict:
+    """Uniform-grid bucketing of boxes (the candidate search of `_sweep_plan` and `overlap_candidates`).
+
+    Cells are at least as wide and as tall as the widest and the tallest box (with a 1e-6 margin for float64
+    rounding), so two boxes that intersect with a positive area have their top-left corners in the same cell or
+    in neighbouring ones; cells are made larger where the boxes are sparse, so that there are about two cells
+    per box. Cells are numbered row by row (per label when `labels` is given, labels `0..L-1`) and the boxes
+    sorted by cell: a row of three neighbouring cells is one contiguous range of the sorted order,
+    found with a lookup in the cell table, no search. One host read of six numbers.
+
+    Args:
+        d (Tensor[M, 4] float64): boxes of positive area.
+        labels (LongTensor[M] | None): labels `0..L-1` (None: one class).
+
+    Returns:
+        dict with `perm` (LongTensor[M]: the sort order), `cell` (the sorted cell ids), `cx`, `cy` (the sorted
+        boxes' cell column and row), `ncx`, `ncy` (ints), `starts`, `ends` (LongTensor[cells]: each cell's range
+        in sorted order).
+    """
+    m = d.shape[0]
+    dt = d.t().contiguous()  # coordinate rows: contiguous reductions are several times cheaper than strided ones
+    x1, y1, x2, y2 = dt.unbind(0)
+    lo = dt[:2].amin(1)
+    stats = torch.cat((lo, dt[2:].amax(1), (dt[2:] - dt[:2]).amax(1),
+                       (labels.max() + 1).double().reshape(1) if labels is not None else lo.new_ones(1)))
+    xmin, ymin, xmax, ymax, wmax, hmax, nlab = stats.tolist()
+    nlab = int(nlab)
+    width, height = xmax - xmin, ymax - ymin
+    side = math.sqrt(width * height * nlab / (2.0 * m))  # about two cells per box, over all labels
+    cw = max(wmax, side) * (1.0 + 1e-6)
+    ch = max(hmax, side) * (1.0 + 1e-6)
+    ncx, ncy = int(width // cw) + 1, int(height // ch) + 1
+    cx = torch.floor((x1 - xmin) / cw).long()
+    cy = torch.floor((y1 - ymin) / ch).long()
+    cell = cy * ncx + cx
+    if labels is not None:
+        cell = cell + labels * (ncx * ncy)
+    perm = torch.argsort(cell)  # the order inside a cell does not matter (each pair is formed once either way)
+    cell = cell.index_select(0, perm)
+    ends = torch.bincount(cell, minlength=nlab * ncx * ncy).cumsum(0)
+    counts_before = ends - torch.bincount(cell, minlength=nlab * ncx * ncy)
+    return {"perm": perm, "cell": cell, "cx": cx.index_select(0, perm), "cy": cy.index_select(0, perm),
+            "ncx": ncx, "ncy": ncy, "starts": counts_before, "ends": ends}
+
+
+def _row_range(grid: dict, cell: Tensor, cx: Tensor) -> Tuple[Tensor, Tensor]:
+    """(start, end) in sorted order of the cells `cell - 1 .. cell + 1` of a grid row (clipped to the row)."""
+    left = cell - (cx > 0).long()
+    right = cell + (cx < grid["ncx"] - 1).long()
+    return grid["starts"].index_select(0, left), grid["ends"].index_select(0, right)
+
+
 def _sweep_plan(boxes: Tensor, labels: Tensor, class_agnostic: bool) -> Optional[dict]:
-    """The band sweep of `_match_pairs`: per query box, the range of candidate boxes in sorted order.
+    """The candidate search of `_match_pairs`: per box, the ranges of candidate boxes in sorted order.
+
+    Boxes of positive area are bucketed in a uniform grid (`_grid`; per label unless class-agnostic). A box is
+    compared with the boxes after it in its own cell and the boxes of the next cell of its row (one range of the
+    sorted order), and with the three cells below (another range): every pair of boxes in the same or
+    neighbouring cells is formed once, and no intersecting pair is missed.
 
     Returns None when fewer than two boxes have a positive area, else a dict with `valid` (indices of the
     boxes of positive area), `perm` (their sort order), `sb` (the sorted boxes), `query`, `start`,
@@ -135,39 +194,28 @@ def _sweep_plan(boxes: Tensor, labels: Tensor, class_agnostic: bool) -> Optional
     m = valid.numel()
     if m < 2:
         return None
-    bv = b[valid]
-    d = bv.double()
-    x1, y1, x2, y2 = d.unbind(1)
-    xmin = x1.min()
-    span = (x2.max() - xmin) + 1.0  # key width of one (class, band) segment
-    band_h = (y2 - y1).max() * (1.0 + 1e-6)
-    wmax = (x2 - x1).max()
-    band = torch.floor((y1 - y1.min()) / band_h)
-    if class_agnostic:
-        code = band
-    else:
-        lab = labels[valid]
-        code = (lab - lab.min()).double() * (band.max() + 2.0) + band
-    k1 = code * span + (x1 - xmin)
-    perm = torch.argsort(k1, stable=True)
-    sb = bv[perm]
-    s1 = k1[perm]
-    scode = code[perm]
-    sx1 = x1[perm] - xmin
-    sx2 = x2[perm] - xmin
-    # Sweep 1: same segment, boxes after this one in x1 order that start at or before its x2.
+    bv = b.index_select(0, valid)  # index_select: several times cheaper than advanced indexing on the CPU
+    lab = None
+    if not class_agnostic:
+        lab = labels.index_select(0, valid)
+        lab = lab - lab.min()
+        if int(lab.max()) >= m:  # sparse label ids: number them 0..L-1 (L <= m), so the cell table stays small
+            lab = torch.unique(lab, return_inverse=True)[1]
+    grid = _grid(bv.double(), lab)
+    perm, cell, cx, cy = grid["perm"], grid["cell"], grid["cx"], grid["cy"]
+    # range 1: the boxes after this one in its cell, and the next cell of the row
     start1 = torch.arange(1, m + 1, device=device)
-    end1 = torch.searchsorted(s1, scode * span + sx2, right=True)
-    # Sweep 2: next band (same class), boxes that start in [x1 - max_width, x2].
-    nbase = (scode + 1.0) * span
-    start2 = torch.searchsorted(s1, nbase + (sx1 - wmax).clamp(min=0.0))
-    end2 = torch.searchsorted(s1, nbase + sx2, right=True)
+    end1 = grid["ends"].index_select(0, cell + (cx < grid["ncx"] - 1).long())
+    # range 2: the three cells of the row below (none for the last row)
+    below = cy < grid["ncy"] - 1
+    start2, end2 = _row_range(grid, torch.where(below, cell + grid["ncx"], cell), cx)
+    end2 = torch.where(below, end2, start2)
     query = torch.cat((torch.arange(m, device=device), torch.arange(m, device=device)))
     start = torch.cat((start1, start2))
     count = (torch.cat((end1, end2)) - start).clamp_(min=0)
     csum = count.cumsum(0)
-    return {"valid": valid, "perm": perm, "sb": sb, "query": query, "start": start, "count": count, "csum": csum,
-            "total": int(csum[-1])}
+    return {"valid": valid, "perm": perm, "sb": bv.index_select(0, perm), "query": query, "start": start,
+            "count": count, "csum": csum, "total": int(csum[-1])}
 
 
 def _candidate_chunks(plan: dict, chunk: int) -> Iterator[Tuple[Tensor, Tensor]]:
@@ -192,20 +240,20 @@ def _candidate_chunks(plan: dict, chunk: int) -> Iterator[Tuple[Tensor, Tensor]]
         if p == 0:
             continue
         ranges = torch.repeat_interleave(torch.arange(r0, r1, device=device), count[r0:r1], output_size=p)
-        rows = query[ranges]
-        cols = start[ranges] + (torch.arange(pair_ids[c], pair_ids[c + 1], device=device) - excl[ranges])
+        rows = query.index_select(0, ranges)
+        cols = start.index_select(0, ranges) + (torch.arange(pair_ids[c], pair_ids[c + 1], device=device)
+                                                - excl.index_select(0, ranges))
         yield rows, cols
 
 
 def overlap_candidates(boxes: Tensor, queries: Tensor, chunk: int = _PAIR_CHUNK) -> Iterator[Tuple[Tensor, Tensor]]:
     """Pairs `(q, j)` with `q` in `queries` and `j != q` a box of positive area whose x- and y-ranges may overlap
-    the query's, in chunks of about `chunk` pairs: the band sweep of `_match_pairs` for a set of query boxes
-    against all boxes (a superset of the intersecting pairs; the caller scores them).
+    the query's, in chunks of about `chunk` pairs: the grid of `_match_pairs` for a set of query boxes against
+    all boxes (a superset of the intersecting pairs; the caller scores them).
 
-    Boxes are put in horizontal bands taller than any box (a box only meets boxes of its own band and the two
-    neighbouring ones) and sorted by (band, x1); per query and band, the boxes that start within
-    `[x1 - max_width, x2]` form one range of the sorted order (`searchsorted`). Keys are float64 with the band as
-    an offset; the ranges are inclusive, so no overlapping pair is missed.
+    Boxes are bucketed in a uniform grid of cells at least as large as any box (`_grid`); a query meets only the
+    boxes of the 3 x 3 cells around its corner's cell, three ranges of the sorted order (one per row of cells),
+    so no overlapping pair is missed.
 
     Args:
         boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid, see `check_boxes`; not checked here).
@@ -218,23 +266,29 @@ def overlap_candidates(boxes: Tensor, queries: Tensor, chunk: int = _PAIR_CHUNK)
     m = queries.numel()
     if m == 0 or valid.numel() == 0:
         return
-    x1, y1, x2, y2 = boxes.index_select(0, valid).double().unbind(1)
-    xmin, ymin = x1.min(), y1.min()
-    span = (x2.max() - xmin) + 1.0
-    band_h = (y2 - y1).max() * (1.0 + 1e-6)
-    wmax = (x2 - x1).max()
-    key, order = torch.sort(torch.floor((y1 - ymin) / band_h) * span + (x1 - xmin))
-    qd = boxes.index_select(0, queries).double()
-    qband = torch.floor((qd[:, 1] - ymin) / band_h)
-    nb = torch.stack((qband - 1.0, qband, qband + 1.0)).reshape(-1) * span  # [3 * M]: the three bands
-    start = torch.searchsorted(key, nb + (qd[:, 0] - xmin - wmax).clamp(min=0.0).repeat(3))
-    count = (torch.searchsorted(key, nb + (qd[:, 2] - xmin).repeat(3), right=True) - start).clamp_(min=0)
+    d = upcast_boxes(boxes).index_select(0, valid).double()
+    grid = _grid(d, None)
+    source = valid.index_select(0, grid["perm"])  # sorted position -> index into boxes
+    # the cell of each query among the valid boxes' cells (queries have a positive area, so they are valid)
+    where = torch.empty(boxes.shape[0], dtype=torch.int64, device=boxes.device)
+    where.index_copy_(0, source, torch.arange(source.numel(), device=boxes.device))
+    pos = where.index_select(0, queries)
+    cell, cx, cy = grid["cell"].index_select(0, pos), grid["cx"].index_select(0, pos), grid["cy"].index_select(0, pos)
+    starts, ends = [], []
+    ncx = grid["ncx"]
+    for dy, ok in ((-1, cy > 0), (0, None), (1, cy < grid["ncy"] - 1)):  # the rows above, of and below the query
+        row = cell if ok is None else torch.where(ok, cell + dy * ncx, cell)
+        s0, e0 = _row_range(grid, row, cx)
+        starts.append(s0)
+        ends.append(e0 if ok is None else torch.where(ok, e0, s0))
+    start = torch.cat(starts)
+    count = (torch.cat(ends) - start).clamp_(min=0)
     csum = count.cumsum(0)
     plan = {"query": queries.repeat(3), "start": start, "count": count, "csum": csum, "total": int(csum[-1])}
     for q, cols in _candidate_chunks(plan, chunk):
-        j = valid[order[cols]]
-        other = j != q
-        yield q[other], j[other]
+        j = source.index_select(0, cols)
+        other = (j != q).nonzero().squeeze(1)
+        yield q.index_select(0, other), j.index_select(0, other)
 
 
 def _match_pairs(
@@ -251,12 +305,9 @@ def _match_pairs(
     when `strict`) threshold. The threshold must be >= 0 with `strict` and > 0 without: only boxes that
     intersect with a positive area can match.
 
-    Candidates come from a band sweep: boxes of positive area are put in horizontal bands of height
-    `B > max box height` (so a box can only intersect boxes of its own band or the neighbouring ones) and,
-    per (class, band), sorted by `x1`. A box is then compared only with the boxes of its band that start
-    inside its x-range and the boxes of the next band that start within `[x1 - max_width, x2]`; each range is
-    found by one `searchsorted`. Sort keys are float64 with the class and band as offsets; rounding is
-    monotonic and the ranges are inclusive, so no intersecting pair is missed, and the exact metric decides.
+    Candidates come from the grid of `_sweep_plan` (per class unless class-agnostic): cells at least as large
+    as any box, so a box can only intersect boxes whose corner lies in its own or a neighbouring cell; no
+    intersecting pair is missed, and the exact metric decides.
 
     Args:
         boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid, see `check_boxes`).
@@ -272,14 +323,15 @@ def _match_pairs(
         plan = _sweep_plan(boxes, labels, class_agnostic)
     if plan is None:
         return empty, empty
-    valid, perm, sb = plan["valid"], plan["perm"], plan["sb"]
+    sb = plan["sb"]
+    source = plan["valid"].index_select(0, plan["perm"])  # sorted position -> input index
     out_i: List[Tensor] = []
     out_j: List[Tensor] = []
     for rows, cols in _candidate_chunks(plan, chunk):
-        value = broadcast_metric(sb[rows], sb[cols], metric).double()
+        value = broadcast_metric(sb.index_select(0, rows), sb.index_select(0, cols), metric).double()
         ok = (value > threshold if strict else value >= threshold).nonzero().squeeze(1)
-        i = valid[perm[rows[ok]]]
-        j = valid[perm[cols[ok]]]
+        i = source.index_select(0, rows.index_select(0, ok))
+        j = source.index_select(0, cols.index_select(0, ok))
         out_i.append(torch.minimum(i, j))
         out_j.append(torch.maximum(i, j))
     if not out_i:
@@ -289,7 +341,7 @@ def _match_pairs(
 
 def match_pairs(boxes: Tensor, labels: Optional[Tensor] = None, threshold: float = 0.5, metric: str = "iou",
                 class_agnostic: bool = False) -> Tuple[Tensor, Tensor]:
-    """Every pair of boxes whose `metric` is >= `threshold` (> 0), found by the merge engine's band sweep (no
+    """Every pair of boxes whose `metric` is >= `threshold` (> 0), found by the merge engine's grid (no
     N x N matrix: memory grows with the number of nearby pairs).
 
     Args:
@@ -307,6 +359,55 @@ def match_pairs(boxes: Tensor, labels: Optional[Tensor] = None, threshold: float
     if labels is None:
         labels = torch.zeros(boxes.shape[0], dtype=torch.int64, device=boxes.device)
     return _match_pairs(boxes, labels, float(threshold), metric, strict=False, class_agnostic=class_agnostic)
+
+
+def candidate_pairs(boxes: Tensor) -> Optional[Tuple[Tensor, Tensor]]:
+    """Every pair `(i, j)` (unordered, each once) of boxes of positive area whose corners lie in the same or neighbouring
+    cells of the engine's grid (class-agnostic): a superset of the pairs that intersect with a positive area,
+    found once and shared by the passes over one image's boxes (`suppress_fragments(pairs=...)`, then
+    `greedy_nmm` / `nmm(pairs=...)` after `restrict_pairs`).
+
+    Args:
+        boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid, see `check_boxes`; not checked here).
+
+    Returns:
+        two LongTensor[P], or None when there are more than `_DENSE_PAIRS` candidates (a dense
+        cluster: the merge's bounded-memory paths then search their own).
+    """
+    empty = torch.empty(0, dtype=torch.int64, device=boxes.device)
+    plan = _sweep_plan(boxes, empty, class_agnostic=True)
+    if plan is None or plan["total"] == 0:
+        return empty, empty
+    if plan["total"] > _DENSE_PAIRS:
+        return None
+    rows, cols = next(_candidate_chunks(plan, plan["total"]))  # one chunk: every pair
+    source = plan["valid"].index_select(0, plan["perm"])
+    return source.index_select(0, rows), source.index_select(0, cols)
+
+
+def restrict_pairs(pairs: Tuple[Tensor, Tensor], keep: Tensor) -> Tuple[Tensor, Tensor]:
+    """`pairs` of `candidate_pairs` for the boxes where `keep` (BoolTensor[N]), numbered as `boxes[keep]`."""
+    i, j = pairs
+    both = (keep.index_select(0, i) & keep.index_select(0, j)).nonzero().squeeze(1)
+    new = keep.long().cumsum(0) - 1  # old index -> index among the kept
+    return new.index_select(0, i.index_select(0, both)), new.index_select(0, j.index_select(0, both))
+
+
+def check_pairs(pairs: Any, n: int, device: torch.device) -> None:
+    """`pairs`: two LongTensor[P] of indices in [0, n) on `device` (one host read)."""
+    ok = isinstance(pairs, (tuple, list)) and len(pairs) == 2 and all(
+        isinstance(p, Tensor) and p.ndim == 1 and p.dtype == torch.int64 for p in pairs)
+    if not ok or pairs[0].shape != pairs[1].shape:
+        what = tuple((type(p).__name__, tuple(getattr(p, "shape", ()))) for p in pairs) \
+            if isinstance(pairs, (tuple, list)) else type(pairs).__name__
+        raise ValueError(f"pairs: expected two LongTensor[P] of box indices (candidate_pairs), got {what}")
+    if pairs[0].device != device or pairs[1].device != device:
+        raise ValueError(f"pairs: expected device {device} like boxes, got {pairs[0].device}")
+    if pairs[0].numel():
+        lo = int(torch.minimum(pairs[0].min(), pairs[1].min()))
+        hi = int(torch.maximum(pairs[0].max(), pairs[1].max()))
+        if lo < 0 or hi >= n:
+            raise ValueError(f"pairs: expected indices in [0, {n}) (one per box), got range [{lo}, {hi}]")
 
 
 def _greedy_blocked(boxes: Tensor, labels: Tensor, threshold: float, metric: str, strict: bool,
@@ -519,18 +620,18 @@ def _greedy_status(n: int, hi: Tensor, lo: Tensor) -> Tensor:
     status = torch.zeros(n, dtype=torch.int8, device=device)  # 0 undecided, 1 keeper, 2 absorbed
     zero = torch.zeros(n, dtype=torch.int32, device=device)
     for _ in range(_MAX_WAVES):
-        s_hi = status[hi]
+        s_hi = status.index_select(0, hi)
         hit = zero.index_add(0, lo, (s_hi == 1).to(torch.int32)) > 0
         status = torch.where((status == 0) & hit, 2, status)
-        s_hi = status[hi]
+        s_hi = status.index_select(0, hi)
         waiting = zero.index_add(0, lo, (s_hi == 0).to(torch.int32)) > 0
         status = torch.where((status == 0) & ~waiting, 1, status)
         undecided = status == 0
         if not bool(undecided.any()):
             return status == 1
-        active = undecided[lo] & (status[hi] != 2)
-        hi = hi[active]
-        lo = lo[active]
+        active = (undecided.index_select(0, lo) & (status.index_select(0, hi) != 2)).nonzero().squeeze(1)
+        hi = hi.index_select(0, active)
+        lo = lo.index_select(0, active)
     return _greedy_sequential(status, hi, lo)
 
 
@@ -581,6 +682,31 @@ def _components(n: int, hi: Tensor, lo: Tensor, rep: Optional[Tensor] = None) ->
         rep = new
 
 
+def _greedy_rep(n: int, hi: Tensor, lo: Tensor) -> Tensor:
+    """Greedy groups from the matching pairs in rank space: for every rank the rank of its keeper."""
+    keeper = _greedy_status(n, hi, lo)
+    # Each absorbed box joins the highest-ranked keeper that matches it (non-keeper pairs contribute n).
+    return torch.arange(n, device=hi.device).scatter_reduce(
+        0, lo, torch.where(keeper.index_select(0, hi), hi, torch.full_like(hi, n)), reduce="amin"
+    )
+
+
+def _pairs_by_rank(boxes: Tensor, labels: Tensor, order: Tensor, pairs: Tuple[Tensor, Tensor], threshold: float,
+                   metric: str, class_agnostic: bool) -> Tuple[Tensor, Tensor]:
+    """The candidate `pairs` (input indices) that match (same label unless class-agnostic, metric >= threshold,
+    as `_match_pairs` scores them), as ranks `(hi, lo)`, `hi < lo`."""
+    i, j = pairs
+    if not class_agnostic:
+        same = (labels.index_select(0, i) == labels.index_select(0, j)).nonzero().squeeze(1)
+        i, j = i.index_select(0, same), j.index_select(0, same)
+    b = upcast_boxes(boxes)
+    value = broadcast_metric(b.index_select(0, i), b.index_select(0, j), metric).double()
+    ok = (value >= threshold).nonzero().squeeze(1)
+    rank = torch.empty_like(order).scatter_(0, order, torch.arange(order.numel(), device=order.device))
+    ri, rj = rank.index_select(0, i.index_select(0, ok)), rank.index_select(0, j.index_select(0, ok))
+    return torch.minimum(ri, rj), torch.maximum(ri, rj)
+
+
 def _group(
     boxes: Tensor,
     scores: Tensor,
@@ -589,37 +715,36 @@ def _group(
     metric: str,
     class_agnostic: bool,
     transitive: bool,
+    pairs: Optional[Tuple[Tensor, Tensor]] = None,
 ) -> Tuple[Tensor, Tensor, Tensor]:
     """Shared body of :func:`greedy_nmm` and :func:`nmm` (inputs validated)."""
     n = boxes.shape[0]
     if n == 0:
         return boxes.clone(), scores.clone(), labels.clone()
     order = _rank(scores)
-    bs, ss, ls = boxes[order], scores[order], labels[order]
-    plan = _sweep_plan(bs, ls, class_agnostic)
+    bs, ss, ls = boxes.index_select(0, order), scores.index_select(0, order), labels.index_select(0, order)
+    plan = None
+    if pairs is None:
+        plan = _sweep_plan(bs, ls, class_agnostic)
     dense = plan is not None and plan["total"] > _DENSE_PAIRS
-    if transitive and dense:
+    if pairs is not None:  # candidates given (input indices): the matching ones, in rank space
+        hi, lo = _pairs_by_rank(boxes, labels, order, pairs, threshold, metric, class_agnostic)
+        rep = _components(n, hi, lo) if transitive else _greedy_rep(n, hi, lo)
+    elif transitive and dense:
         rep = _components_streamed(bs, ls, threshold, metric, class_agnostic, plan, _PAIR_CHUNK // 4)
     elif dense:
         rep = _greedy_blocked(bs, ls, threshold, metric, False, class_agnostic, _DENSE_BLOCK)
     else:
         hi, lo = _match_pairs(bs, ls, threshold, metric, strict=False, class_agnostic=class_agnostic, plan=plan)
-        if transitive:
-            rep = _components(n, hi, lo)
-        else:
-            keeper = _greedy_status(n, hi, lo)
-            # Each absorbed box joins the highest-ranked keeper that matches it (non-keeper pairs contribute n).
-            rep = torch.arange(n, device=boxes.device).scatter_reduce(
-                0, lo, torch.where(keeper[hi], hi, torch.full_like(hi, n)), reduce="amin"
-            )
-    keepers = (rep == torch.arange(n, device=boxes.device)).nonzero().squeeze(1)
-    gid_of_rank = torch.zeros(n, dtype=torch.int64, device=boxes.device)
-    gid_of_rank[keepers] = torch.arange(keepers.numel(), device=boxes.device)
-    gid = gid_of_rank[rep][:, None].expand(-1, 2)
-    kb = bs[keepers]
+        rep = _components(n, hi, lo) if transitive else _greedy_rep(n, hi, lo)
+    is_keeper = rep == torch.arange(n, device=boxes.device)
+    keepers = is_keeper.nonzero().squeeze(1)
+    gid_of_rank = is_keeper.cumsum(0) - 1  # keeper ranks -> 0, 1, ... in rank order
+    gid = gid_of_rank.index_select(0, rep)[:, None].expand(-1, 2)
+    kb = bs.index_select(0, keepers)
     xy1 = kb[:, :2].scatter_reduce(0, gid, bs[:, :2], reduce="amin")
     xy2 = kb[:, 2:].scatter_reduce(0, gid, bs[:, 2:], reduce="amax")
-    return torch.cat((xy1, xy2), dim=1), ss[keepers], ls[keepers]
+    return torch.cat((xy1, xy2), dim=1), ss.index_select(0, keepers), ls.index_select(0, keepers)
 
 
 def nms(
@@ -673,6 +798,7 @@ def greedy_nmm(
     metric: str = "ios",
     class_agnostic: bool = False,
     validate: bool = True,
+    pairs: Optional[Tuple[Tensor, Tensor]] = None,
 ) -> Tuple[Tensor, Tensor, Tensor]:
     """Greedy non-maximum merging (the common sliced-inference tools' default merge).
 
@@ -687,13 +813,18 @@ def greedy_nmm(
         threshold: in ``(0, 1]``.
         metric: ``"ios"`` (default) or ``"iou"``.
         class_agnostic: let boxes of different labels merge (the keeper's label wins).
-        validate: as in `nms`.
+        validate: as in `nms` (with `pairs`, also their shape and range).
+        pairs: the candidate pairs of these boxes (`candidate_pairs`, or `restrict_pairs` of them after a filter:
+            any superset of the pairs of positive-area boxes that intersect), to skip the candidate search when
+            they are known already; None: searched here. The result is the same either way.
 
     Returns:
         (Tensor[K, 4], Tensor[K], Tensor[K]): merged boxes, scores and labels, by descending score.
     """
     labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=True, validate=validate)
-    return _group(boxes, scores, labels, threshold, metric, class_agnostic, transitive=False)
+    if pairs is not None and validate:
+        check_pairs(pairs, boxes.shape[0], boxes.device)
+    return _group(boxes, scores, labels, threshold, metric, class_agnostic, transitive=False, pairs=pairs)
 
 
 def nmm(
@@ -704,6 +835,7 @@ def nmm(
     metric: str = "ios",
     class_agnostic: bool = False,
     validate: bool = True,
+    pairs: Optional[Tuple[Tensor, Tensor]] = None,
 ) -> Tuple[Tensor, Tensor, Tensor]:
     """Transitive non-maximum merging.
 
@@ -714,7 +846,9 @@ def nmm(
     Args and returns: as :func:`greedy_nmm`.
     """
     labels = _check_inputs(boxes, scores, labels, threshold, metric, min_threshold_open=True, validate=validate)
-    return _group(boxes, scores, labels, threshold, metric, class_agnostic, transitive=True)
+    if pairs is not None and validate:
+        check_pairs(pairs, boxes.shape[0], boxes.device)
+    return _group(boxes, scores, labels, threshold, metric, class_agnostic, transitive=True, pairs=pairs)
 
 
 def _keep_all(boxes: Tensor, scores: Tensor, labels: Optional[Tensor], threshold: float = 0.5,
@@ -739,6 +873,8 @@ def _nms_merge(boxes: Tensor, scores: Tensor, labels: Optional[Tensor], threshol
 #: your own with `MERGE_METHODS.register(name, fn)`).
 MERGE_METHODS: Registry = Registry("merge method", {"greedy_nmm": greedy_nmm, "nmm": nmm, "nms": _nms_merge,
                                                     "none": _keep_all}, arg="method")
+#: The methods that take candidate pairs (`merge_predictions(pairs=...)`).
+_PAIR_METHODS = (greedy_nmm, nmm)
 #: Default match metric per method when `metric=None` (others: "ios").
 _DEFAULT_METRIC = {"nms": "iou", "none": "iou"}
 
@@ -752,6 +888,7 @@ def merge_predictions(
     threshold: float = 0.5,
     class_agnostic: bool = False,
     validate: bool = True,
+    pairs: Optional[Tuple[Tensor, Tensor]] = None,
 ) -> Tuple[Tensor, Tensor, Tensor]:
     """Merge predictions with one of `MERGE_METHODS`.
 
@@ -763,6 +900,8 @@ def merge_predictions(
         threshold: match threshold (see each method).
         class_agnostic: let boxes of different labels match.
         validate: check the values of `boxes` and `scores` (see `nms`).
+        pairs: candidate pairs of the boxes (see `greedy_nmm`), used by the methods that take them
+            (`takes_pairs`: greedy_nmm, nmm) and not needed by the others.
 
     Returns:
         (Tensor[K, 4], Tensor[K], Tensor[K]): boxes, scores, labels.
@@ -770,7 +909,14 @@ def merge_predictions(
     fn = MERGE_METHODS.get(method)
     if metric is None:
         metric = _DEFAULT_METRIC.get(method, "ios")
+    if pairs is not None and fn in _PAIR_METHODS:
+        return fn(boxes, scores, labels, threshold, metric, class_agnostic, validate=validate, pairs=pairs)
     return fn(boxes, scores, labels, threshold, metric, class_agnostic, validate=validate)
+
+
+def takes_pairs(method: str) -> bool:
+    """Whether the merge method `method` uses candidate pairs (`merge_predictions(pairs=...)`)."""
+    return MERGE_METHODS.get(method) in _PAIR_METHODS
 
 
 def class_consensus(boxes: Tensor, scores: Tensor, labels: Tensor, num_classes: int, threshold: float = 0.5,

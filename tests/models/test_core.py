@@ -100,3 +100,40 @@ def test_sliced_detector_detect_and_detections_api(float_dtype):
     assert det.merge_spec.merge == "greedy_nmm"
     with pytest.raises(ValueError, match="merge: expected one of"):
         det.merge = "wbf"
+
+
+def test_flatten_outputs_and_to_frames():
+    from maritime_sod.models.core import flatten_outputs, to_frames
+
+    outs = [{"boxes": torch.tensor([[1.0, 2.0, 3.0, 4.0]]), "scores": torch.tensor([0.5]),
+             "labels": torch.tensor([2])},
+            {"boxes": torch.zeros(0, 4), "scores": torch.zeros(0), "labels": torch.zeros(0, dtype=torch.int64)},
+            {"boxes": torch.tensor([[0.0, 0.0, 10.0, 10.0], [5.0, 5.0, 6.0, 6.0]]), "scores": torch.tensor([0.9, 0.1]),
+             "labels": torch.tensor([1, 1])}]
+    dets = flatten_outputs(outs, "cpu")
+    assert dets.image.tolist() == [0, 2, 2] and dets.scores.tolist() == pytest.approx([0.5, 0.9, 0.1])
+    # window 2 at (100, 50), 8 px wide: its first box shifted to (100, 50, 110, 60), then clipped to x2 = 108
+    windows = torch.tensor([[0, 0, 8, 8], [0, 0, 8, 8], [100, 50, 108, 58]])
+    frames = to_frames(dets, windows, torch.tensor([7, 7, 9]))
+    assert frames.boxes.tolist() == [[1.0, 2.0, 3.0, 4.0], [100.0, 50.0, 108.0, 58.0], [105.0, 55.0, 106.0, 56.0]]
+    assert frames.image.tolist() == [7, 9, 9] and frames.window.tolist()[1] == [100.0, 50.0, 108.0, 58.0]
+
+
+@pytest.mark.parametrize("merge", ["greedy_nmm", "nmm", "nms"])
+def test_merge_per_image_with_fragments_equals_the_two_passes_in_turn(merge):
+    # the core shares one candidate search between the fragment filter and the merge: same boxes as filtering
+    # with `suppress_fragments` and merging with `merge_predictions` one after the other
+    from maritime_sod.tiling.fragments import FragmentFilter, suppress_fragments
+    from maritime_sod.tiling.merge import merge_predictions
+
+    g = torch.Generator().manual_seed(0)
+    windows = torch.tensor([[0, 0, 700, 700], [580, 0, 1280, 700]])[torch.randint(0, 2, (600,), generator=g)]
+    wh = torch.rand(600, 2, generator=g) * 150 + 2
+    xy = windows[:, :2] + torch.rand(600, 2, generator=g) * (700 - wh)  # inside its 700 px window
+    boxes = torch.cat([xy, xy + wh], 1)
+    scores, labels = torch.rand(600, generator=g), torch.randint(1, 4, (600,), generator=g)
+    dets = Detections(boxes, scores, labels, torch.zeros(600, dtype=torch.int64), windows.float())
+    (out,) = merge_per_image(dets, [(700, 1280)], MergeSpec(merge, "ios", 0.5), fragments=FragmentFilter())
+    keep = suppress_fragments(boxes, scores, windows.float(), 700, 1280)
+    ref = merge_predictions(boxes[keep], scores[keep], labels[keep], merge, "ios", 0.5)
+    assert 0 < int((~keep).sum()) and all(torch.equal(out[k], r) for k, r in zip(("boxes", "scores", "labels"), ref))

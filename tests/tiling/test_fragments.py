@@ -97,3 +97,15 @@ def test_errors_name_the_argument():
     with pytest.raises(ValueError, match="fragments: expected True, False, None"):
         resolve_fragments("sometimes")
     assert resolve_fragments(True) == FragmentFilter() and resolve_fragments(None) is None
+
+
+def test_given_candidate_pairs_give_the_same_mask():
+    from maritime_sod.tiling.merge import candidate_pairs
+
+    boxes, scores, windows = _random_boxes(400, 150, seed=4)
+    expected = suppress_fragments(boxes, scores, windows, 600, 1000)
+    assert torch.equal(suppress_fragments(boxes, scores, windows, 600, 1000, pairs=candidate_pairs(boxes)), expected)
+    assert torch.equal(FragmentFilter()(boxes, scores, windows, 600, 1000, pairs=candidate_pairs(boxes)), expected)
+    assert 0 < int((~expected).sum())
+    with pytest.raises(ValueError, match=r"pairs: expected indices in \[0, 400\)"):
+        suppress_fragments(boxes, scores, windows, 600, 1000, pairs=(torch.tensor([0]), torch.tensor([400])))

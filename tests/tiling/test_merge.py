@@ -406,3 +406,83 @@ def test_overlap_candidates_cover_every_intersecting_pair_in_any_chunking():
         assert len(got) == len(set(got))  # no pair twice
         assert expected <= set(got) and all(j != 5 and q != j for q, j in got)
     assert list(overlap_candidates(boxes, queries[:0])) == []
+
+
+# ------------------------------------------------------------------------------- shared candidate pairs
+def _intersecting_pairs(boxes):
+    """Brute force: unordered pairs {i, j} of boxes that intersect with a positive area."""
+    lt = torch.maximum(boxes[:, None, :2], boxes[None, :, :2])
+    rb = torch.minimum(boxes[:, None, 2:], boxes[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(-1) > 0
+    inter.fill_diagonal_(False)
+    return {(a, b) for a, b in inter.nonzero().tolist() if a < b}
+
+
+@pytest.mark.parametrize("seed, n, size, max_side", [(0, 300, 900.0, 120.0), (1, 500, 200.0, 15.0),
+                                                     (2, 40, 3000.0, 2500.0)])
+def test_candidate_pairs_hold_every_intersecting_pair_once(seed, n, size, max_side):
+    from maritime_sod.tiling.merge import candidate_pairs
+
+    g = torch.Generator().manual_seed(seed)
+    xy = torch.rand(n, 2, generator=g) * size
+    wh = torch.rand(n, 2, generator=g) * max_side + 0.5
+    boxes = torch.cat([xy, xy + wh], 1)
+    boxes[3, 3] = boxes[3, 1]  # zero height: in no pair
+    i, j = candidate_pairs(boxes)
+    got = [(min(a, b), max(a, b)) for a, b in zip(i.tolist(), j.tolist())]
+    assert len(got) == len(set(got)) and all(a != b and 3 not in (a, b) for a, b in got)
+    assert _intersecting_pairs(boxes) <= set(got)
+
+
+def test_candidate_pairs_edge_cases(monkeypatch):
+    from maritime_sod.tiling.merge import candidate_pairs
+
+    one_valid = torch.tensor([[0.0, 0.0, 4.0, 4.0], [9.0, 9.0, 9.0, 12.0]])  # the second has zero width
+    for boxes in (torch.zeros(0, 4), torch.tensor([[0.0, 0.0, 4.0, 4.0]]), one_valid):
+        i, j = candidate_pairs(boxes)
+        assert i.shape == j.shape == (0,) and i.dtype == torch.int64
+    # two touching boxes (intersection of zero area) may be candidates; two overlapping ones must be
+    i, j = candidate_pairs(torch.tensor([[0.0, 0.0, 4.0, 4.0], [3.0, 3.0, 8.0, 8.0]]))
+    assert sorted([i.tolist()[0], j.tolist()[0]]) == [0, 1]
+    monkeypatch.setattr(merge_module, "_DENSE_PAIRS", 10)
+    boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0]]).repeat(8, 1)  # 28 pairs > 10: left to the dense paths
+    assert candidate_pairs(boxes) is None
+
+
+def test_restrict_pairs_renumbers_the_kept_boxes():
+    from maritime_sod.tiling.merge import restrict_pairs
+
+    pairs = (torch.tensor([0, 1, 3, 4]), torch.tensor([2, 3, 4, 0]))
+    keep = torch.tensor([True, False, True, True, True])  # box 1 dropped: 0, 2, 3, 4 -> 0, 1, 2, 3
+    i, j = restrict_pairs(pairs, keep)
+    assert list(zip(i.tolist(), j.tolist())) == [(0, 1), (2, 3), (3, 0)]
+
+
+@pytest.mark.parametrize("case", CASES[1:] + [dict(n=400, seed=9, num_labels=2)])
+@pytest.mark.parametrize("fn", [greedy_nmm, nmm])
+def test_merging_with_given_pairs_equals_searching_them(case, fn):
+    from maritime_sod.tiling.merge import candidate_pairs, restrict_pairs
+
+    boxes, scores, labels = random_inputs(**case)
+    if case.get("num_labels") == 2:
+        labels = labels * 1_000_000  # sparse label ids: numbered 0..L-1 inside the engine
+    for agnostic in (False, True):
+        assert_same(fn(boxes, scores, labels, 0.5, class_agnostic=agnostic, pairs=candidate_pairs(boxes)),
+                    fn(boxes, scores, labels, 0.5, class_agnostic=agnostic))
+    keep = torch.rand(len(boxes), generator=torch.Generator().manual_seed(1)) > 0.3
+    pairs = restrict_pairs(candidate_pairs(boxes), keep)
+    assert_same(fn(boxes[keep], scores[keep], labels[keep], 0.5, pairs=pairs),
+                fn(boxes[keep], scores[keep], labels[keep], 0.5))
+    assert_same(merge_predictions(boxes, scores, labels, "greedy_nmm", pairs=candidate_pairs(boxes)),
+                greedy_nmm(boxes, scores, labels, 0.5))
+
+
+def test_pairs_errors_name_the_argument():
+    boxes, scores, labels = random_inputs(5, 0)
+    with pytest.raises(ValueError, match=r"pairs: expected two LongTensor\[P\]"):
+        greedy_nmm(boxes, scores, labels, pairs=(torch.tensor([0.0]), torch.tensor([1.0])))
+    with pytest.raises(ValueError, match=r"pairs: expected two LongTensor\[P\]"):
+        nmm(boxes, scores, labels, pairs=torch.tensor([0, 1]))
+    with pytest.raises(ValueError, match=r"pairs: expected indices in \[0, 5\) \(one per box\), got range \[0, 7\]"):
+        greedy_nmm(boxes, scores, labels, pairs=(torch.tensor([0]), torch.tensor([7])))
+    assert merge_module.takes_pairs("greedy_nmm") and not merge_module.takes_pairs("nms")
