@@ -18,6 +18,7 @@ import torch
 from torch import Tensor, nn
 
 from ..classes import NUM_CLASSES
+from ..tiling.grid import DEFAULT_MAX_STRETCH  # the tile stretch of `detect` / `track` (defined with the tiling)
 from ..tiling.merge import class_consensus
 
 __all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "DEFAULT_MAX_STRETCH",
@@ -27,11 +28,6 @@ __all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "DEFAU
 #: was 0.4: the setting of its Approach 1 experiments, thesis sections 3.4 and 4.1).
 FALLBACK_THRESHOLD: float = 0.4
 
-#: Tile stretch of `maritime-sod detect` / `track` (`SlicedDetector(max_stretch=...)`): tiles may grow by a quarter
-#: where that saves a row or column. DSS sizes are on the tile ladder in width but not in height (a 1152 x 648
-#: frame is 2 x 2 fixed tiles, 2 fitted ones); chosen on the benchmark's validation seeds, see the README's
-#: "Fitted tiles".
-DEFAULT_MAX_STRETCH: float = 0.25
 
 
 def stored_operating_threshold(checkpoint: Mapping[str, Any]) -> Optional[float]:

@@ -39,6 +39,7 @@ __all__ = [
     "tile_grid",
     "grid_shape",
     "count_tiles",
+    "DEFAULT_MAX_STRETCH",
     "overlap_pixels",
     "iter_tile_batches",
     "TileViews",
@@ -140,6 +141,14 @@ def grid_shape(height: int, width: int, tile_size: SizeArg = 640, overlap: Overl
     th, tw = _tile_hw(tile_size)
     oy, ox = overlap_pixels((th, tw), overlap)
     return _axis_count(height, th, oy), _axis_count(width, tw, ox)
+
+
+#: Tile stretch of `maritime-sod detect` / `track` (`SlicedDetector(max_stretch=...)`, re-exported as
+#: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`) and of the DSS policies' tile counts: tiles may grow by a
+#: quarter where that saves a row or column. DSS sizes are on the tile ladder in width but not in height (a
+#: 1152 x 648 frame is 2 x 2 fixed tiles, 2 fitted ones); chosen on the benchmark's validation seeds, see the
+#: README's "Fitted tiles".
+DEFAULT_MAX_STRETCH: float = 0.25
 
 
 def count_tiles(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,

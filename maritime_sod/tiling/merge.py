@@ -162,10 +162,10 @@ def _grid(d: Tensor, labels: Optional[Tensor]) -> dict:
         cell = cell + labels * (ncx * ncy)
     perm = torch.argsort(cell)  # the order inside a cell does not matter (each pair is formed once either way)
     cell = cell.index_select(0, perm)
-    ends = torch.bincount(cell, minlength=nlab * ncx * ncy).cumsum(0)
-    counts_before = ends - torch.bincount(cell, minlength=nlab * ncx * ncy)
+    counts = torch.bincount(cell, minlength=nlab * ncx * ncy)
+    ends = counts.cumsum(0)
     return {"perm": perm, "cell": cell, "cx": cx.index_select(0, perm), "cy": cy.index_select(0, perm),
-            "ncx": ncx, "ncy": ncy, "starts": counts_before, "ends": ends}
+            "ncx": ncx, "ncy": ncy, "starts": ends - counts, "ends": ends}
 
 
 def _row_range(grid: dict, cell: Tensor, cx: Tensor) -> Tuple[Tensor, Tensor]:
@@ -362,10 +362,9 @@ def match_pairs(boxes: Tensor, labels: Optional[Tensor] = None, threshold: float
 
 
 def candidate_pairs(boxes: Tensor) -> Optional[Tuple[Tensor, Tensor]]:
-    """Every pair `(i, j)` (unordered, each once) of boxes of positive area whose corners lie in the same or neighbouring
-    cells of the engine's grid (class-agnostic): a superset of the pairs that intersect with a positive area,
-    found once and shared by the passes over one image's boxes (`suppress_fragments(pairs=...)`, then
-    `greedy_nmm` / `nmm(pairs=...)` after `restrict_pairs`).
+    """Every pair `(i, j)` (unordered, each once) of boxes that intersect with a positive area (class-agnostic),
+    from the engine's grid: found once and shared by the passes over one image's boxes
+    (`suppress_fragments(pairs=...)`, then `greedy_nmm` / `nmm(pairs=...)` after `restrict_pairs`).
 
     Args:
         boxes (Tensor[N, 4]): x1, y1, x2, y2 (valid, see `check_boxes`; not checked here).
@@ -381,8 +380,14 @@ def candidate_pairs(boxes: Tensor) -> Optional[Tuple[Tensor, Tensor]]:
     if plan["total"] > _DENSE_PAIRS:
         return None
     rows, cols = next(_candidate_chunks(plan, plan["total"]))  # one chunk: every pair
+    # only the pairs that intersect with a positive area (the grid's candidates are a few times more): every later
+    # pass over the pairs is that much cheaper
+    sb = plan["sb"]
+    a, c = sb.index_select(0, rows), sb.index_select(0, cols)
+    meet = ((torch.minimum(a[:, 2], c[:, 2]) > torch.maximum(a[:, 0], c[:, 0]))
+            & (torch.minimum(a[:, 3], c[:, 3]) > torch.maximum(a[:, 1], c[:, 1]))).nonzero().squeeze(1)
     source = plan["valid"].index_select(0, plan["perm"])
-    return source.index_select(0, rows), source.index_select(0, cols)
+    return source.index_select(0, rows.index_select(0, meet)), source.index_select(0, cols.index_select(0, meet))
 
 
 def restrict_pairs(pairs: Tuple[Tensor, Tensor], keep: Tensor) -> Tuple[Tensor, Tensor]:

@@ -36,7 +36,7 @@ from torch import Tensor
 from ..registry import Registry
 from ..validation import check_positive, check_positive_int, is_int
 from .boxes import check_boxes
-from .grid import overlap_pixels
+from .grid import DEFAULT_MAX_STRETCH, count_tiles, overlap_pixels
 from .camera import (
     DEFAULT_OBJECT_AREA_M2,
     DEFAULT_REC_PX2,
@@ -407,8 +407,11 @@ class DSSPolicy(ScalePolicy):
         ``2 h tan(fov_ref / 2) / W_ref``; the image is scaled to the width that gives the same GSD with its own
         camera, ``W_ref * tan(fov / 2) / tan(fov_ref / 2)`` (the altitude cancels), snapped up to the tile ladder
         (:func:`tile_ladder_width`) and never above the native width. An ``"unchanged"`` reference bin means the
-        reference camera's native GSD. So an M210 4K frame (57.12°) at 45 m gets 1152 px (1152 * 0.8541 = 984,
-        snapped up), an M210 1080p frame at 20 m 640 px; no altitude: unchanged.
+        reference camera's native GSD. A size that needs as many tiles as the native frame (``count_tiles`` with
+        the policy's tile size, overlap and :attr:`max_stretch`) saves the detector nothing but detail: the frame
+        keeps its native size. So an M210 4K frame (57.12°) at 45 m gets 1152 px (1152 * 0.8541 = 984, snapped up),
+        an M210 1080p frame at 20 m 640 px, at 70 m its native 1920 (1664 px would be 6 fitted tiles, as many as
+        the native frame); no altitude: unchanged.
       * ``"unchanged"``: native size; ``"formula"``: the :attr:`formula` policy (unchanged when no camera is known).
 
     Attributes:
@@ -416,13 +419,18 @@ class DSSPolicy(ScalePolicy):
         fallback (str): ``"gsd"``, ``"unchanged"`` or ``"formula"``, for cameras without bins.
         reference (str): camera whose bins define the target GSD for ``fallback="gsd"`` (default the Mavic 4K; a
             table without bins for it leaves such images unchanged).
-        formula (FormulaScalePolicy or mapping of its options): used by ``"formula"`` entries and the fallback.
+        formula (FormulaScalePolicy or mapping of its options): used by ``"formula"`` entries and the fallback;
+            its ``tile_size`` and ``overlap`` are also the tiling of the ``"gsd"`` fallback's tile counts.
+        max_stretch (float): the tile fitting of the detector the sizes feed (``SlicedDetector(max_stretch=...)``;
+            default :data:`~maritime_sod.tiling.grid.DEFAULT_MAX_STRETCH`, what ``maritime-sod detect`` cuts), for
+            the ``"gsd"`` fallback's tile counts.
     """
 
     table: str = "dss_v1"
     fallback: str = "gsd"
     reference: str = "dji_mavic_4k"
     formula: FormulaScalePolicy = field(default_factory=FormulaScalePolicy)
+    max_stretch: float = DEFAULT_MAX_STRETCH
 
     def __post_init__(self) -> None:
         DSS_TABLES.check(self.table)
@@ -436,6 +444,9 @@ class DSSPolicy(ScalePolicy):
         if not isinstance(formula, FormulaScalePolicy):
             raise ValueError(f"formula: expected a FormulaScalePolicy or a mapping of its options, got {formula!r}")
         object.__setattr__(self, "formula", formula)
+        stretch = self.max_stretch
+        if isinstance(stretch, bool) or not isinstance(stretch, numbers.Real) or not 0.0 <= stretch <= 1.0:
+            raise ValueError(f"max_stretch: expected a number in [0, 1], got {stretch!r}")
 
     def target_size(self, height, width, altitude_m=None, camera=None):
         height, width, altitude_m = _check_request(height, width, altitude_m)
@@ -469,10 +480,15 @@ class DSSPolicy(ScalePolicy):
         ref_width = max(ref.width, ref.height) if spec == "unchanged" else max(spec)
         ref_fov = ref.hfov_deg if ref.width >= ref.height else ref.rotated().hfov_deg
         needed = ref_width * math.tan(math.radians(cam.hfov_deg) / 2) / math.tan(math.radians(ref_fov) / 2)
-        new_width = tile_ladder_width(int(math.ceil(needed - 1e-9)), self.formula.tile_size, self.formula.overlap)
+        tile, overlap = self.formula.tile_size, self.formula.overlap
+        new_width = tile_ladder_width(int(math.ceil(needed - 1e-9)), tile, overlap)
         if new_width >= width:
             return height, width
-        return _height_for_width(new_width, height, width), new_width
+        new_height = _height_for_width(new_width, height, width)
+        if count_tiles(new_height, new_width, tile, overlap, self.max_stretch) >= \
+                count_tiles(height, width, tile, overlap, self.max_stretch):
+            return height, width  # no tile saved: keep the detail
+        return new_height, new_width
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -139,6 +139,13 @@ def test_dss_cameras_without_bins_match_the_mavic_gsd():
     assert v2.target_size(1080, 1920, 20.0) == (360, 640)
     # M210 1080p at 100 m: 1859.2 -> 2176 > 1920 native: unchanged (never upscaled)
     assert v2.target_size(1080, 1920, 100.0) == (1080, 1920)
+    # M210 1080p at 70 m: bin [60, 90) is 1664 -> 1421.7 -> 1664 x 936, which is 3 x 2 = 6 tiles of 640 px at 20 %
+    # overlap (128 px); the native 1920 x 1080 is 4 x 2 fixed tiles, or 3 x 2 tiles fitted up to 800 px (3 * 800 -
+    # 2 * 128 = 2144 >= 1920): with the default tile fitting no tile is saved, so the native size is kept
+    assert v2.target_size(1080, 1920, 70.0) == (1080, 1920)
+    assert dss_policy("dss_v2", max_stretch=0.0).target_size(1080, 1920, 70.0) == (936, 1664)  # 6 < 8 tiles
+    with pytest.raises(ValueError, match=r"max_stretch: expected a number in \[0, 1\], got -0.5"):
+        dss_policy("dss_v2", max_stretch=-0.5)
     # no altitude, or no camera: unchanged; the Mavic keeps the thesis's exact bins
     assert v2.target_size(*MAVIC, None, camera="dji_m210_4k") == MAVIC
     assert v2.target_size(1000, 1000, 20.0) == (1000, 1000)
