@@ -62,8 +62,8 @@ _TORCH_INT_SCALE = {torch.uint8: 255.0, torch.uint16: 65535.0}
 FLOAT_TOLERANCE = 1e-4
 #: The default float check (`to_float_image(validate=True)`) reads every `ceil(H / SAMPLE_ROWS)`-th row, from the
 #: first, plus the last row and the first and last columns: all of an image of at most `SAMPLE_ROWS` rows, about
-#: 3 % of a 2160-row frame.
-SAMPLE_ROWS = 64
+#: 1.5 % of a 2160-row frame (about 0.8 ms on a CPU core when the frame is not in cache, half of it the rows).
+SAMPLE_ROWS = 32
 
 
 def check_validate(value: object, name: str = "validate") -> Union[bool, str]:
@@ -189,7 +189,7 @@ def to_float_image(image: ImageLike, validate: Union[bool, str] = True) -> Tenso
 
             * True (default): a deterministic sample, every `ceil(H / SAMPLE_ROWS)`-th row from the first, the
               last row, and the first and last columns, of every channel: the whole image up to `SAMPLE_ROWS`
-              rows, about 3 % of the pixels of a 3840 x 2160 frame (well under 1 ms on one CPU core; on a GPU
+              rows, about 1.5 % of the pixels of a 3840 x 2160 frame (under 1 ms on one CPU core; on a GPU
               one device-to-host read of the sample's range). It catches what the check exists for: a float
               image in 0-255 instead of 0-1, NaN / inf areas, a border of NaN. Values it does not read are
               passed on as they are (as with False): a single bad pixel between the sampled rows is not seen,

@@ -235,14 +235,14 @@ def test_validate_false_skips_the_float_range_scan():
 # ------------------------------------------------------------------------- float check: row sample vs "full"
 def _rows_image():
     """Tensor[3, 200, 300] whose value is the row index: a float frame in 0-255 by mistake. The default check
-    reads every ceil(200 / 64) = 4th row (0, 4, ..., 196), the last row 199 and the columns 0 and 299."""
+    reads every ceil(200 / 32) = 7th row (0, 7, ..., 196), the last row 199 and the columns 0 and 299."""
     return torch.arange(200, dtype=torch.float32)[None, :, None].expand(3, 200, 300).contiguous()
 
 
 def test_default_check_refuses_a_float_image_in_0_255_with_the_range_it_read():
     from maritime_sod.data.image import SAMPLE_ROWS
 
-    assert -(-200 // SAMPLE_ROWS) == 4  # the stride the docstring of _rows_image assumes
+    assert -(-200 // SAMPLE_ROWS) == 7  # the stride the docstring of _rows_image assumes
     # rows 0 ... 196 and 199 read: the range is [0, 199], the same message as a full scan gives
     with pytest.raises(ValueError, match=r"^image: expected float values in \[0, 1\], got range \[0, 199\]$"):
         to_float_image(_rows_image())
@@ -250,10 +250,10 @@ def test_default_check_refuses_a_float_image_in_0_255_with_the_range_it_read():
         to_float_image(_rows_image(), validate="full")
 
 
-@pytest.mark.parametrize("row, col", [(8, 150), (199, 150), (5, 0), (6, 299), (0, 77)])
+@pytest.mark.parametrize("row, col", [(14, 150), (199, 150), (5, 0), (6, 299), (0, 77)])
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_default_check_finds_non_finite_values_in_the_rows_and_border_it_reads(row, col, bad):
-    # (8, 150): a sampled row; (199, 150): the last row, not on the stride; (5, 0) / (6, 299): unsampled rows,
+    # (14, 150): a sampled row; (199, 150): the last row, not on the stride; (5, 0) / (6, 299): unsampled rows,
     # but the first / last column; (0, 77): the first row
     img = torch.full((3, 200, 300), 0.5)
     img[1, row, col] = bad
@@ -263,7 +263,7 @@ def test_default_check_finds_non_finite_values_in_the_rows_and_border_it_reads(r
 
 def test_full_check_finds_the_single_bad_pixel_the_sample_does_not_read():
     img = torch.full((3, 200, 300), 0.5)
-    img[2, 5, 100] = 2.0  # row 5: between the sampled rows 4 and 8, not on the border
+    img[2, 5, 100] = 2.0  # row 5: between the sampled rows 0 and 7, not on the border
     out = to_float_image(img)  # the default check does not read it: passed on as it is (not clamped)
     assert out[2, 5, 100].item() == 2.0 and out.data_ptr() == img.data_ptr()
     with pytest.raises(ValueError, match=r"^image: expected float values in \[0, 1\], got range \[0.5, 2\]$"):
@@ -273,14 +273,14 @@ def test_full_check_finds_the_single_bad_pixel_the_sample_does_not_read():
     with pytest.raises(ValueError, match="NaN or infinite"):
         to_float_image(img, validate="full")
     assert torch.isnan(to_float_image(img, validate=False)[2, 5, 100])  # False: no check at all
-    img[2, 4, 100] = float("nan")  # row 4 is read by the default check
+    img[2, 7, 100] = float("nan")  # row 7 is read by the default check
     with pytest.raises(ValueError, match="NaN or infinite"):
         to_float_image(img)
 
 
 def test_small_images_are_read_whole_and_uint8_is_never_scanned():
-    img = torch.full((3, 64, 5), 0.5)  # 64 rows: every row is read by the default check
-    img[0, 33, 2] = 1.5
+    img = torch.full((3, 32, 5), 0.5)  # 32 rows: every row is read by the default check
+    img[0, 17, 2] = 1.5
     with pytest.raises(ValueError, match=r"got range \[0.5, 1.5\]"):
         to_float_image(img)
     u8 = torch.full((3, 200, 300), 255, dtype=torch.uint8)
