@@ -47,8 +47,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "SAMPLE_ROWS", "check_validate",
-           "image_to_uint8_hwc", "save_image", "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
+__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "SAMPLE_ROWS", "COLUMN_STRIDE",
+           "check_validate", "image_to_uint8_hwc", "save_image", "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
 
 PathLike = Union[str, os.PathLike]
 ImageLike = Union[Tensor, np.ndarray]
@@ -61,9 +61,13 @@ _TORCH_INT_SCALE = {torch.uint8: 255.0, torch.uint16: 65535.0}
 #: Float images may exceed [0, 1] by this much (rounding of a resize) and are then clamped; beyond it, refused.
 FLOAT_TOLERANCE = 1e-4
 #: The default float check (`to_float_image(validate=True)`) reads every `ceil(H / SAMPLE_ROWS)`-th row, from the
-#: first, plus the last row and the first and last columns: all of an image of at most `SAMPLE_ROWS` rows, about
-#: 1.5 % of a 2160-row frame (about 0.8 ms on a CPU core when the frame is not in cache, half of it the rows).
+#: first, plus the last row and every `COLUMN_STRIDE`-th value of the first and last columns: all of an image of at
+#: most `SAMPLE_ROWS` rows, about 1.5 % of a 2160-row frame (about 0.5 ms on a CPU core when the frame is not in
+#: cache).
 SAMPLE_ROWS = 32
+#: Row step of the default check's reads of the first and last columns (a NaN border is found; one bad border
+#: pixel between two of them is not, as for the pixels between the sampled rows).
+COLUMN_STRIDE = 4
 
 
 def check_validate(value: object, name: str = "validate") -> Union[bool, str]:
@@ -188,12 +192,12 @@ def to_float_image(image: ImageLike, validate: Union[bool, str] = True) -> Tenso
             integer images need no check, whatever the mode:
 
             * True (default): a deterministic sample, every `ceil(H / SAMPLE_ROWS)`-th row from the first, the
-              last row, and the first and last columns, of every channel: the whole image up to `SAMPLE_ROWS`
-              rows, about 1.5 % of the pixels of a 3840 x 2160 frame (under 1 ms on one CPU core; on a GPU
-              one device-to-host read of the sample's range). It catches what the check exists for: a float
-              image in 0-255 instead of 0-1, NaN / inf areas, a border of NaN. Values it does not read are
-              passed on as they are (as with False): a single bad pixel between the sampled rows is not seen,
-              and is not clamped.
+              last row, and every `COLUMN_STRIDE`-th value of the first and last columns, of every channel: the
+              whole image up to `SAMPLE_ROWS` rows, about 1.5 % of the pixels of a 3840 x 2160 frame (under 1 ms
+              on one CPU core; on a GPU one device-to-host read of the sample's range). It catches what the
+              check exists for: a float image in 0-255 instead of 0-1, NaN / inf areas, a border of NaN. Values
+              it does not read are passed on as they are (as with False): a single bad pixel between the sampled
+              rows (or values of the border columns) is not seen, and is not clamped.
             * "full": every value is read (`torch.aminmax`, memory-bound: about 7 ms for a 3840 x 2160 float
               frame on one quiet core of this project's CPU), so a single bad pixel is found; for data of
               unknown origin (`load_image` uses it for float files, `to_uint8_image` for float images).
@@ -241,9 +245,10 @@ def _value_range(image: Tensor, full: bool) -> Tuple[float, float]:
         parts = [image]
     else:
         stride = -(-h // SAMPLE_ROWS)  # ceil: at most SAMPLE_ROWS rows from row 0, every row when h <= SAMPLE_ROWS
-        # the rows, the first and last columns; copied first: a reduction over a strided view is several times
-        # slower than the copy plus a contiguous reduction (and degrades badly with threads on a busy CPU)
-        parts = [image[:, ::stride].contiguous(), image[:, :, ::max(w - 1, 1)].contiguous()]
+        # the rows (reduced in place: each row is contiguous) and every COLUMN_STRIDE-th value of the first and last
+        # columns (copied first; a column reads one value per cache line and per page, which costs more than the
+        # rows on a frame that is not in cache)
+        parts = [image[:, ::stride], image[:, ::COLUMN_STRIDE, ::max(w - 1, 1)].contiguous()]
         if (h - 1) % stride:
             parts.append(image[:, -1:])
     ranges = torch.stack([v for p in parts for v in torch.aminmax(p)]).tolist()  # (lo, hi) per part

@@ -287,9 +287,9 @@ def to_frames(dets: Detections, windows: Tensor, image_index: Tensor) -> Detecti
         windows (LongTensor[n, 4]): x1, y1, x2, y2 of each window in its frame, on the detections' device.
         image_index (LongTensor[n]): the frame of each window.
     """
-    win = windows.index_select(0, dets.image)
+    win = windows.to(dets.boxes.dtype).index_select(0, dets.image)  # converted per window, not per box
     boxes = clip_to_windows(shift_boxes(dets.boxes, win[:, :2]), win)
-    return Detections(boxes, dets.scores, dets.labels, image_index.index_select(0, dets.image), win.to(boxes.dtype))
+    return Detections(boxes, dets.scores, dets.labels, image_index.index_select(0, dets.image), win)
 
 
 def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, image_index: Tensor) -> Detections:
@@ -423,7 +423,8 @@ def merge_per_image(dets: Detections, sizes: Sequence[Tuple[int, int]], spec: Me
     device = dets.boxes.device
     if len(dets):
         frame = torch.tensor([[0, 0, w, h] for h, w in sizes], dtype=dets.boxes.dtype, device=device)
-        boxes = clip_to_windows(dets.boxes, frame[dets.image])
+        # one frame: its window broadcasts (no per-box gather)
+        boxes = clip_to_windows(dets.boxes, frame[0] if n == 1 else frame.index_select(0, dets.image))
         keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
         if score_threshold is not None:
             keep &= dets.scores >= score_threshold

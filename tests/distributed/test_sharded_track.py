@@ -18,7 +18,10 @@ from maritime_sod.outputs import OutputDir
 from .conftest import torchrun
 
 FRAMES = 4
-OPTIONS = ["--camera", "dji_m210_1080p", "--policy", "none", "--device", "cpu", "--no-progress"]
+# a fixed track threshold (the fallback's 0.4), so that the flights give tracks to compare whatever operating
+# threshold the shipped checkpoint stores
+OPTIONS = ["--camera", "dji_m210_1080p", "--policy", "none", "--device", "cpu", "--no-progress",
+           "--track-threshold", "0.4"]
 FILES = ("tracks.mp4", "tracks.csv", "frames.csv", "mot.txt", "tracks.geojson", "tracks.kml")
 
 
