@@ -50,8 +50,8 @@ from ..validation import check_fraction
 __all__ = [
     "ImagesLike", "model_device", "image_list", "prepare_images", "images_for_resize", "image_sizes",
     "Detections", "MergeSpec", "run_model", "flatten_outputs", "to_frames", "detect_windows", "detect_tiles",
-    "detect_resized", "iter_window_batches", "merge_per_image", "rescale", "size_scale", "unscale_results", "apply_size_prior",
-    "resolve_policy", "resolve_camera_arg", "resolve_size_prior", "LazyFrames", "StageTimer",
+    "detect_resized", "iter_window_batches", "merge_per_image", "rescale", "size_scale", "unscale_results",
+    "apply_size_prior", "resolve_policy", "resolve_camera_arg", "resolve_size_prior", "LazyFrames", "StageTimer",
 ]
 
 ImagesLike = Union[Tensor, Sequence[Any]]

@@ -107,15 +107,15 @@ def suppress_fragments(boxes: Tensor, scores: Tensor, windows: Tensor, height: i
         return keep
     b = boxes.float()
     area = box_area(b)
-    cut = (window_cut_mask(b, windows, height, width, margin) & (area > 0)).nonzero().squeeze(1)
+    is_cut = window_cut_mask(b, windows, height, width, margin) & (area > 0)
+    cut = is_cut.nonzero().squeeze(1)
     if cut.numel() == 0:
         return keep
     s = scores.float()
     if pairs is not None:  # both orientations of the given pairs, with a cut box first
         q = torch.cat((pairs[0], pairs[1]))
         j = torch.cat((pairs[1], pairs[0]))
-        mask = torch.zeros_like(keep).index_fill_(0, cut, True)
-        first = mask.index_select(0, q).nonzero().squeeze(1)
+        first = is_cut.index_select(0, q).nonzero().squeeze(1)
         chunks = iter([(q.index_select(0, first), j.index_select(0, first))])
     else:
         # candidate pairs (cut box, any box of positive area near it) from the merge engine's grid: memory grows

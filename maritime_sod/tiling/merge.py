@@ -131,7 +131,7 @@ def _grid(d: Tensor, labels: Optional[Tensor]) -> dict:
     in neighbouring ones; cells are made larger where the boxes are sparse, so that there are about two cells
     per box. Cells are numbered row by row (per label when `labels` is given, labels `0..L-1`) and the boxes
     sorted by cell: a row of three neighbouring cells is one contiguous range of the sorted order,
-    found with a lookup in the cell table, no search. One host read of six numbers.
+    found with a lookup in the cell table, no search. One host read of seven numbers (extent, largest box, labels).
 
     Args:
         d (Tensor[M, 4] float64): boxes of positive area.

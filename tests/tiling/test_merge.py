@@ -420,7 +420,7 @@ def _intersecting_pairs(boxes):
 
 @pytest.mark.parametrize("seed, n, size, max_side", [(0, 300, 900.0, 120.0), (1, 500, 200.0, 15.0),
                                                      (2, 40, 3000.0, 2500.0)])
-def test_candidate_pairs_hold_every_intersecting_pair_once(seed, n, size, max_side):
+def test_candidate_pairs_are_the_intersecting_pairs_each_once(seed, n, size, max_side):
     from maritime_sod.tiling.merge import candidate_pairs
 
     g = torch.Generator().manual_seed(seed)
@@ -430,8 +430,8 @@ def test_candidate_pairs_hold_every_intersecting_pair_once(seed, n, size, max_si
     boxes[3, 3] = boxes[3, 1]  # zero height: in no pair
     i, j = candidate_pairs(boxes)
     got = [(min(a, b), max(a, b)) for a, b in zip(i.tolist(), j.tolist())]
-    assert len(got) == len(set(got)) and all(a != b and 3 not in (a, b) for a, b in got)
-    assert _intersecting_pairs(boxes) <= set(got)
+    assert len(got) == len(set(got))  # each pair once
+    assert set(got) == _intersecting_pairs(boxes) and len(got) > 0  # exactly the intersecting ones
 
 
 def test_candidate_pairs_edge_cases(monkeypatch):
@@ -441,9 +441,11 @@ def test_candidate_pairs_edge_cases(monkeypatch):
     for boxes in (torch.zeros(0, 4), torch.tensor([[0.0, 0.0, 4.0, 4.0]]), one_valid):
         i, j = candidate_pairs(boxes)
         assert i.shape == j.shape == (0,) and i.dtype == torch.int64
-    # two touching boxes (intersection of zero area) may be candidates; two overlapping ones must be
+    # two overlapping boxes are a pair; two that only touch (intersection of zero area) are not
     i, j = candidate_pairs(torch.tensor([[0.0, 0.0, 4.0, 4.0], [3.0, 3.0, 8.0, 8.0]]))
     assert sorted([i.tolist()[0], j.tolist()[0]]) == [0, 1]
+    i, j = candidate_pairs(torch.tensor([[0.0, 0.0, 4.0, 4.0], [4.0, 0.0, 8.0, 4.0]]))
+    assert i.numel() == 0
     monkeypatch.setattr(merge_module, "_DENSE_PAIRS", 10)
     boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0]]).repeat(8, 1)  # 28 pairs > 10: left to the dense paths
     assert candidate_pairs(boxes) is None
