@@ -67,7 +67,7 @@ FLOAT_TOLERANCE = 1e-4
 SAMPLE_ROWS = 32
 #: Row step of the default check's reads of the first and last columns (a NaN border is found; one bad border
 #: pixel between two of them is not, as for the pixels between the sampled rows).
-COLUMN_STRIDE = 4
+COLUMN_STRIDE = 16
 
 
 def check_validate(value: object, name: str = "validate") -> Union[bool, str]:
@@ -239,7 +239,7 @@ def to_float_image(image: ImageLike, validate: Union[bool, str] = True) -> Tenso
 
 def _value_range(image: Tensor, full: bool) -> Tuple[float, float]:
     """(min, max) of Tensor[C, H, W] (`full`) or of its sample (`to_float_image`, `validate=True`); NaN if any
-    value read is NaN (`torch.aminmax` propagates it), +-inf if one is infinite. One host read."""
+    value read is NaN (`amin` / `amax` / `aminmax` propagate it), +-inf if one is infinite. One host read."""
     h, w = int(image.shape[-2]), int(image.shape[-1])
     if full:
         parts = [image]
@@ -251,7 +251,10 @@ def _value_range(image: Tensor, full: bool) -> Tuple[float, float]:
         parts = [image[:, ::stride], image[:, ::COLUMN_STRIDE, ::max(w - 1, 1)].contiguous()]
         if (h - 1) % stride:
             parts.append(image[:, -1:])
-    ranges = torch.stack([v for p in parts for v in torch.aminmax(p)]).tolist()  # (lo, hi) per part
+    # one pass over a contiguous part; amin and amax read a strided view (the sampled rows) where it lies, where
+    # `torch.aminmax` would copy it first
+    ranges = torch.stack([v for p in parts for v in (torch.aminmax(p) if p.is_contiguous() else (p.amin(), p.amax()))
+                          ]).tolist()  # (lo, hi) per part
     los, his = ranges[0::2], ranges[1::2]
     if any(math.isnan(v) for v in ranges):
         return math.nan, math.nan

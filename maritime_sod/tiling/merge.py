@@ -382,10 +382,13 @@ def candidate_pairs(boxes: Tensor) -> Optional[Tuple[Tensor, Tensor]]:
     rows, cols = next(_candidate_chunks(plan, plan["total"]))  # one chunk: every pair
     # only the pairs that intersect with a positive area (the grid's candidates are a few times more): every later
     # pass over the pairs is that much cheaper
-    sb = plan["sb"]
-    a, c = sb.index_select(0, rows), sb.index_select(0, cols)
-    meet = ((torch.minimum(a[:, 2], c[:, 2]) > torch.maximum(a[:, 0], c[:, 0]))
-            & (torch.minimum(a[:, 3], c[:, 3]) > torch.maximum(a[:, 1], c[:, 1]))).nonzero().squeeze(1)
+    # per coordinate: gathers into contiguous rows (cheaper than gathering boxes and reading strided columns)
+    x1, y1, x2, y2 = plan["sb"].t().contiguous().unbind(0)
+    meet = torch.minimum(x2.index_select(0, rows), x2.index_select(0, cols)) \
+        > torch.maximum(x1.index_select(0, rows), x1.index_select(0, cols))
+    meet &= torch.minimum(y2.index_select(0, rows), y2.index_select(0, cols)) \
+        > torch.maximum(y1.index_select(0, rows), y1.index_select(0, cols))
+    meet = meet.nonzero().squeeze(1)
     source = plan["valid"].index_select(0, plan["perm"])
     return source.index_select(0, rows.index_select(0, meet)), source.index_select(0, cols.index_select(0, meet))
 

@@ -235,8 +235,8 @@ def test_validate_false_skips_the_float_range_scan():
 # ------------------------------------------------------------------------- float check: row sample vs "full"
 def _rows_image():
     """Tensor[3, 200, 300] whose value is the row index: a float frame in 0-255 by mistake. The default check
-    reads every ceil(200 / 32) = 7th row (0, 7, ..., 196), the last row 199 and every 4th value (rows 0, 4, ...)
-    of the columns 0 and 299."""
+    reads every ceil(200 / 32) = 7th row (0, 7, ..., 196), the last row 199 and every 16th value (rows 0, 16,
+    ...) of the columns 0 and 299."""
     return torch.arange(200, dtype=torch.float32)[None, :, None].expand(3, 200, 300).contiguous()
 
 
@@ -251,11 +251,11 @@ def test_default_check_refuses_a_float_image_in_0_255_with_the_range_it_read():
         to_float_image(_rows_image(), validate="full")
 
 
-@pytest.mark.parametrize("row, col", [(14, 150), (199, 150), (8, 0), (12, 299), (0, 77)])
+@pytest.mark.parametrize("row, col", [(14, 150), (199, 150), (16, 0), (32, 299), (0, 77)])
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_default_check_finds_non_finite_values_in_the_rows_and_border_it_reads(row, col, bad):
     # (14, 150): a sampled row; (199, 150): the last row, not on the stride; (8, 0) / (12, 299): unsampled rows,
-    # but the first / last column on its 4-row step; (0, 77): the first row
+    # but the first / last column on its 16-row step; (0, 77): the first row
     img = torch.full((3, 200, 300), 0.5)
     img[1, row, col] = bad
     with pytest.raises(ValueError, match=r"^image: expected finite float values in \[0, 1\], got NaN or infinite"):
@@ -274,6 +274,9 @@ def test_full_check_finds_the_single_bad_pixel_the_sample_does_not_read():
     with pytest.raises(ValueError, match="NaN or infinite"):
         to_float_image(img, validate="full")
     assert torch.isnan(to_float_image(img, validate=False)[2, 5, 100])  # False: no check at all
+    img[2, 5, 100] = 0.5
+    img[0, 8, 0] = float("nan")  # the first column, between its reads at rows 0 and 16: not read by default
+    assert torch.isnan(to_float_image(img)[0, 8, 0])
     img[2, 7, 100] = float("nan")  # row 7 is read by the default check
     with pytest.raises(ValueError, match="NaN or infinite"):
         to_float_image(img)
