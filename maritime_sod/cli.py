@@ -20,6 +20,7 @@ from typing import List, Optional
 # Subcommand modules, in the order they are listed by --help.
 COMMANDS: List[str] = [
     "train_detector",
+    "average_weights",
     "calibrate_detector",
     "detect",
     "train_vae",

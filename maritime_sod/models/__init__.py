@@ -7,7 +7,7 @@ mode returns `list[dict(boxes, scores, labels)]`) plugs into `SlicedDetector`, `
 from .factory import (DEFAULT_PRESET, DETECTOR_PRESETS, DetectorConfig, NativeScaleTransform, build_detector,
                       get_detector_config)
 from .sliced import AltitudeAwareDetector, SlicedDetector, prepare_images
-from .checkpoint import default_weights_path, load_checkpoint, load_detector, save_checkpoint
+from .checkpoint import average_checkpoints, default_weights_path, load_checkpoint, load_detector, save_checkpoint
 from .augment import AugmentConfig
 from .training import TrainConfig, evaluate_detector, train
 from .two_stage import TwoStageDetector
@@ -17,7 +17,7 @@ from .pipeline import FieldDetector, build_field_detector, calibrate_operating_t
 __all__ = [
     "build_detector", "DETECTOR_PRESETS", "DetectorConfig", "get_detector_config", "DEFAULT_PRESET",
     "NativeScaleTransform", "SlicedDetector", "AltitudeAwareDetector", "prepare_images",
-    "load_detector", "save_checkpoint", "load_checkpoint", "default_weights_path",
+    "load_detector", "save_checkpoint", "load_checkpoint", "default_weights_path", "average_checkpoints",
     "AugmentConfig", "TrainConfig", "train", "evaluate_detector", "TwoStageDetector",
     "SizePrior", "FieldDetector", "build_field_detector", "calibrate_operating_threshold",
 ]

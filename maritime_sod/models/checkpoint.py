@@ -16,7 +16,7 @@ objects is refused before anything in it runs, a VAE checkpoint or any other fil
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Dict, Optional, Tuple, Union
+from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import nn
@@ -24,7 +24,8 @@ from torch import nn
 from ..classes import CLASS_NAMES, NUM_CLASSES
 from .factory import DEFAULT_PRESET, build_detector
 
-__all__ = ["save_checkpoint", "load_checkpoint", "load_detector", "default_weights_path", "CHECKPOINT_FORMAT"]
+__all__ = ["save_checkpoint", "load_checkpoint", "load_detector", "default_weights_path", "average_checkpoints",
+           "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = "maritime_sod.detector"
 _VERSION = 1
@@ -141,3 +142,53 @@ def load_detector(path: Optional[PathLike] = None, device: Optional[Union[str, t
             raise ValueError(f"overrides: expected some of {list(allowed)}, got {k!r}")
         setattr(model, k, v)
     return model
+
+
+def average_checkpoints(paths: Sequence[PathLike], out: PathLike) -> Path:
+    """Average the weights of detectors fine-tuned from one starting point (a "model soup", Wortsman et al.
+    2022) and write them as one checkpoint.
+
+    Every floating-point entry of the state dicts (weights, biases, batch-norm running statistics) is the mean of
+    the checkpoints' entries; integer entries (batch-norm step counters) are the first checkpoint's. Averaging is
+    only meaningful for models that share a starting point (e.g. fine-tunes of one checkpoint on different data
+    or seeds); it is checked only that the models are the same (preset, class count, options, entry names and
+    shapes). The written checkpoint has no optimizer or schedule state (it resumes nothing) and the first
+    checkpoint's `meta` with `weight_average_of` (the paths) added and `operating_threshold` removed (the
+    threshold of one member does not hold for the average: run `maritime-sod calibrate-detector` on it).
+
+    Args:
+        paths: two or more checkpoints written by :func:`save_checkpoint`.
+        out: output file (written atomically).
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: fewer than two paths, or checkpoints of different models (the message names the first two
+            files that differ and how).
+    """
+    from ..checkpoint_io import write_checkpoint
+
+    paths = [Path(p) for p in paths]
+    if len(paths) < 2:
+        raise ValueError(f"paths: expected two or more checkpoints to average, got {len(paths)}")
+    loaded = [load_checkpoint(p) for p in paths]
+    (model, first), states = loaded[0], [m.state_dict() for m, _ in loaded]
+    for path, (_, ck), state in zip(paths[1:], loaded[1:], states[1:]):
+        if ck["model"] != first["model"]:
+            raise ValueError(f"checkpoint {str(path)!r}: expected the model of {str(paths[0])!r} "
+                             f"({first['model']}), got {ck['model']}")
+        shapes = {k: tuple(v.shape) for k, v in state.items()}
+        expected = {k: tuple(v.shape) for k, v in states[0].items()}
+        if shapes != expected:
+            diff = sorted(set(shapes.items()) ^ set(expected.items()))[:3]
+            raise ValueError(f"checkpoint {str(path)!r}: expected the entries of {str(paths[0])!r}, "
+                             f"they differ in {diff}")
+    average = {k: (torch.stack([s[k] for s in states]).mean(0) if v.is_floating_point() else v)
+               for k, v in states[0].items()}
+    model.load_state_dict(average)
+    meta = {k: v for k, v in dict(first.get("meta", {})).items() if k != "operating_threshold"}
+    meta["weight_average_of"] = [str(p) for p in paths]
+    out = Path(out)
+    save_checkpoint(out, model, meta=meta)
+    return out

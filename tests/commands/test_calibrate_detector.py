@@ -1,5 +1,6 @@
 """maritime-sod calibrate-detector: the operating threshold is chosen on frames and stored in the checkpoint."""
 import pytest
+import torch
 
 from maritime_sod.cli import main
 
@@ -34,3 +35,22 @@ def test_calibrate_detector_errors(tmp_path, capsys):
     assert main(["calibrate-detector", "--weights", str(tmp_path / "none.pt"), "--val", "x.json",
                  "--out", str(tmp_path / "o.pt")]) == 2
     assert "--weights: no such file" in capsys.readouterr().err
+
+
+def test_average_weights_command(tmp_path, capsys):
+    from maritime_sod.models import build_detector, load_checkpoint, save_checkpoint
+
+    small = dict(widths=(8, 16, 16, 16), depths=(0, 0, 0, 0), strides=(4, 8, 16), fpn_channels=16)
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        paths.append(str(save_checkpoint(tmp_path / f"m{seed}.pt", build_detector("fcos_tiny", **small))))
+    out = tmp_path / "avg.pt"
+    assert main(["average-weights", *paths, "--out", str(out)]) == 0
+    assert "averaged 2 checkpoints into" in capsys.readouterr().out
+    _, ckpt = load_checkpoint(out)
+    assert ckpt["meta"]["weight_average_of"] == paths
+    assert main(["average-weights", paths[0], "--out", str(out)]) == 2
+    assert "CKPT: expected two or more checkpoints to average, got 1" in capsys.readouterr().err
+    assert main(["average-weights", paths[0], str(tmp_path / "none.pt"), "--out", str(out)]) == 2
+    assert "CKPT: no such file" in capsys.readouterr().err

@@ -75,3 +75,49 @@ def test_shipped_weights_load_by_default():
     with torch.inference_mode():
         out = model([torch.rand(3, 64, 64)])
     assert set(out[0]) == {"boxes", "scores", "labels"}
+
+
+# ------------------------------------------------------------------------------------------ weight averaging
+def _perturbed(seed):
+    torch.manual_seed(seed)
+    model = build_detector("fcos_tiny", **_SMALL)
+    with torch.no_grad():
+        for t in model.state_dict().values():
+            if t.is_floating_point():
+                t.add_(torch.randn_like(t))
+            else:
+                t.fill_(seed + 1)  # batch-norm step counters: distinguishable per model
+    return model
+
+
+def test_average_checkpoints_is_the_mean_of_every_float_entry(tmp_path):
+    from maritime_sod.models import average_checkpoints
+
+    a, b, c = _perturbed(1), _perturbed(2), _perturbed(3)
+    paths = [save_checkpoint(tmp_path / f"{n}.pt", m, meta={"run": n, "operating_threshold": {"threshold": 0.5}})
+             for n, m in (("a", a), ("b", b), ("c", c))]
+    out = average_checkpoints(paths, tmp_path / "avg.pt")
+    avg, ckpt = load_checkpoint(out)
+    sa, sb, sc, got = a.state_dict(), b.state_dict(), c.state_dict(), avg.state_dict()
+    floats = [k for k, v in sa.items() if v.is_floating_point()]
+    ints = [k for k, v in sa.items() if not v.is_floating_point()]
+    assert floats and ints  # weights and batch-norm counters both present
+    for k in floats:
+        torch.testing.assert_close(got[k], (sa[k] + sb[k] + sc[k]) / 3)
+    for k in ints:
+        assert torch.equal(got[k], sa[k]) and int(got[k]) == 2  # the first checkpoint's counter (seed 1 + 1)
+    assert ckpt["meta"]["run"] == "a" and "operating_threshold" not in ckpt["meta"]
+    assert ckpt["meta"]["weight_average_of"] == [str(p) for p in paths]
+    assert "optimizer" not in ckpt and "scheduler" not in ckpt
+
+
+def test_average_checkpoints_errors(tmp_path):
+    from maritime_sod.models import average_checkpoints
+
+    a = save_checkpoint(tmp_path / "a.pt", _perturbed(1))
+    with pytest.raises(ValueError, match=r"^paths: expected two or more checkpoints to average, got 1$"):
+        average_checkpoints([a], tmp_path / "o.pt")
+    other = save_checkpoint(tmp_path / "b.pt", build_detector("fcos_tiny", **{**_SMALL, "fpn_channels": 24}))
+    with pytest.raises(ValueError, match=r"checkpoint '.*b\.pt': expected the model of '.*a\.pt'"):
+        average_checkpoints([a, other], tmp_path / "o.pt")
+    assert not (tmp_path / "o.pt").exists()
