@@ -62,8 +62,8 @@ _TORCH_INT_SCALE = {torch.uint8: 255.0, torch.uint16: 65535.0}
 FLOAT_TOLERANCE = 1e-4
 #: The default float check (`to_float_image(validate=True)`) reads every `ceil(H / SAMPLE_ROWS)`-th row, from the
 #: first, plus the last row and every `COLUMN_STRIDE`-th value of the first and last columns: all of an image of at
-#: most `SAMPLE_ROWS` rows, about 1.5 % of a 2160-row frame (about 0.5 ms on a CPU core when the frame is not in
-#: cache).
+#: most `SAMPLE_ROWS` rows, about 1.5 % of a 2160-row frame (under 1 ms on a CPU core when the frame is not in
+#: cache: `python -m benchmarks.bench_overhead`, `SlicedDetector` against `validate=False`).
 SAMPLE_ROWS = 32
 #: Row step of the default check's reads of the first and last columns (a NaN border is found; one bad border
 #: pixel between two of them is not, as for the pixels between the sampled rows).
@@ -245,9 +245,8 @@ def _value_range(image: Tensor, full: bool) -> Tuple[float, float]:
         parts = [image]
     else:
         stride = -(-h // SAMPLE_ROWS)  # ceil: at most SAMPLE_ROWS rows from row 0, every row when h <= SAMPLE_ROWS
-        # the rows (reduced in place: each row is contiguous) and every COLUMN_STRIDE-th value of the first and last
-        # columns (copied first; a column reads one value per cache line and per page, which costs more than the
-        # rows on a frame that is not in cache)
+        # the rows and every COLUMN_STRIDE-th value of the first and last columns (copied first; a column reads one
+        # value per cache line and per page, which costs more than the rows on a frame that is not in cache)
         parts = [image[:, ::stride], image[:, ::COLUMN_STRIDE, ::max(w - 1, 1)].contiguous()]
         if (h - 1) % stride:
             parts.append(image[:, -1:])

@@ -59,9 +59,9 @@ class SlicedDetector(nn.Module):
         score_threshold: drop predictions below this score before merging (`None`: keep what the model
             returns).
         validate: check float images for values outside [0, 1] or NaN (`maritime_sod.data.image.to_float_image`):
-            True (default) reads a deterministic sample (every `ceil(H / 32)`-th row, the last row, every 4th
-            value of the first and last columns: about 1.5 % of a 3840 x 2160 frame, under 1 ms on one CPU core, and one
-            device-to-host read on a GPU), which catches a float frame in 0-255 and NaN / inf areas but not a
+            True (default) reads `to_float_image`'s deterministic sample (every `ceil(H / SAMPLE_ROWS)`-th row,
+            the last row, every `COLUMN_STRIDE`-th value of the first and last columns: about 1.5 % of a 3840 x
+            2160 frame, under 1 ms on one CPU core, and one device-to-host read on a GPU), which catches a float frame in 0-255 and NaN / inf areas but not a
             single bad pixel between the sampled rows; "full" reads every value (about 7 ms per 3840 x 2160
             frame on a quiet core); False skips the check for float frames known to be in range (from
             `load_image`, a decoder's uint8 divided by 255, this package's own resizes). uint8 frames never need

@@ -254,7 +254,7 @@ def test_default_check_refuses_a_float_image_in_0_255_with_the_range_it_read():
 @pytest.mark.parametrize("row, col", [(14, 150), (199, 150), (16, 0), (32, 299), (0, 77)])
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_default_check_finds_non_finite_values_in_the_rows_and_border_it_reads(row, col, bad):
-    # (14, 150): a sampled row; (199, 150): the last row, not on the stride; (8, 0) / (12, 299): unsampled rows,
+    # (14, 150): a sampled row; (199, 150): the last row, not on the stride; (16, 0) / (32, 299): unsampled rows,
     # but the first / last column on its 16-row step; (0, 77): the first row
     img = torch.full((3, 200, 300), 0.5)
     img[1, row, col] = bad
