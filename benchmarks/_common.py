@@ -5,7 +5,8 @@ import os
 import platform
 import statistics
 import time
-from typing import Callable, Dict
+from pathlib import Path
+from typing import Callable, Dict, Optional
 
 import torch
 
@@ -72,3 +73,21 @@ def pyplot():
         print("matplotlib is not installed: no plot (pip install 'maritime_sod[plots]')", file=sys.stderr)
         return None
     return plt
+
+
+def own_data_dir(script: str, coco: str) -> Path:
+    """Default output folder of a benchmark run on the user's own annotations (`--coco FILE`):
+    `runs/<script>_<file stem>` under the current directory, so such a run never overwrites the shipped results
+    in `benchmarks/results/` (an explicit `--out-dir` / `--out` still goes where it says)."""
+    return Path("runs") / f"{script}_{Path(coco).stem}"
+
+
+def default_output(given: Optional[str], shipped: Path, script: str, coco: Optional[str]) -> Path:
+    """`given` when the user named an output, else `shipped` for the built-in test set and
+    `own_data_dir(script, coco)` (plus `shipped`'s file name when it is a file) for `--coco`."""
+    if given is not None:
+        return Path(given)
+    if coco is None:
+        return shipped
+    own = own_data_dir(script, coco)
+    return own / shipped.name if shipped.suffix else own

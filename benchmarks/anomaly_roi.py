@@ -450,7 +450,9 @@ def main(argv=None) -> int:
         png = plot(result, out.with_suffix(".png"))
         if png:
             result["figure"] = png.name
-    out.write_text(json.dumps(result, indent=1))
+    from maritime_sod.outputs import atomic_write_json
+
+    atomic_write_json(out, result, indent=1)
     for name, m in result["methods"].items():
         ov = m["overall"]
         print(f"{name}: AUROC {ov['pixel_auroc']}, recall {ov['object_recall']}, flagged boxes {ov['flagged_boxes']}, "

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import os
 import platform
 import statistics
@@ -206,7 +205,9 @@ def main(argv=None) -> int:
     }
     report["machine"]["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=1))
+    from maritime_sod.outputs import atomic_write_json
+
+    atomic_write_json(args.out, report, indent=1)
     for r in report["results"]:
         s = r["sliced"]
         print(f"{r['device']}: {r['ms_per_tile_batch1']} ms/tile (batch 1), {r['ms_per_tile_batch8']} ms/tile "

@@ -388,7 +388,9 @@ def main(argv: List[str] | None = None) -> int:
         "markdown": table,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2) + "\n")
+    from maritime_sod.outputs import atomic_write_text
+
+    atomic_write_text(args.out, json.dumps(payload, indent=2) + "\n")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

@@ -45,7 +45,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         "command": "python -m benchmarks.bench_synthetic " + " ".join(sys.argv[1:]),
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    from maritime_sod.outputs import atomic_write_text
+
+    atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
     print(f"{args.camera} {image.shape[1]}x{image.shape[0]}: median {result['median_wall_s']:.2f} s wall, "
           f"{result['median_cpu_s']:.2f} s CPU per frame over {args.num_images} frames")
     return 0

@@ -41,7 +41,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import nn
 
-from benchmarks._common import machine_info, pyplot
+from benchmarks._common import default_output, machine_info, pyplot
 from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco_results
 from maritime_sod.eval import ERROR_TYPES, analyze_errors, evaluate_coco, false_positive_causes, recall_at_fppi
 from maritime_sod.models import SlicedDetector
@@ -242,7 +242,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--images", default=None, help="image folder of --coco")
     parser.add_argument("--limit", type=int, default=None, help="first N images only")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--out", default=None,
+                        help="JSON to write, the PNG beside it (default: benchmarks/results/detector_diagnostics.json "
+                             "for the built-in test set; with --coco runs/detector_diagnostics_<annotation file "
+                             "stem>/detector_diagnostics.json under the current directory)")
     args = parser.parse_args(argv)
     if args.limit is not None and args.limit < 1:
         parser.error(f"--limit: expected a positive count, got {args.limit}")
@@ -250,9 +253,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error("--images: required with --coco")
     if args.threads:
         torch.set_num_threads(args.threads)
+    from maritime_sod.outputs import atomic_write_json
+
+    args.out = default_output(args.out, RESULTS, "detector_diagnostics", args.coco)
     result = run(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1))
+    atomic_write_json(args.out, result, indent=1)
     png = plot(result, args.out.with_suffix(".png"))
     for section in ("cap", "merge", "ignore_larger_than"):
         for name, row in result[section].items():

@@ -183,9 +183,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             runs.append(run_levers(wpath, ann, args.limit))
     result = {"machine": machine_info(), "runs": runs}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    tmp.replace(args.out)
+    from maritime_sod.outputs import atomic_write_text
+
+    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
     print(markdown(result))
     print(f"wrote {args.out}")
     return 0

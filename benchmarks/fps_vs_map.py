@@ -37,7 +37,9 @@ the predictions and writes the accuracy rows to ``fps_vs_map_accuracy.json``; fp
 (distributed)" there (timings stay single-process: ranks share the machine) and no plot is drawn.
 
 Outputs: a markdown table on stdout, ``benchmarks/results/fps_vs_map.json`` and, when matplotlib is installed,
-``benchmarks/results/fps_vs_map.png``.
+``benchmarks/results/fps_vs_map.png`` (written atomically, ``maritime_sod.outputs``). With ``--coco`` they go to
+``runs/fps_vs_map_<annotation file stem>/`` under the current directory instead, so a run on your own data never
+replaces the shipped results; ``--out-dir`` chooses the folder in both cases.
 """
 from __future__ import annotations
 
@@ -53,7 +55,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import torch
 
-from benchmarks._common import machine_summary, pyplot
+from benchmarks._common import default_output, machine_summary, pyplot
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
@@ -545,7 +547,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--merge", default=DEFAULT_MERGE["merge"], help="greedy_nmm | nmm | nms | none (default nms)")
     p.add_argument("--match-metric", default=DEFAULT_MERGE["match_metric"], help="iou | ios (default iou)")
     p.add_argument("--match-threshold", type=float, default=DEFAULT_MERGE["match_threshold"])
-    p.add_argument("--out-dir", default=str(RESULTS), help="where the JSON and PNG go")
+    p.add_argument("--out-dir", default=None,
+                   help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "
+                        "--coco runs/fps_vs_map_<annotation file stem> under the current directory, so a run on "
+                        "your own data never overwrites the shipped results)")
     p.add_argument("--bootstrap", type=int, default=DEFAULT_BOOTSTRAP, metavar="B",
                    help=f"paired bootstrap resamples for the intervals against {BASELINE_ROW} "
                         f"(default {DEFAULT_BOOTSTRAP}; 0 disables)")
@@ -565,10 +570,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     result = run_benchmark(args)
     if result is None:  # --distributed, rank > 0: rank 0 writes
         return 0
-    out_dir = Path(args.out_dir)
+    from maritime_sod.outputs import atomic_write_text
+
+    out_dir = default_output(args.out_dir, RESULTS, "fps_vs_map", args.coco)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = "fps_vs_map_accuracy.json" if args.distributed else "fps_vs_map.json"
-    (out_dir / name).write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_text(out_dir / name, json.dumps(result, indent=2) + "\n")
     print(markdown_table(result))
     png = None if args.distributed else plot(result, out_dir / "fps_vs_map.png")
     print(f"\nwrote {out_dir / name}" + (f" and {png}" if png else ""), file=sys.stderr)

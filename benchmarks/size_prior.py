@@ -92,9 +92,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f"all: {res['rejected']} of {res['boxes']} real boxes with an altitude rejected "
           f"({100 * res['rejected_share']:.2f} %); defaults match the derivation: {res['defaults_match_derivation']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(json.dumps(res, indent=1) + "\n")
-    tmp.replace(args.out)
+    from maritime_sod.outputs import atomic_write_text
+
+    atomic_write_text(args.out, json.dumps(res, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
 

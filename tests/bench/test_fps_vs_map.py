@@ -161,3 +161,25 @@ def test_detector_diagnostics_runs_and_replays_the_same_predictions(tiny_setup, 
     assert out.with_suffix(".png").stat().st_size > 0
     with pytest.raises(SystemExit):
         detector_diagnostics.main(["--limit", "0"])
+
+
+def test_own_annotations_never_overwrite_the_shipped_results(tiny_setup, tmp_path, monkeypatch):
+    """`--coco` without `--out-dir` / `--out` writes under ./runs/<script>_<annotation stem>, not into
+    benchmarks/results (whose files stay byte for byte as they were)."""
+    from benchmarks import detector_diagnostics
+
+    ann, images, ckpt, _ = tiny_setup
+    shipped = [fps_vs_map.RESULTS / "fps_vs_map.json", detector_diagnostics.RESULTS]
+    before = [p.read_bytes() if p.exists() else None for p in shipped]
+    monkeypatch.chdir(tmp_path)
+    assert fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2",
+                            "--bootstrap", "0"]) == 0
+    assert detector_diagnostics.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt),
+                                      "--limit", "1"]) == 0
+    own = json.loads((tmp_path / "runs" / f"fps_vs_map_{ann.stem}" / "fps_vs_map.json").read_text())
+    assert [r["setup"] for r in own["rows"]] == ["dss_v2"]
+    diag = tmp_path / "runs" / f"detector_diagnostics_{ann.stem}" / "detector_diagnostics.json"
+    assert json.loads(diag.read_text())["images"] == 1
+    assert [p.read_bytes() if p.exists() else None for p in shipped] == before
+    # no temporary file is left beside what was written
+    assert not [p for p in (tmp_path / "runs").rglob("*") if ".tmp" in p.name]
