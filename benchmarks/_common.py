@@ -59,6 +59,25 @@ def median_seconds(fn: Callable[[], object], device: torch.device, repeat: int, 
     return statistics.median(times)
 
 
+def save_figure(fig, path, dpi: int = 100) -> Path:
+    """Render `fig` as PNG in memory and write it to `path` atomically (`maritime_sod.outputs`), so an interrupted
+    run never leaves a half-written plot where the previous one was; closes the figure. Returns the path."""
+    import io
+
+    from maritime_sod.outputs import atomic_write_bytes
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=dpi)
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
 def pyplot():
     """matplotlib.pyplot on the non-interactive Agg backend, or None (with a message) when matplotlib is missing:
     the benchmarks then write their JSON only."""

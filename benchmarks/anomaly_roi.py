@@ -49,7 +49,7 @@ from typing import Dict, List, Optional
 import numpy as np
 import torch
 
-from benchmarks._common import pyplot
+from benchmarks._common import pyplot, save_figure
 
 ROOT = Path(__file__).resolve().parent.parent
 CACHE = ROOT / "cache" / "anomaly_roi"
@@ -401,9 +401,7 @@ def plot(result: dict, path: Path) -> Optional[Path]:
     fig.suptitle(f"anomaly ROI proposal, synthetic 'default' set ({result['images']} images)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)
 
 
 def main(argv=None) -> int:

@@ -50,7 +50,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
-from benchmarks._common import machine_info, machine_summary, pyplot
+from benchmarks._common import machine_info, machine_summary, pyplot, save_figure
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
@@ -458,9 +458,7 @@ def plot(result: dict, path: Path) -> Optional[Path]:
     axes[2].set_xlabel("metres")
     fig.suptitle(result["machine_summary"], fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -41,7 +41,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import nn
 
-from benchmarks._common import default_output, machine_info, pyplot
+from benchmarks._common import default_output, machine_info, pyplot, save_figure
 from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco_results
 from maritime_sod.eval import ERROR_TYPES, analyze_errors, evaluate_coco, false_positive_causes, recall_at_fppi
 from maritime_sod.models import SlicedDetector
@@ -224,9 +224,7 @@ def plot(result: dict, path: Path) -> Optional[Path]:
                  f"predictions: {result.get('predictions', '')}\n"
                  f"{analysis['note']}", fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def redraw(json_path: Path = RESULTS) -> Optional[Path]:

@@ -55,7 +55,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import torch
 
-from benchmarks._common import default_output, machine_summary, pyplot
+from benchmarks._common import default_output, machine_summary, pyplot, save_figure
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
@@ -529,9 +529,7 @@ def plot(result: dict, path: Path) -> Optional[Path]:
     fig.legend(handles, labels, loc="center right", fontsize=9, frameon=False)
     fig.suptitle(f"{result['annotations']}, {result['images']} images, {result['machine']}", fontsize=8)
     fig.tight_layout(rect=(0, 0, 0.86, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
