@@ -73,9 +73,7 @@ def save_figure(fig, path, dpi: int = 100) -> Path:
         import matplotlib.pyplot as plt
 
         plt.close(fig)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return atomic_write_bytes(path, buf.getvalue())
+    return atomic_write_bytes(path, buf.getvalue())  # creates the folder
 
 
 def pyplot():
@@ -94,19 +92,14 @@ def pyplot():
     return plt
 
 
-def own_data_dir(script: str, coco: str) -> Path:
-    """Default output folder of a benchmark run on the user's own annotations (`--coco FILE`):
-    `runs/<script>_<file stem>` under the current directory, so such a run never overwrites the shipped results
-    in `benchmarks/results/` (an explicit `--out-dir` / `--out` still goes where it says)."""
-    return Path("runs") / f"{script}_{Path(coco).stem}"
-
-
 def default_output(given: Optional[str], shipped: Path, script: str, coco: Optional[str]) -> Path:
-    """`given` when the user named an output, else `shipped` for the built-in test set and
-    `own_data_dir(script, coco)` (plus `shipped`'s file name when it is a file) for `--coco`."""
+    """Where a benchmark writes: `given` when the user named an output; else `shipped` (a folder, or a file) for
+    the built-in test set; else, for a run on the user's own annotations (`--coco FILE`), `runs/<script>_<FILE
+    stem>` under the current directory (with `shipped`'s file name when `shipped` is a file), so such a run never
+    replaces the shipped results in `benchmarks/results/`."""
     if given is not None:
         return Path(given)
     if coco is None:
         return shipped
-    own = own_data_dir(script, coco)
+    own = Path("runs") / f"{script}_{Path(coco).stem}"
     return own / shipped.name if shipped.suffix else own

@@ -50,6 +50,7 @@ import numpy as np
 import torch
 
 from benchmarks._common import pyplot, save_figure
+from maritime_sod.outputs import atomic_write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 CACHE = ROOT / "cache" / "anomaly_roi"
@@ -400,7 +401,6 @@ def plot(result: dict, path: Path) -> Optional[Path]:
     axes[2].legend(fontsize=8)
     fig.suptitle(f"anomaly ROI proposal, synthetic 'default' set ({result['images']} images)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
     return save_figure(fig, path, dpi=90)
 
 
@@ -443,13 +443,10 @@ def main(argv=None) -> int:
         pass
     result = run(args)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     if not args.no_plot:
         png = plot(result, out.with_suffix(".png"))
         if png:
             result["figure"] = png.name
-    from maritime_sod.outputs import atomic_write_json
-
     atomic_write_json(out, result, indent=1)
     for name, m in result["methods"].items():
         ov = m["overall"]

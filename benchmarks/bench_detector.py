@@ -36,6 +36,7 @@ from torch import nn
 
 from benchmarks._common import median_seconds
 from maritime_sod.models import SlicedDetector, build_detector, default_weights_path, load_detector
+from maritime_sod.outputs import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_detector.json"
 
@@ -204,9 +205,6 @@ def main(argv=None) -> int:
         "results": [run(d, args.preset, args.weights, args.repeat, args.batches) for d in devices],
     }
     report["machine"]["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    from maritime_sod.outputs import atomic_write_json
-
     atomic_write_json(args.out, report, indent=1)
     for r in report["results"]:
         s = r["sliced"]

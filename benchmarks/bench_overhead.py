@@ -46,6 +46,7 @@ from torch import nn
 
 from benchmarks._common import machine_info, median_seconds
 from maritime_sod.models import SlicedDetector
+from maritime_sod.outputs import atomic_write_text
 from maritime_sod.tiling import greedy_nmm, iter_tile_batches, iter_tile_views, shift_boxes, tile_grid
 
 HEIGHT, WIDTH, TILE, OVERLAP = 2160, 3840, 640, 0.2
@@ -387,9 +388,6 @@ def main(argv: List[str] | None = None) -> int:
         "conversions_ms": conversions,
         "markdown": table,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    from maritime_sod.outputs import atomic_write_text
-
     atomic_write_text(args.out, json.dumps(payload, indent=2) + "\n")
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

@@ -15,6 +15,7 @@ from typing import List, Optional
 
 from benchmarks._common import machine_info
 from maritime_sod.data.synthetic import render_scene
+from maritime_sod.outputs import atomic_write_text
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -44,9 +45,6 @@ def main(argv: Optional[List[str]] = None) -> int:
         "machine": machine_info(),
         "command": "python -m benchmarks.bench_synthetic " + " ".join(sys.argv[1:]),
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    from maritime_sod.outputs import atomic_write_text
-
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
     print(f"{args.camera} {image.shape[1]}x{image.shape[0]}: median {result['median_wall_s']:.2f} s wall, "
           f"{result['median_cpu_s']:.2f} s CPU per frame over {args.num_images} frames")

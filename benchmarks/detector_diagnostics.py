@@ -46,6 +46,7 @@ from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco
 from maritime_sod.eval import ERROR_TYPES, analyze_errors, evaluate_coco, false_positive_causes, recall_at_fppi
 from maritime_sod.models import SlicedDetector
 from maritime_sod.models.checkpoint import default_weights_path, load_checkpoint
+from maritime_sod.outputs import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "detector_diagnostics.json"
 KEYS = ("AP", "AP50", "AP50_small", "AP50_medium", "AP50_large")
@@ -251,11 +252,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error("--images: required with --coco")
     if args.threads:
         torch.set_num_threads(args.threads)
-    from maritime_sod.outputs import atomic_write_json
-
     args.out = default_output(args.out, RESULTS, "detector_diagnostics", args.coco)
     result = run(args)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out, result, indent=1)
     png = plot(result, args.out.with_suffix(".png"))
     for section in ("cap", "merge", "ignore_larger_than"):

@@ -48,6 +48,7 @@ from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, p
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, FALLBACK_THRESHOLD, FieldDetector,
                                           stored_operating_threshold)
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
+from maritime_sod.outputs import atomic_write_text
 from maritime_sod.tiling.fragments import FragmentFilter
 
 REPO = Path(__file__).resolve().parents[1]
@@ -182,9 +183,6 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f"{wpath} on seed {seed} ...", file=sys.stderr, flush=True)
             runs.append(run_levers(wpath, ann, args.limit))
     result = {"machine": machine_info(), "runs": runs}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    from maritime_sod.outputs import atomic_write_text
-
     atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
     print(markdown(result))
     print(f"wrote {args.out}")

@@ -60,6 +60,7 @@ from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
 from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH
+from maritime_sod.outputs import atomic_write_text
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
 
 REPO = Path(__file__).resolve().parents[1]
@@ -568,10 +569,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     result = run_benchmark(args)
     if result is None:  # --distributed, rank > 0: rank 0 writes
         return 0
-    from maritime_sod.outputs import atomic_write_text
-
     out_dir = default_output(args.out_dir, RESULTS, "fps_vs_map", args.coco)
-    out_dir.mkdir(parents=True, exist_ok=True)
     name = "fps_vs_map_accuracy.json" if args.distributed else "fps_vs_map.json"
     atomic_write_text(out_dir / name, json.dumps(result, indent=2) + "\n")
     print(markdown_table(result))

@@ -26,6 +26,7 @@ from maritime_sod.data.coco import load_coco, read_altitude, read_gimbal_pitch, 
 from maritime_sod.models.size_prior import (DEFAULT_MARGIN, DEFAULT_QUANTILES, DEFAULT_SIZE_RANGES_M, 
                                             derive_size_ranges, frame_box_gsd, long_side_m)
 from maritime_sod.tiling.camera import camera_for_image
+from maritime_sod.outputs import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_ANN = REPO / "tests" / "fixtures" / "seadronessee" / "instances_val.json"
@@ -91,9 +92,6 @@ def main(argv: Optional[List[str]] = None) -> int:
               f"{r['default_range_m'][1]} | {r['rejected']} ({100 * r['rejected_share']:.2f} %) |")
     print(f"all: {res['rejected']} of {res['boxes']} real boxes with an altitude rejected "
           f"({100 * res['rejected_share']:.2f} %); defaults match the derivation: {res['defaults_match_derivation']}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    from maritime_sod.outputs import atomic_write_text
-
     atomic_write_text(args.out, json.dumps(res, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
