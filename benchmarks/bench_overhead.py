@@ -31,7 +31,6 @@ Writes ``benchmarks/results/bench_overhead.json`` (machine info, command, figure
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -46,7 +45,7 @@ from torch import nn
 
 from benchmarks._common import machine_info, median_seconds
 from maritime_sod.models import SlicedDetector
-from maritime_sod.outputs import atomic_write_text
+from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling import greedy_nmm, iter_tile_batches, iter_tile_views, shift_boxes, tile_grid
 
 HEIGHT, WIDTH, TILE, OVERLAP = 2160, 3840, 640, 0.2
@@ -388,7 +387,7 @@ def main(argv: List[str] | None = None) -> int:
         "conversions_ms": conversions,
         "markdown": table,
     }
-    atomic_write_text(args.out, json.dumps(payload, indent=2) + "\n")
+    atomic_write_json(args.out, payload, indent=2)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

@@ -6,7 +6,6 @@ median wall and CPU seconds per frame; writes ``benchmarks/results/bench_synthet
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -15,7 +14,7 @@ from typing import List, Optional
 
 from benchmarks._common import machine_info
 from maritime_sod.data.synthetic import render_scene
-from maritime_sod.outputs import atomic_write_text
+from maritime_sod.outputs import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -45,7 +44,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "machine": machine_info(),
         "command": "python -m benchmarks.bench_synthetic " + " ".join(sys.argv[1:]),
     }
-    atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
+    atomic_write_json(args.out, result, indent=2)
     print(f"{args.camera} {image.shape[1]}x{image.shape[0]}: median {result['median_wall_s']:.2f} s wall, "
           f"{result['median_cpu_s']:.2f} s CPU per frame over {args.num_images} frames")
     return 0

@@ -51,6 +51,7 @@ import numpy as np
 import torch
 
 from benchmarks._common import machine_info, machine_summary, pyplot, save_figure
+from maritime_sod.outputs import atomic_write_json
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
@@ -525,9 +526,6 @@ def main(argv: Optional[List[str]] = None) -> int:
                    "descent": t_descent - t_rendered, "sweep": t_end - t_descent},
     }
     out_dir = Path(args.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    from maritime_sod.outputs import atomic_write_json
-
     name = "descent.json" if args.scenario == "both" else f"descent_{args.scenario}.json"
     atomic_write_json(out_dir / name, result, indent=1)
     print(summary_text(result))

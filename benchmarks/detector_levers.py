@@ -32,7 +32,6 @@ swimmer recall at <= 1 false alarm per image. JSON: benchmarks/results/detector_
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -48,7 +47,7 @@ from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, p
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, FALLBACK_THRESHOLD, FieldDetector,
                                           stored_operating_threshold)
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
-from maritime_sod.outputs import atomic_write_text
+from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling.fragments import FragmentFilter
 
 REPO = Path(__file__).resolve().parents[1]
@@ -183,7 +182,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f"{wpath} on seed {seed} ...", file=sys.stderr, flush=True)
             runs.append(run_levers(wpath, ann, args.limit))
     result = {"machine": machine_info(), "runs": runs}
-    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
+    atomic_write_json(args.out, result, indent=1)
     print(markdown(result))
     print(f"wrote {args.out}")
     return 0

@@ -60,7 +60,7 @@ from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
 from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH
-from maritime_sod.outputs import atomic_write_text
+from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
 
 REPO = Path(__file__).resolve().parents[1]
@@ -571,7 +571,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 0
     out_dir = default_output(args.out_dir, RESULTS, "fps_vs_map", args.coco)
     name = "fps_vs_map_accuracy.json" if args.distributed else "fps_vs_map.json"
-    atomic_write_text(out_dir / name, json.dumps(result, indent=2) + "\n")
+    atomic_write_json(out_dir / name, result, indent=2)
     print(markdown_table(result))
     png = None if args.distributed else plot(result, out_dir / "fps_vs_map.png")
     print(f"\nwrote {out_dir / name}" + (f" and {png}" if png else ""), file=sys.stderr)

@@ -14,7 +14,6 @@ at most 1 % over all boxes with an altitude).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Dict, List, Optional
 
@@ -26,7 +25,7 @@ from maritime_sod.data.coco import load_coco, read_altitude, read_gimbal_pitch, 
 from maritime_sod.models.size_prior import (DEFAULT_MARGIN, DEFAULT_QUANTILES, DEFAULT_SIZE_RANGES_M, 
                                             derive_size_ranges, frame_box_gsd, long_side_m)
 from maritime_sod.tiling.camera import camera_for_image
-from maritime_sod.outputs import atomic_write_text
+from maritime_sod.outputs import atomic_write_json
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_ANN = REPO / "tests" / "fixtures" / "seadronessee" / "instances_val.json"
@@ -92,7 +91,7 @@ def main(argv: Optional[List[str]] = None) -> int:
               f"{r['default_range_m'][1]} | {r['rejected']} ({100 * r['rejected_share']:.2f} %) |")
     print(f"all: {res['rejected']} of {res['boxes']} real boxes with an altitude rejected "
           f"({100 * res['rejected_share']:.2f} %); defaults match the derivation: {res['defaults_match_derivation']}")
-    atomic_write_text(args.out, json.dumps(res, indent=1) + "\n")
+    atomic_write_json(args.out, res, indent=1)
     print(f"wrote {args.out}")
     return 0
 

@@ -163,8 +163,8 @@ def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8") -> Pat
 
 
 def atomic_write_json(path: PathLike, obj: Any, **dump_kwargs: Any) -> Path:
-    """`json.dumps(obj, **dump_kwargs)` written to `path` atomically; returns the path."""
-    return atomic_write_text(path, json.dumps(obj, **dump_kwargs))
+    """`json.dumps(obj, **dump_kwargs)` and a final newline written to `path` atomically; returns the path."""
+    return atomic_write_text(path, json.dumps(obj, **dump_kwargs) + "\n")
 
 
 def encode_image(path: PathLike, bgr: Any, params: Optional[Sequence[int]] = None) -> bytes:

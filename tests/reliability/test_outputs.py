@@ -22,6 +22,11 @@ def leftovers(folder):
 
 
 # ----------------------------------------------------------------------------------------------- atomic writes
+def test_atomic_write_json_ends_with_a_newline(tmp_path):
+    target = atomic_write_json(tmp_path / "r.json", {"a": [1, 2]}, indent=1)
+    assert target.read_text() == '{\n "a": [\n  1,\n  2\n ]\n}\n'
+
+
 def test_disk_full_keeps_the_previous_file_and_leaves_no_temporary(tmp_path, monkeypatch):
     target = tmp_path / "detections.json"
     atomic_write_json(target, [{"good": 1}])
