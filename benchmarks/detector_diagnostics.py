@@ -46,6 +46,7 @@ from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco
 from maritime_sod.eval import ERROR_TYPES, analyze_errors, evaluate_coco, false_positive_causes, recall_at_fppi
 from maritime_sod.models import SlicedDetector
 from maritime_sod.models.checkpoint import default_weights_path, load_checkpoint
+from maritime_sod.models.pipeline import stored_operating_threshold
 from maritime_sod.outputs import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "detector_diagnostics.json"
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> dict:
         ann, image_dir = ensure_test_set()
     model, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
     model.score_thresh, model.detections_per_img = 0.05, 300
-    operating = (ckpt.get("meta") or {}).get("operating_threshold")
+    operating = stored_operating_threshold(ckpt)  # the calibrated score threshold, or None
     dataset = CocoDetection(ann, image_dir=image_dir)
     n = len(dataset) if args.limit is None else min(args.limit, len(dataset))
     images, replays = [], []
@@ -154,10 +155,7 @@ def run(args: argparse.Namespace) -> dict:
     report["error_analysis"] = analyze_errors(gt, results).to_dict()
     causes = {f"score>={CONFIDENT_SCORE:g}": false_positive_causes(gt, results, score_threshold=CONFIDENT_SCORE)}
     if operating is not None:
-        try:
-            causes["operating_threshold"] = false_positive_causes(gt, results, score_threshold=operating)
-        except ValueError as exc:
-            causes["operating_threshold"] = {"skipped": f"checkpoint meta operating_threshold: {exc}"}
+        causes[f"operating_threshold={operating:.3f}"] = false_positive_causes(gt, results, score_threshold=operating)
     report["false_positive_causes"] = causes
     report["rescue"] = recall_at_fppi(gt, results)
     return {"images": n, "annotations": str(ann) if args.coco else "synthetic default test set (fps_vs_map)",

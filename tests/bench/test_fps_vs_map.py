@@ -163,6 +163,27 @@ def test_detector_diagnostics_runs_and_replays_the_same_predictions(tiny_setup, 
         detector_diagnostics.main(["--limit", "0"])
 
 
+def test_detector_diagnostics_counts_false_positives_at_a_calibrated_threshold(tiny_setup, tmp_path):
+    """A checkpoint calibrated by `calibrate-detector` stores `meta["operating_threshold"]` as a dict; the
+    diagnostics read its threshold and add a second group of false-positive causes at it."""
+    from benchmarks import detector_diagnostics
+
+    ann, images, _, _ = tiny_setup
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "calibrated.pt", build_detector("fcos_tiny").eval(),
+                           meta={"operating_threshold": {"threshold": 0.05, "precision": 0.5, "recall": 0.5}})
+    out = tmp_path / "diag.json"
+    assert detector_diagnostics.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt),
+                                      "--limit", "1", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["operating_threshold"] == 0.05
+    assert set(r["false_positive_causes"]) == {"score>=0.3", "operating_threshold=0.050"}
+    at_op = r["false_positive_causes"]["operating_threshold=0.050"]
+    assert at_op["score_threshold"] == 0.05 and sum(at_op["causes"].values()) == at_op["num_false_positives"]
+    # every box of the 0.3 group is also in the 0.05 group
+    assert at_op["num_detections"] >= r["false_positive_causes"]["score>=0.3"]["num_detections"]
+
+
 def test_own_annotations_never_overwrite_the_shipped_results(tiny_setup, tmp_path, monkeypatch):
     """`--coco` without `--out-dir` / `--out` writes under ./runs/<script>_<annotation stem>, not into
     benchmarks/results (whose files stay byte for byte as they were)."""
