@@ -59,7 +59,7 @@ from benchmarks._common import default_output, machine_summary, pyplot, save_fig
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
-from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH
+from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU
 from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
 
@@ -80,7 +80,9 @@ STRETCH = DEFAULT_MAX_STRETCH
 #: How the rows merge tile predictions (``--merge``, ``--match-metric``, ``--match-threshold``). NMS + IoU, not
 #: the common tools' greedy NMM + IoS: with a from-scratch detector that also emits large low-score boxes, the
 #: union of an IoS group swallows the small true boxes (measured in the README's benchmark notes).
-DEFAULT_MERGE = {"merge": "nms", "match_metric": "iou", "match_threshold": 0.5}
+#: The IoU threshold is `maritime-sod detect`'s (`maritime_sod.models.pipeline.DEFAULT_MERGE_IOU`, chosen on
+#: validation frames).
+DEFAULT_MERGE = {"merge": "nms", "match_metric": "iou", "match_threshold": DEFAULT_MERGE_IOU}
 #: Paired bootstrap against ``sliced``: resamples (``--bootstrap``) and the seed of the draws.
 DEFAULT_BOOTSTRAP = 200
 BOOTSTRAP_SEED = 0

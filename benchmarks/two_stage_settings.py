@@ -21,7 +21,7 @@ import torch
 from benchmarks.detector_levers import score_predictions
 from maritime_sod.data.coco import CocoDetection, load_coco
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, TwoStageDetector, load_checkpoint
-from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH
+from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU
 
 #: (crop_size, max_rois) pairs compared; (640, 64) were the defaults before (320, 32).
 SETTINGS: Sequence[Tuple[int, int]] = ((640, 64), (640, 32), (448, 32), (320, 64), (320, 32), (320, 16))
@@ -40,7 +40,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     model, _ = load_checkpoint(args.weights or default_weights_path())
     model.score_thresh = 0.05
     sliced = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, max_stretch=DEFAULT_MAX_STRETCH,
-                            merge="nms", match_metric="iou", match_threshold=0.5)
+                            merge="nms", match_metric="iou", match_threshold=DEFAULT_MERGE_IOU)
     setups = {"dss_v2": AltitudeAwareDetector(sliced, policy="dss_v2")}
     for crop, rois in SETTINGS:
         setups[f"vae crop {crop} rois {rois}"] = TwoStageDetector.from_names("vae", detector=sliced, crop_size=crop,

@@ -46,6 +46,13 @@ only ranks the candidates inside the gate (the gate is the distance alone), so o
 track keeps the one of its usual size. In ground mode the sizes are pixels too: they change slowly with the
 altitude (1 % a frame for a 10 m/s descent at 100 m and 10 fps).
 
+Output boxes. As SORT and ByteTrack report their filtered box rather than the raw detection, a track's box in
+`update`'s output is centred on the matched detection with the track's smoothed width and height: an exponential
+average of its detections' widths and heights, weight `box_smoothing` for the newest (1: the detection's box as
+is). A detector that boxes a 10 px swimmer at 10 px in most frames and at 20 px (head and wake) in a few gives a
+track whose box stays near 10 px, so the box still overlaps the object at IoU >= 0.5 where the raw one did not.
+The smoothed size follows a real change of size (the descent, a turning boat) with a lag of a few frames.
+
 The mode is fixed by `space` ("ground" / "pixel"), or, with `space="auto"`, by the first frame that has
 detections: ground when it gives `positions`. In ground mode every frame with detections must give positions;
 in auto mode a frame that gives positions after pixel mode was chosen is an error (a mixed sequence would
@@ -367,7 +374,8 @@ class TrackState:
         best_score: highest score of its detections.
         first_frame / last_frame: frames of its first and last matched detection.
         hits: number of matched detections.
-        box (ndarray[4]): last matched detection box, x1, y1, x2, y2 in pixels.
+        box (ndarray[4]): the output box of the last match (x1, y1, x2, y2 in pixels): the matched detection's
+            centre with the track's smoothed width and height (`Tracker(box_smoothing=...)`).
         position (ndarray[2]): filtered position in the association space (east, north metres in ground mode,
             box-centre pixels in pixel mode), at the last update.
         velocity (ndarray[2]): filtered velocity, same unit per frame.
@@ -474,6 +482,10 @@ class Tracker:
             high-score detection starts one.
         size_weight: weight (>= 0) of the box-size term of the association cost, in base gates per unit of
             |ln(size ratio)|; 0: distance only.
+        box_smoothing: weight in (0, 1] of the newest detection in the smoothed width and height of a track's
+            output box (see "Output boxes" in the module docstring); 1: output the matched detection's box. The
+            default 0.2 was chosen on a validation flight (`python -m benchmarks.descent --scenario sweep --seed 1`,
+            not the benchmark's seed 0): IDF1 0.821 with the detection boxes, 0.852 at 0.2, 0.846 at 0.3 and 0.5.
 
     Example:
         >>> tracker = Tracker()
@@ -498,6 +510,7 @@ class Tracker:
         noise_pixel: Optional[MotionNoise] = None,
         birth_overlap: Optional[float] = 0.5,
         size_weight: float = 0.5,
+        box_smoothing: float = 0.2,
     ) -> None:
         for name, v in (("high_thresh", high_thresh), ("low_thresh", low_thresh)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -514,6 +527,7 @@ class Tracker:
             check_number(name, value, 0.0, low_open=True, what="a positive number")
         check_number("birth_overlap", birth_overlap, 0.0, 1.0, low_open=True, allow_none=True)
         check_number("size_weight", size_weight, 0.0, what="a finite number >= 0")
+        check_number("box_smoothing", box_smoothing, 0.0, 1.0, low_open=True, what="a number in (0, 1]")
         if space not in _SPACES:
             raise ValueError(f"space: expected one of {list(_SPACES)}, got {space!r}")
         for name, nz in (("noise_ground", noise_ground), ("noise_pixel", noise_pixel)):
@@ -531,6 +545,7 @@ class Tracker:
         self.max_finished = int(max_finished)
         self.birth_overlap = None if birth_overlap is None else float(birth_overlap)
         self.size_weight = float(size_weight)
+        self.box_smoothing = float(box_smoothing)
         self.space = space
         self.noise_ground = noise_ground if noise_ground is not None else GROUND_NOISE
         self.noise_pixel = noise_pixel if noise_pixel is not None else PIXEL_NOISE
@@ -545,7 +560,8 @@ class Tracker:
         self._mean = np.zeros((0, 4))
         self._cov = np.zeros((0, 3))
         self._scale = np.zeros(0)  # box size in pixel mode, 1 in ground mode
-        self._box = np.zeros((0, 4))
+        self._box = np.zeros((0, 4))  # output box: last matched detection's centre, smoothed width and height
+        self._wh = np.zeros((0, 2))  # smoothed width and height of the matched detections, pixels
         self._size = np.zeros(0)  # smoothed box size sqrt(w h), pixels
         self._meta: List[_Track] = []
         self._finished: Deque[TrackState] = deque(maxlen=self.max_finished)
@@ -700,7 +716,8 @@ class Tracker:
 
         Returns:
             dict of the confirmed tracks matched in this frame, sorted by id (K of them):
-            `track_ids` (Tensor[K] int64), `boxes` (Tensor[K, 4], the matched detection boxes), `scores`
+            `track_ids` (Tensor[K] int64), `boxes` (Tensor[K, 4], the matched detections' centres with the
+            tracks' smoothed widths and heights; `box_smoothing=1`: the detection boxes), `scores`
             (Tensor[K], the matched detection scores), `labels` (Tensor[K] int64, the voted class),
             `positions` (Tensor[K, 2] float64, filtered positions in the association space). Tensors are on the
             device of `boxes` when it is a Tensor (boxes and scores in its dtype), else on the CPU in float32.
@@ -753,7 +770,9 @@ class Tracker:
             self._mean[tm], self._cov[tm] = cv_update(
                 self._mean[tm], self._cov[tm], z[dm], noise.measurement_std * self._scale[tm]
             )
-            self._box[tm] = b[dm]
+            self._wh[tm] += self.box_smoothing * (wh[dm] - self._wh[tm])
+            centre = 0.5 * (b[dm, :2] + b[dm, 2:])
+            self._box[tm] = np.concatenate([centre - 0.5 * self._wh[tm], centre + 0.5 * self._wh[tm]], axis=1)
             self._size[tm] += _SIZE_SMOOTHING * (dsize[dm] - self._size[tm])
             if not ground:
                 self._scale[tm] = dsize[dm]
@@ -782,6 +801,7 @@ class Tracker:
             out_idx = [int(remap[k]) for k in out_idx]  # matched tracks are always kept
             self._mean, self._cov = self._mean[keep], self._cov[keep]
             self._scale, self._box, self._size = self._scale[keep], self._box[keep], self._size[keep]
+            self._wh = self._wh[keep]
             self._meta = [t for t, kp in zip(self._meta, keep.tolist()) if kp]
 
         # New tentative tracks from unmatched high-score detections, highest scores first, without duplicates (a box
@@ -807,6 +827,7 @@ class Tracker:
             self._cov = np.concatenate([self._cov, cov])
             self._scale = np.concatenate([self._scale, scale])
             self._box = np.concatenate([self._box, b[new]])
+            self._wh = np.concatenate([self._wh, wh[new]])
             self._size = np.concatenate([self._size, dsize[new]])
             for j, d in enumerate(new.tolist()):
                 t = _Track(int(lab[d]), float(s[d]), frame, self.max_history)

@@ -330,7 +330,7 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     """
     from .models import AltitudeAwareDetector, SlicedDetector
     from .models.checkpoint import default_weights_path, load_checkpoint
-    from .models.pipeline import DEFAULT_MAX_STRETCH, FALLBACK_THRESHOLD, stored_operating_threshold
+    from .models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD, stored_operating_threshold
 
     if isinstance(low_threshold, bool) or not isinstance(low_threshold, (int, float)) or not 0 <= low_threshold <= 1:
         raise ValueError(f"low_threshold: expected a number in [0, 1], got {low_threshold!r}")
@@ -341,7 +341,8 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     if hasattr(model, "score_thresh"):
         model.score_thresh = min(float(model.score_thresh), low)
     sliced = SlicedDetector(model, tile_size=tile_size, overlap=overlap, batch_size=batch_size, merge="nms",
-                            match_metric="iou", match_threshold=0.5, class_agnostic=True, score_threshold=low,
+                            match_metric="iou", match_threshold=DEFAULT_MERGE_IOU, class_agnostic=True,
+                            score_threshold=low,
                             max_stretch=DEFAULT_MAX_STRETCH if max_stretch is None else max_stretch)
     return AltitudeAwareDetector(sliced, policy=policy, camera=camera), operating
 

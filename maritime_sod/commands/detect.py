@@ -76,6 +76,8 @@ _EXTENSIONS: List[Tuple[Callable[[argparse.ArgumentParser], None], Callable[...,
 FALLBACK_THRESHOLD_TEXT = "0.4"
 #: maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH as the help text writes it (kept equal by the same test file).
 MAX_STRETCH_TEXT = "0.25"
+#: maritime_sod.models.pipeline.DEFAULT_MERGE_IOU as the help text writes it (kept equal by the same test file).
+MERGE_IOU_TEXT = "0.3"
 
 #: Per-image lines of the final count table; longer runs print the total only (images.json has every image).
 _TABLE_ROWS = 20
@@ -137,7 +139,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="merging of tile predictions (default nms: best AP with the shipped weights)")
     p.add_argument("--match-metric", default=None, choices=names("box metric"),
                    help="merge metric (default iou for nms, ios for the merging methods)")
-    p.add_argument("--match-threshold", type=finite_float, default=0.5, help="merge threshold in [0, 1] (0.5)")
+    p.add_argument("--match-threshold", type=finite_float, default=None,
+                   help=f"merge threshold in [0, 1] (default {MERGE_IOU_TEXT}, chosen on validation frames: "
+                        f"maritime_sod.models.pipeline.DEFAULT_MERGE_IOU)")
     p.add_argument("--geojson", action="store_true",
                    help="write OUT/detections.geojson: a point on the sea per shown detection of the images with "
                         "GPS (XMP or --meta latitude/longitude) and altitude")
@@ -196,7 +200,7 @@ def check_options(args: argparse.Namespace) -> None:
     stretch = getattr(args, "max_stretch", None)
     if stretch is not None and not (math.isfinite(stretch) and stretch >= 0):
         raise ValueError(f"--max-stretch: expected a share >= 0 (e.g. 0.25), got {stretch!r}")
-    if args.merge != "none":
+    if args.merge != "none" and args.match_threshold is not None:
         check_unit_interval(args.match_threshold, "--match-threshold", open_low=args.merge != "nms")
     if args.camera is not None and args.camera not in CAMERAS:
         raise ValueError(f"--camera: expected one of {sorted(CAMERAS)}, got {args.camera!r}")
@@ -338,7 +342,8 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
         model, policy=args.policy, camera=args.camera, size_prior=None if args.no_size_prior else "default",
         score_threshold=threshold, consensus_iou=None if args.no_consensus else args.consensus_iou,
         tile_size=args.tile_size, overlap=args.overlap, batch_size=args.batch_size, merge=args.merge,
-        match_metric=args.match_metric, match_threshold=args.match_threshold,
+        match_metric=args.match_metric,
+        **({} if args.match_threshold is None else {"match_threshold": args.match_threshold}),
         full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options,
         **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}))
     return DetectPipeline(field_detector, threshold, source, args)

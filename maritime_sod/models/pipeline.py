@@ -21,12 +21,21 @@ from ..classes import NUM_CLASSES
 from ..tiling.grid import DEFAULT_MAX_STRETCH  # the tile stretch of `detect` / `track` (defined with the tiling)
 from ..tiling.merge import class_consensus
 
-__all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "DEFAULT_MAX_STRETCH",
+__all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "DEFAULT_MAX_STRETCH", "DEFAULT_MERGE_IOU",
            "stored_operating_threshold", "predict_frames", "calibrate_operating_threshold"]
 
 #: Score threshold when a checkpoint stores no operating threshold (the thesis's confidence for sliced inference
 #: was 0.4: the setting of its Approach 1 experiments, thesis sections 3.4 and 4.1).
 FALLBACK_THRESHOLD: float = 0.4
+
+#: IoU threshold of the NMS that merges the tiles' boxes in `maritime-sod detect`, `maritime-sod track` and the
+#: benchmarks' rows (`benchmarks.fps_vs_map.DEFAULT_MERGE`): a box is dropped when it overlaps a better box of its
+#: class with IoU > 0.3. Chosen on validation frames, not on a test set: on 60 frames each of the data seeds 8 and 9
+#: (never trained on by the shipped weights), the `dss_v2` row of `benchmarks.fps_vs_map` gave swimmer recall at
+#: <= 1 false alarm per image 0.711 / 0.682 at 0.3, 0.697 / 0.682 at 0.4 and 0.688 / 0.678 at 0.5 (the earlier
+#: default), AP50 0.804 / 0.790, 0.778 / 0.790 and 0.779 / 0.791. Why lower helps: the detector puts a second,
+#: smaller box on part of a swimmer (IoU 0.3-0.5 with the whole one), which NMS at 0.5 keeps as a false alarm.
+DEFAULT_MERGE_IOU: float = 0.3
 
 
 
@@ -97,7 +106,7 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
                          policy: Any = "dss_v2", camera: Any = None, size_prior: Any = "default",
                          score_threshold: Union[str, float, None] = "auto", consensus_iou: Optional[float] = 0.5,
                          tile_size: int = 640, overlap: float = 0.2, batch_size: int = 8, merge: str = "nms",
-                         match_metric: Optional[str] = None, match_threshold: float = 0.5,
+                         match_metric: Optional[str] = None, match_threshold: float = DEFAULT_MERGE_IOU,
                          full_image_pass: bool = False, two_stage: Optional[str] = None,
                          two_stage_options: Optional[Mapping[str, Any]] = None,
                          max_stretch: float = DEFAULT_MAX_STRETCH) -> FieldDetector:

@@ -159,6 +159,13 @@ def test_the_max_stretch_help_names_the_pipeline_default():
     assert MAX_STRETCH_TEXT == f"{DEFAULT_MAX_STRETCH:g}"
 
 
+def test_the_match_threshold_help_names_the_pipeline_default():
+    from maritime_sod.commands.detect import MERGE_IOU_TEXT
+    from maritime_sod.models.pipeline import DEFAULT_MERGE_IOU
+
+    assert MERGE_IOU_TEXT == f"{DEFAULT_MERGE_IOU:g}"
+
+
 def test_the_size_prior_drops_sizes_no_object_has_when_the_altitude_is_known(tmp_path, cli, use_model):
     # a 200 px "swimmer" on a 384 px wide Mavic frame at 10 m: GSD 2 * 10 * tan(32.5 deg) / 384 = 0.0332 m/px,
     # so 6.6 m long (swimmers: 0.28 to 4.2 m); a 30 px one is 1.0 m

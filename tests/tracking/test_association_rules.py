@@ -144,12 +144,31 @@ def test_smoothed_box_size():
     assert sizes == pytest.approx([10.0, 13.0, 15.1])
 
 
+def test_output_box_is_the_detection_centre_with_the_smoothed_width_and_height():
+    # One track (min_hits 1), detections centred at (100 + f, 50): widths 10, 10, 20, 10 and heights 10, 10, 10,
+    # 30. With weight 0.3 for the newest box: width 10, 10, 10 + 0.3 * 10 = 13, 13 - 0.3 * 3 = 12.1; height 10,
+    # 10, 10, 10 + 0.3 * 20 = 16.
+    def box(f, w, h):
+        cx, cy = 100.0 + f, 50.0
+        return [cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]
+
+    sizes = [(10, 10), (10, 10), (20, 10), (10, 30)]
+    expected = [(10, 10), (10, 10), (13, 10), (12.1, 16)]
+    for smoothing, want in ((0.3, expected), (1.0, sizes)):
+        tr = Tracker(min_hits=1, space="pixel", box_smoothing=smoothing)
+        for f, ((w, h), (ew, eh)) in enumerate(zip(sizes, want)):
+            out = tr.update(np.array([box(f, w, h)]), np.array([0.9]), np.array([1]))
+            assert out["track_ids"].tolist() == [1]
+            assert out["boxes"][0].tolist() == pytest.approx(box(f, ew, eh), abs=1e-4)
+        assert tr.tracks[0].box.tolist() == pytest.approx(box(3, *want[-1]), abs=1e-4)
+
+
 @pytest.mark.parametrize("size_weight, expected", [(0.5, "far"), (0.0, "near")])
 def test_size_term_picks_the_box_of_the_track_size(size_weight, expected):
     # A 10 px track at (0, 0) m. Two detections inside its gate: "near" 0.5 m away with a 30 px box, "far"
     # 1.0 m away with a 10 px box. Costs (gate_m 3): near 0.5 + 0.5 * 3 * ln 3 = 2.15, far 1.0 + 0 = 1.0; with
     # size_weight=0 just the distances, 0.5 < 1.0.
-    tr = _confirmed(Tracker(min_hits=2, size_weight=size_weight), box=_sq(100, 100))
+    tr = _confirmed(Tracker(min_hits=2, size_weight=size_weight, box_smoothing=1.0), box=_sq(100, 100))
     boxes = {"near": _sq(100, 400, 30.0), "far": _sq(400, 100)}
     out = _step(tr, [(boxes["near"], 0.9, 0.5, 0.0), (boxes["far"], 0.9, -1.0, 0.0)], frame=3)
     assert out[1][0] == boxes[expected]
@@ -162,6 +181,8 @@ def test_size_term_picks_the_box_of_the_track_size(size_weight, expected):
         (dict(birth_overlap=1.5), r"birth_overlap: expected None or a number in \(0.0, 1.0\], got 1.5"),
         (dict(size_weight=-1), "size_weight: expected a finite number >= 0, got -1"),
         (dict(size_weight=float("nan")), "size_weight: expected a finite number >= 0"),
+        (dict(box_smoothing=0), r"box_smoothing: expected a number in \(0, 1\], got 0"),
+        (dict(box_smoothing=1.5), r"box_smoothing: expected a number in \(0, 1\], got 1.5"),
     ],
 )
 def test_new_option_errors(kwargs, match):
