@@ -52,6 +52,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint to write")
     p.add_argument("--preset", default="fcos_tiny", choices=names("detector preset"),
                    help="model preset (maritime_sod.models.DETECTOR_PRESETS; default fcos_tiny)")
+    p.add_argument("--cls-loss", default=None, choices=["focal", "quality_focal"],
+                   help="classification loss: focal (torchvision's FCOS; the default) or quality_focal (IoU-valued "
+                        "targets, DetectorConfig.cls_loss); --resume keeps the checkpoint's")
     p.add_argument("--epochs", type=int, default=30, help="passes over the training set; the schedule's length (30)")
     p.add_argument("--max-minutes", type=float, default=None, help="time budget of this run in minutes (after --resume too: the earlier run does not count); "
                         "stops cleanly after the step that spends it, then validates and saves")
@@ -104,7 +107,12 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and args.init:
         raise ValueError(f"--init {args.init!r}: expected --init or --resume, got both")
     if args.resume:
-        read_checkpoint(args.resume, CHECKPOINT_FORMAT, f"--resume {args.resume!r}")
+        resume_ck = read_checkpoint(args.resume, CHECKPOINT_FORMAT, f"--resume {args.resume!r}")
+        stored = ((resume_ck.get("model") or {}).get("overrides") or {}).get("cls_loss", "focal")
+        if args.cls_loss is not None and args.cls_loss != stored:
+            raise ValueError(f"--cls-loss {args.cls_loss}: --resume {args.resume!r} was trained with {stored!r}; "
+                             f"expected --cls-loss {stored} or none")
+        args.cls_loss = stored
     if args.init:
         init_ck = read_checkpoint(args.init, CHECKPOINT_FORMAT, f"--init {args.init!r}")
         init_preset = (init_ck.get("model") or {}).get("preset")
@@ -148,6 +156,7 @@ def _run(args: argparse.Namespace, started: float, command: str) -> int:
         val_max_images=args.val_max_images,
         device=args.device, seed=args.seed, resume=args.resume, init=args.init, threads=args.threads,
         progress=False if args.no_progress else None, meta={"command": command},
+        overrides={} if args.cls_loss in (None, "focal") else {"cls_loss": args.cls_loss},
     )
     summary = train(cfg)  # under torchrun (WORLD_SIZE > 1): DistributedDataParallel, maritime_sod.models.ddp
     if not is_main_process():  # rank 0 tests and reports

@@ -5,7 +5,7 @@ mode returns `list[dict(boxes, scores, labels)]`) plugs into `SlicedDetector`, `
 `TwoStageDetector`, thin compositions of the inference core `maritime_sod.models.core`.
 """
 from .factory import (DEFAULT_PRESET, DETECTOR_PRESETS, DetectorConfig, NativeScaleTransform, build_detector,
-                      get_detector_config)
+                      get_detector_config, quality_focal_loss)
 from .sliced import AltitudeAwareDetector, SlicedDetector, prepare_images
 from .checkpoint import average_checkpoints, default_weights_path, load_checkpoint, load_detector, save_checkpoint
 from .augment import AugmentConfig
@@ -19,5 +19,5 @@ __all__ = [
     "NativeScaleTransform", "SlicedDetector", "AltitudeAwareDetector", "prepare_images",
     "load_detector", "save_checkpoint", "load_checkpoint", "default_weights_path", "average_checkpoints",
     "AugmentConfig", "TrainConfig", "train", "evaluate_detector", "TwoStageDetector",
-    "SizePrior", "FieldDetector", "build_field_detector", "calibrate_operating_threshold",
+    "SizePrior", "FieldDetector", "build_field_detector", "calibrate_operating_threshold", "quality_focal_loss",
 ]

@@ -39,6 +39,8 @@ __all__ = [
     "NativeScaleTransform",
     "TinyBackbone",
     "DEFAULT_PRESET",
+    "CLS_LOSSES",
+    "quality_focal_loss",
 ]
 
 #: Preset used when none is named (the CPU-fast one).
@@ -69,6 +71,10 @@ class DetectorConfig:
         channels_last: store the weights in ``torch.channels_last`` memory format, so convolutions run in NHWC
             (faster for these thin layers on CPU, for inference and training alike, see
             ``python -m benchmarks.bench_detector``; outputs are the same up to float rounding).
+        cls_loss: classification loss in training: ``"focal"`` (torchvision's FCOS: sigmoid focal loss against
+            one-hot targets) or ``"quality_focal"`` (the target of a positive location is the IoU of its decoded
+            box with its ground-truth box, `quality_focal_loss`, so a better-placed box learns a higher score).
+            Inference is the same either way.
     """
 
     backbone: str = "tiny"
@@ -86,6 +92,7 @@ class DetectorConfig:
     image_mean: Tuple[float, float, float] = (0.485, 0.456, 0.406)
     image_std: Tuple[float, float, float] = (0.229, 0.224, 0.225)
     channels_last: bool = True
+    cls_loss: str = "focal"
 
     def to_dict(self) -> Dict[str, Any]:
         """Plain dict (tuples as lists) for checkpoints / JSON."""
@@ -122,6 +129,8 @@ def get_detector_config(name: str, **overrides: Any) -> DetectorConfig:
     cfg = replace(DETECTOR_PRESETS[name], **cleaned)
     if not cfg.strides or not set(cfg.strides) <= {4, 8, 16, 32}:
         raise ValueError(f"strides: expected a subset of [4, 8, 16, 32], got {list(cfg.strides)}")
+    if cfg.cls_loss not in CLS_LOSSES:
+        raise ValueError(f"cls_loss: expected one of {list(CLS_LOSSES)}, got {cfg.cls_loss!r}")
     return cfg
 
 
@@ -233,17 +242,67 @@ class _BackboneWithFPN(nn.Module):
         return self.fpn(OrderedDict((str(s), feats[s]) for s in self.strides))
 
 
-class LeanFCOSHead(FCOSHead):
-    """torchvision's :class:`FCOSHead` (same losses) with a configurable depth and normalisation."""
+#: Classification losses of `DetectorConfig.cls_loss`.
+CLS_LOSSES = ("focal", "quality_focal")
 
-    def __init__(self, in_channels: int, num_classes: int, num_convs: int, norm_groups: int) -> None:
+
+def quality_focal_loss(logits: Tensor, targets: Tensor, beta: float = 2.0) -> Tensor:
+    """Quality focal loss (Li et al., Generalized Focal Loss, NeurIPS 2020), summed.
+
+    ``BCE(sigmoid(x), y) * |y - sigmoid(x)| ** beta`` per element: the soft target y in [0, 1] is the localisation
+    quality (IoU) of a positive location for its class and 0 elsewhere; the factor focuses the loss on the
+    elements whose score is far from their target, as the focal loss does for one-hot targets.
+
+    Args:
+        logits (Tensor[..., C]), targets (Tensor[..., C]) in [0, 1], same shape.
+        beta: focusing exponent (2, the paper's).
+
+    Returns:
+        Tensor[]: the sum over all elements.
+    """
+    p = logits.sigmoid()
+    bce = nn.functional.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+    return (bce * (targets - p).abs().pow(beta)).sum()
+
+
+class LeanFCOSHead(FCOSHead):
+    """torchvision's :class:`FCOSHead` with a configurable depth and normalisation, and with ``cls_loss=
+    "quality_focal"`` an IoU-valued classification target (`DetectorConfig.cls_loss`)."""
+
+    def __init__(self, in_channels: int, num_classes: int, num_convs: int, norm_groups: int,
+                 cls_loss: str = "focal") -> None:
         nn.Module.__init__(self)
+        self.cls_loss = cls_loss
         norm = partial(nn.GroupNorm, norm_groups) if norm_groups > 0 else nn.BatchNorm2d
         from torchvision.models.detection import _utils as det_utils
 
         self.box_coder = det_utils.BoxLinearCoder(normalize_by_size=True)
         self.classification_head = FCOSClassificationHead(in_channels, 1, num_classes, num_convs, norm_layer=norm)
         self.regression_head = FCOSRegressionHead(in_channels, 1, num_convs, norm_layer=norm)
+
+    def compute_loss(self, targets: List[Dict[str, Tensor]], head_outputs: Dict[str, Tensor],
+                     anchors: List[Tensor], matched_idxs: List[Tensor]) -> Dict[str, Tensor]:
+        """torchvision's FCOS losses; with ``cls_loss="quality_focal"`` the classification term is
+        `quality_focal_loss` with the IoU of each positive location's decoded box (detached) as its target."""
+        losses = super().compute_loss(targets, head_outputs, anchors, matched_idxs)
+        if self.cls_loss == "focal":
+            return losses
+        from ..tiling.boxes import broadcast_metric
+
+        cls_logits, regression = head_outputs["cls_logits"], head_outputs["bbox_regression"]  # [N, HWA, C/4]
+        quality = torch.zeros_like(cls_logits)
+        num_foreground = 0
+        for i, (t, m) in enumerate(zip(targets, matched_idxs)):
+            fg = (m >= 0).nonzero().squeeze(1)
+            num_foreground += int(fg.numel())
+            if fg.numel() == 0:
+                continue
+            gt = t["boxes"][m[fg]]
+            pred = self.box_coder.decode(regression[i, fg], anchors[i][fg]).detach()
+            iou = broadcast_metric(pred.float(), gt.float(), "iou").clamp(0.0, 1.0).to(quality.dtype)
+            quality[i, fg, t["labels"][m[fg]]] = iou
+        losses["classification"] = quality_focal_loss(cls_logits, quality) / max(1, num_foreground)
+        return losses
 
 
 def build_detector(name: str = DEFAULT_PRESET, num_classes: int = NUM_CLASSES, **overrides: Any) -> FCOS:
@@ -275,7 +334,7 @@ def build_detector(name: str = DEFAULT_PRESET, num_classes: int = NUM_CLASSES, *
     strides = tuple(sorted(cfg.strides))
     backbone = _BackboneWithFPN(trunk, strides, cfg.fpn_channels)
     anchor_gen = AnchorGenerator(tuple((s,) for s in strides), ((1.0,),) * len(strides))
-    head = LeanFCOSHead(cfg.fpn_channels, num_classes, cfg.head_convs, cfg.head_norm_groups)
+    head = LeanFCOSHead(cfg.fpn_channels, num_classes, cfg.head_convs, cfg.head_norm_groups, cfg.cls_loss)
     model = FCOS(
         backbone,
         num_classes,

@@ -102,3 +102,19 @@ def test_cli_detect_two_stage(tmp_path, monkeypatch):
                "--altitude", "30", "--out", str(out), "--no-progress", "--no-draw"])
     assert rc == 0 and (out / "detections.json").is_file()
     assert calls == [("OtsuProposer", True, 1)]  # one crop instead of 4 tiles
+
+
+def test_train_detector_cls_loss_is_stored_and_kept_on_resume(toy_coco, tmp_path, capsys):
+    out = tmp_path / "qfl.pt"
+    args = ["--train", str(toy_coco), "--val", str(toy_coco), "--batch-size", "3", "--crop-size", "64",
+            "--no-progress", "--threads", "1"]
+    assert main(["train-detector", *args, "--out", str(out), "--epochs", "1", "--cls-loss", "quality_focal"]) == 0
+    ck = torch.load(out, weights_only=True)
+    assert ck["model"]["overrides"] == {"cls_loss": "quality_focal"}
+    # resuming with the other loss is refused, naming both; without --cls-loss the checkpoint's is kept
+    assert main(["train-detector", *args, "--out", str(tmp_path / "r.pt"), "--epochs", "2", "--resume", str(out),
+                 "--cls-loss", "focal"]) == 2
+    assert "--cls-loss focal: --resume" in capsys.readouterr().err
+    assert main(["train-detector", *args, "--out", str(tmp_path / "r.pt"), "--epochs", "2",
+                 "--resume", str(out)]) == 0
+    assert torch.load(tmp_path / "r.pt", weights_only=True)["model"]["overrides"] == {"cls_loss": "quality_focal"}

@@ -78,3 +78,36 @@ def test_bad_names_and_values():
         build_detector("fcos_tiny", strides=(2, 4))
     with pytest.raises(ValueError, match=r"widths/depths: expected at least 5 stages for strides \[4, 8, 16, 32\]"):
         build_detector("fcos_tiny", widths=(8, 16, 16, 16), depths=(0, 0, 0, 0))
+
+
+def test_quality_focal_loss_by_hand():
+    from maritime_sod.models import quality_focal_loss
+
+    # logit 0: p = 0.5. Target 0.8: BCE = -(0.8 ln 0.5 + 0.2 ln 0.5) = ln 2, factor |0.8 - 0.5|^2 = 0.09.
+    # Target 0: BCE = ln 2, factor 0.25. Logit ln 3 (p = 0.75), target 1: BCE = -ln 0.75, factor 0.0625.
+    logits = torch.tensor([[0.0, 0.0, float(torch.log(torch.tensor(3.0)))]])
+    targets = torch.tensor([[0.8, 0.0, 1.0]])
+    ln2 = float(torch.log(torch.tensor(2.0)))
+    expected = 0.09 * ln2 + 0.25 * ln2 + 0.0625 * -float(torch.log(torch.tensor(0.75)))
+    assert float(quality_focal_loss(logits, targets)) == pytest.approx(expected, rel=1e-6)
+    # a score equal to its target costs nothing
+    assert float(quality_focal_loss(torch.zeros(2, 3), torch.full((2, 3), 0.5))) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_quality_focal_head_trains_and_keeps_its_setting_in_the_config():
+    torch.manual_seed(0)
+    targets = [{"boxes": torch.tensor([[10.0, 12.0, 18.0, 20.0]]), "labels": torch.tensor([1])}]
+    image = torch.rand(3, 64, 64)
+    losses = {}
+    for name in ("focal", "quality_focal"):
+        torch.manual_seed(0)
+        model = build_detector("fcos_tiny", cls_loss=name).train()
+        losses[name] = model([image], targets)
+        assert all(torch.isfinite(v) for v in losses[name].values())
+    # the same weights: box and centre-ness terms agree, the classification term differs
+    assert float(losses["focal"]["bbox_regression"]) == pytest.approx(float(losses["quality_focal"]["bbox_regression"]))
+    assert float(losses["focal"]["classification"]) != pytest.approx(float(losses["quality_focal"]["classification"]))
+    losses["quality_focal"]["classification"].backward()
+    assert model.maritime_sod_config["overrides"] == {"cls_loss": "quality_focal"}
+    with pytest.raises(ValueError, match=r"cls_loss: expected one of \['focal', 'quality_focal'\], got 'iou'"):
+        build_detector("fcos_tiny", cls_loss="iou")
