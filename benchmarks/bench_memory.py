@@ -137,7 +137,7 @@ def run(settings: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
     root = str(Path(__file__).resolve().parent.parent)
     for s in settings:
         code = ("import json, sys; from benchmarks.bench_memory import _child; "
-                f"print(json.dumps(_child(json.loads(sys.argv[1]))))")
+                "print(json.dumps(_child(json.loads(sys.argv[1]))))")
         proc = subprocess.run([sys.executable, "-c", code, json.dumps(s)], cwd=root, capture_output=True, text=True)
         if proc.returncode != 0:
             raise RuntimeError(f"setting {s['name']!r} failed: {proc.stderr.strip().splitlines()[-1:]}")

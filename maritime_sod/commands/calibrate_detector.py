@@ -13,7 +13,6 @@ without a threshold on the full validation frames, picks the F1-best score thres
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 __all__ = ["register", "run"]

@@ -167,8 +167,6 @@ def average_checkpoints(paths: Sequence[PathLike], out: PathLike) -> Path:
         ValueError: fewer than two paths, or checkpoints of different models (the message names the first two
             files that differ and how).
     """
-    from ..checkpoint_io import write_checkpoint
-
     paths = [Path(p) for p in paths]
     if len(paths) < 2:
         raise ValueError(f"paths: expected two or more checkpoints to average, got {len(paths)}")

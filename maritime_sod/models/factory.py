@@ -16,7 +16,7 @@ interface: ``model(list of Tensor[3, h, w] in [0, 1])`` in eval mode returns a l
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from functools import partial
 from typing import Any, Dict, List, Optional, Tuple
 

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..classes import CLASS_NAMES, NUM_CLASSES, TARGET_CLASS_IDS
+from ..classes import NUM_CLASSES, TARGET_CLASS_IDS
 from .augment import AugmentConfig, augment
 from .checkpoint import load_checkpoint, save_checkpoint
 from .factory import DEFAULT_PRESET, build_detector

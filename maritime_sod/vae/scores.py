@@ -139,7 +139,7 @@ def instance_score(feature_scores: Tensor, outlier_perc: float = 100.0) -> Tenso
     if not 0 < outlier_perc <= 100:
         raise ValueError(f"outlier_perc: expected a float in (0, 100], got {outlier_perc}")
     if feature_scores.ndim < 1:
-        raise ValueError(f"feature_scores: expected a Tensor[N, ...], got a scalar")
+        raise ValueError("feature_scores: expected a Tensor[N, ...], got a scalar")
     flat = feature_scores.reshape(feature_scores.shape[0], -1)
     d = flat.shape[1]
     if flat.shape[0] == 0 or d == 0:

@@ -20,8 +20,6 @@ from maritime_sod.data.synthetic import (
     ViewGeometry,
     generate_annotations,
     generate_dataset,
-    get_recipe,
-    render,
     render_scene,
 )
 from maritime_sod.data.synthetic.objects import rasterize
