@@ -360,7 +360,8 @@ class TrackRow:
         frame, time_s: the frame.
         track_id: >= 1; 0 for a detection of a frame that could not be tracked (see the module docstring).
         label: class id (the track's vote); score: the detection's score.
-        box: (x1, y1, x2, y2) in pixels.
+        box: (x1, y1, x2, y2) in pixels: a tracked row's is the track's box (the detection's centre with the
+            track's smoothed width and height, `Tracker(box_smoothing=...)`), an untracked row's the detection's.
         lat, lon: the track's filtered position (WGS84 degrees), None in pixel mode or untracked.
         east_m, north_m: the same in metres from `VideoTrackResult.origin`, None likewise.
         flag: the frame's flag.
