@@ -19,7 +19,9 @@ SRT altitude: recall (class-agnostic: a ground-truth box counts as found when a 
 operating threshold overlaps it with IoU >= 0.5, greedy by score, one detection per box), class-aware recall,
 precision, frames per second (the setup's wall time on the frames of the bin, one frame at a time, decoded uint8
 frame in memory) and detector inputs (tiles) per frame. The operating threshold is the checkpoint's (from
-`maritime-sod calibrate-detector`), else 0.4.
+`maritime-sod calibrate-detector`), else 0.4. Each row's `misses` lists the ground-truth boxes it did not find
+(`miss_details`: frame, altitude, class, size, the best IoU of any detection and the best score of one at IoU >= 0.5,
+so a box found with too low a score tells itself from one never boxed well).
 
 Sweep: the whole `maritime-sod track` pipeline (`maritime_sod.video.track_video` with `build_video_detector`:
 dss_v2, ground-coordinate tracking) against the MOTChallenge ground truth: MOTA, IDF1, ID switches (and per 100
@@ -31,7 +33,8 @@ per frame at IoU >= 0.5), as median / mean / 95th percentile / max, also relativ
 of IoU (`mot_center_px`: identities free of the box-size error of few-pixel objects, whose IoU a 1-2 px box error
 already halves), and `idf1_ceiling`: 2 A / (GT + A) with A the ground-truth boxes some detection of the frame
 (score >= the tracker's low threshold, and >= the operating threshold) overlaps at IoU >= 0.5, the IDF1 no
-tracker can beat with these detections.
+tracker can beat with these detections; and `objects` (`object_coverage`): per ground-truth object, its size and the
+frames a detection (at the operating or the low threshold) or a tracked box covers it.
 
 Outputs: a summary on stdout, `benchmarks/results/descent.json` and, with matplotlib, `descent.png`.
 """
@@ -109,21 +112,28 @@ def _ground_truth(folder: Path) -> Tuple[np.ndarray, Dict[int, int], Dict[Tuple[
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def match_counts(gt_boxes: np.ndarray, gt_labels: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
-                 labels: np.ndarray, iou: float = IOU) -> Tuple[int, int, int]:
-    """(found class-agnostic, found class-aware, true-positive detections) for one frame: detections greedy by
-    score, each matched to the unmatched ground-truth box it overlaps most (IoU >= `iou`; class-aware: same class
-    only)."""
+def match_frame(gt_boxes: np.ndarray, gt_labels: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
+                labels: np.ndarray, iou: float = IOU) -> Tuple[np.ndarray, np.ndarray]:
+    """Which ground-truth boxes of one frame are found: detections greedy by score, each matched to the unmatched
+    ground-truth box it overlaps most (IoU >= `iou`).
+
+    Args:
+        gt_boxes (ndarray[G, 4]), gt_labels (ndarray[G]): the frame's truth, x1, y1, x2, y2 in pixels.
+        boxes (ndarray[D, 4]), scores (ndarray[D]), labels (ndarray[D]): the detections kept.
+
+    Returns:
+        (found, found_class_aware): ndarray[G] bool each; class-aware matches a detection to boxes of its class only.
+    """
     from maritime_sod.tiling.boxes import box_iou
 
     if len(gt_boxes) == 0 or len(boxes) == 0:
-        return 0, 0, 0
+        none = np.zeros(len(gt_boxes), bool)
+        return none, none.copy()
     ious = box_iou(torch.as_tensor(boxes, dtype=torch.float64), torch.as_tensor(gt_boxes, dtype=torch.float64)).numpy()
     order = np.argsort(-scores, kind="stable")
     out = []
     for aware in (False, True):
         free = np.ones(len(gt_boxes), bool)
-        hits = 0
         for d in order:
             cand = ious[d] * free
             if aware:
@@ -131,9 +141,42 @@ def match_counts(gt_boxes: np.ndarray, gt_labels: np.ndarray, boxes: np.ndarray,
             j = int(np.argmax(cand))
             if cand[j] >= iou:
                 free[j] = False
-                hits += 1
-        out.append(hits)
-    return out[0], out[1], out[0]
+        out.append(~free)
+    return out[0], out[1]
+
+
+def miss_details(gt_boxes: np.ndarray, gt_labels: np.ndarray, missed: np.ndarray, boxes: np.ndarray,
+                 scores: np.ndarray, iou: float = IOU) -> List[Dict[str, object]]:
+    """Why each missed ground-truth box was missed, from all the detector's boxes (any score).
+
+    Args:
+        gt_boxes (ndarray[G, 4]), gt_labels (ndarray[G]): the frame's truth, x1, y1, x2, y2 in pixels.
+        missed (ndarray[G] bool): the boxes not found at the operating threshold.
+        boxes (ndarray[D, 4]), scores (ndarray[D]): every detection of the frame, before the threshold.
+
+    Returns:
+        One dict per missed box: `label`, `width_px`, `height_px` (native pixels), `best_iou` (the highest IoU of
+        any detection with it, 0 with none) and `best_score_at_iou` (the highest score of a detection overlapping
+        it at IoU >= `iou`; None where none does: a box problem, not a score problem).
+    """
+    from maritime_sod.tiling.boxes import box_iou
+
+    idx = np.flatnonzero(missed)
+    if len(idx) == 0:
+        return []
+    g = gt_boxes[idx]
+    if len(boxes):
+        ious = box_iou(torch.as_tensor(g, dtype=torch.float64), torch.as_tensor(boxes, dtype=torch.float64)).numpy()
+    else:
+        ious = np.zeros((len(idx), 0))
+    out = []
+    for k, j in enumerate(idx.tolist()):
+        near = ious[k] >= iou
+        out.append({"label": int(gt_labels[j]), "width_px": round(float(g[k, 2] - g[k, 0]), 1),
+                    "height_px": round(float(g[k, 3] - g[k, 1]), 1),
+                    "best_iou": round(float(ious[k].max()), 3) if ious.shape[1] else 0.0,
+                    "best_score_at_iou": round(float(scores[near].max()), 3) if near.any() else None})
+    return out
 
 
 def _bin_of(altitude: float, lo: float) -> str:
@@ -155,6 +198,7 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
     alts = [r.rel_altitude_m for r in records]
     lo = math.floor(min(alts) / 10.0) * 10.0
     per: Dict[str, Dict[str, Dict[str, float]]] = {s.name: {} for s in setups}
+    misses: Dict[str, List[Dict[str, object]]] = {s.name: [] for s in setups}
     first = True
     for frame in frames:
         rec = telemetry_at(records, frame.time_s)
@@ -174,32 +218,35 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
             out = s.run(image, meta)
             sync()
             dt = time.perf_counter() - t0
-            keep = out["scores"].detach().cpu().numpy() >= threshold
-            boxes = out["boxes"].detach().cpu().double().numpy()[keep]
-            scores = out["scores"].detach().cpu().double().numpy()[keep]
+            all_boxes = out["boxes"].detach().cpu().double().numpy()
+            all_scores = out["scores"].detach().cpu().double().numpy()
+            keep = all_scores >= threshold
+            boxes, scores = all_boxes[keep], all_scores[keep]
             labels = out["labels"].detach().cpu().numpy()[keep]
-            found, aware, tp = match_counts(g_boxes, g_labels, boxes, scores, labels)
-            acc = per[s.name].setdefault(name, {"frames": 0, "gt": 0, "found": 0, "found_class": 0, "tp": 0,
+            found_mask, aware_mask = match_frame(g_boxes, g_labels, boxes, scores, labels)
+            found, aware = int(found_mask.sum()), int(aware_mask.sum())
+            misses[s.name] += [{"frame": int(frame.number), "altitude_m": round(float(rec.rel_altitude_m), 1), **m}
+                               for m in miss_details(g_boxes, g_labels, ~found_mask, all_boxes, all_scores)]
+            acc = per[s.name].setdefault(name, {"frames": 0, "gt": 0, "found": 0, "found_class": 0,
                                                 "detections": 0, "seconds": 0.0, "tiles": 0})
             acc["frames"] += 1
             acc["gt"] += len(g_boxes)
             acc["found"] += found
             acc["found_class"] += aware
-            acc["tp"] += tp
             acc["detections"] += int(keep.sum())
             acc["seconds"] += dt
             acc["tiles"] += int(s.tiles(frames.height, frames.width, meta))
     rows = {}
     for setup, bins in per.items():
         out_bins = {}
-        total = {"frames": 0, "gt": 0, "found": 0, "found_class": 0, "tp": 0, "detections": 0, "seconds": 0.0,
+        total = {"frames": 0, "gt": 0, "found": 0, "found_class": 0, "detections": 0, "seconds": 0.0,
                  "tiles": 0}
         for name in sorted(bins, key=lambda b: float(b.split("-")[0])):
             acc = bins[name]
             for k in total:
                 total[k] += acc[k]
             out_bins[name] = _summary(acc)
-        rows[setup] = {"bins": out_bins, "overall": _summary(total)}
+        rows[setup] = {"bins": out_bins, "overall": _summary(total), "misses": misses[setup]}
     return {"rows": rows, "frames": frames.num_frames, "width": frames.width, "height": frames.height,
             "score_threshold": threshold, "iou": IOU, "bin_m": BIN_M}
 
@@ -210,7 +257,7 @@ def _summary(acc: Dict[str, float]) -> Dict[str, float]:
 
     return {"frames": acc["frames"], "gt_boxes": acc["gt"], "recall": ratio(acc["found"], acc["gt"]),
             "recall_class_aware": ratio(acc["found_class"], acc["gt"]),
-            "precision": ratio(acc["tp"], acc["detections"]), "fps": ratio(acc["frames"], acc["seconds"]),
+            "precision": ratio(acc["found"], acc["detections"]), "fps": ratio(acc["frames"], acc["seconds"]),
             "ms_per_frame": 1000.0 * ratio(acc["seconds"], acc["frames"]),
             "tiles_per_frame": ratio(acc["tiles"], acc["frames"])}
 
@@ -295,6 +342,63 @@ def idf1_ceiling(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.ndar
             "idf1_max": 2.0 * covered / (n + covered) if n else float("nan")}
 
 
+def object_coverage(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.ndarray]], hyp: np.ndarray,
+                    operating: float, low: float, iou: float = IOU,
+                    center_px: float = CENTER_PX) -> Dict[str, Dict[str, object]]:
+    """Per ground-truth object of a flight: how often the detector and the tracker cover it (where IDF1 is lost).
+
+    Args:
+        gt (ndarray[N, >= 6]): ground-truth rows (frame, id, x1, y1, x2, y2, ...).
+        detections: frame -> (boxes ndarray[K, 4], scores ndarray[K]), the detector's output per frame.
+        hyp (ndarray[M, >= 6]): the tracked rows (frame, track, x1, y1, x2, y2, ...), as `mot_rows` gives them.
+        operating, low: the operating threshold and the tracker's low threshold.
+
+    Returns:
+        object id (str) -> `frames`, `median_width_px`, `median_height_px`, `detected_operating` / `detected_low`
+        (frames with a detection scoring >= that threshold at IoU >= `iou`), `tracked_iou` (frames with a tracked
+        box at IoU >= `iou`, what IDF1 counts), `tracked_centre` (a tracked box centre at most `center_px` away),
+        `median_best_iou` (median over its frames of the highest IoU of a detection scoring >= `low`) and
+        `best_score_at_iou` (the highest score of a detection at IoU >= `iou` in any frame; None: never).
+    """
+    from maritime_sod.tiling.boxes import box_iou
+
+    def iou_with(g: np.ndarray, b: np.ndarray) -> np.ndarray:
+        if len(b) == 0:
+            return np.zeros((len(g), 0))
+        return box_iou(torch.as_tensor(g, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)).numpy()
+
+    per: Dict[int, Dict[str, list]] = {}
+    for frame in np.unique(gt[:, 0]).astype(int).tolist():
+        g = gt[gt[:, 0] == frame]
+        boxes, scores = detections.get(frame, (np.zeros((0, 4)), np.zeros(0)))
+        h = hyp[hyp[:, 0] == frame, 2:6]
+        d_iou, h_iou = iou_with(g[:, 2:6], boxes), iou_with(g[:, 2:6], h)
+        g_c = (g[:, 2:4] + g[:, 4:6]) / 2.0
+        h_c = (h[:, 0:2] + h[:, 2:4]) / 2.0
+        dist = np.linalg.norm(g_c[:, None, :] - h_c[None, :, :], axis=2)
+        for k, oid in enumerate(g[:, 1].astype(int).tolist()):
+            at = d_iou[k] >= iou
+            low_iou = d_iou[k][scores >= low]
+            rec = per.setdefault(oid, {"w": [], "h": [], "op": [], "low": [], "t_iou": [], "t_c": [], "best": [],
+                                       "score": []})
+            rec["w"].append(g[k, 4] - g[k, 2])
+            rec["h"].append(g[k, 5] - g[k, 3])
+            rec["op"].append(bool((at & (scores >= operating)).any()))
+            rec["low"].append(bool((at & (scores >= low)).any()))
+            rec["t_iou"].append(bool((h_iou[k] >= iou).any()))
+            rec["t_c"].append(bool((dist[k] <= center_px).any()))
+            rec["best"].append(float(low_iou.max()) if len(low_iou) else 0.0)
+            if at.any():
+                rec["score"].append(float(scores[at].max()))
+    return {str(oid): {"frames": len(r["w"]), "median_width_px": round(float(np.median(r["w"])), 1),
+                       "median_height_px": round(float(np.median(r["h"])), 1),
+                       "detected_operating": int(sum(r["op"])), "detected_low": int(sum(r["low"])),
+                       "tracked_iou": int(sum(r["t_iou"])), "tracked_centre": int(sum(r["t_c"])),
+                       "median_best_iou": round(float(np.median(r["best"])), 3),
+                       "best_score_at_iou": round(max(r["score"]), 3) if r["score"] else None}
+            for oid, r in sorted(per.items())}
+
+
 def run_sweep(folder: Path, weights, device, camera) -> dict:
     from maritime_sod.eval.mot import evaluate_mot
     from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, mot_rows, track_video
@@ -328,6 +432,7 @@ def run_sweep(folder: Path, weights, device, camera) -> dict:
         # error of few-pixel objects), and the IDF1 the detections allow at IoU >= IOU
         "mot_center_px": {"center_threshold_px": CENTER_PX, **{k: centre[k] for k in keys if k != "MOTP"}},
         "idf1_ceiling": {"tracker_low": idf1_ceiling(gt, raw, low), "operating": idf1_ceiling(gt, raw, operating)},
+        "objects": object_coverage(gt, raw, hyp, operating, low),
         "switches_per_100_frames": 100.0 * metrics["num_switches"] / n_frames if n_frames else float("nan"),
         "ms_per_frame": {k: t[k] for k in sorted(t)},
         "georef_error_m": _stats(errors), "georef_error_rel_altitude": _stats(relative),

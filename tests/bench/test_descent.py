@@ -6,16 +6,50 @@ import numpy as np
 from benchmarks import descent
 
 
-def test_match_counts_greedy_by_score_class_agnostic_and_aware():
+def test_match_frame_greedy_by_score_class_agnostic_and_aware():
     gt = np.array([[0, 0, 10, 10], [20, 0, 30, 10]], float)
     gt_labels = np.array([1, 2])
     # det 0 covers gt 0 (IoU 1) with the wrong class, det 1 covers gt 0 too (IoU 0.81), det 2 misses everything
     boxes = np.array([[0, 0, 10, 10], [0, 0, 9, 9], [50, 50, 60, 60]], float)
     scores = np.array([0.9, 0.8, 0.7])
     labels = np.array([2, 1, 1])
-    found, aware, tp = descent.match_counts(gt, gt_labels, boxes, scores, labels)
-    assert (found, aware, tp) == (1, 1, 1)  # agnostic: det 0 takes gt 0; aware: det 1 (class 1) takes gt 0
-    assert descent.match_counts(gt, gt_labels, np.zeros((0, 4)), np.zeros(0), np.zeros(0, int)) == (0, 0, 0)
+    found, aware = descent.match_frame(gt, gt_labels, boxes, scores, labels)
+    # agnostic: det 0 takes gt 0; aware: det 1 (class 1) takes gt 0; gt 1 is missed by both
+    assert found.tolist() == [True, False] and aware.tolist() == [True, False]
+    found, aware = descent.match_frame(gt, gt_labels, np.zeros((0, 4)), np.zeros(0), np.zeros(0, int))
+    assert found.tolist() == [False, False] and aware.tolist() == [False, False]
+
+
+def test_miss_details_tells_a_low_score_from_a_bad_box():
+    gt = np.array([[0, 0, 10, 10], [20, 0, 30, 8], [50, 50, 54, 56]], float)
+    labels = np.array([1, 2, 1])
+    # gt 1 [20,0,30,8] is boxed well by a 0.3 detection [20,0,30,10] (IoU 80/100 = 0.8) and badly by a 0.9 one
+    # [20,0,40,16] (IoU 80/320 = 0.25); gt 2 [50,50,54,56] only by [52,50,60,56] (IoU 12/(24+48-12) = 0.2)
+    boxes = np.array([[20, 0, 30, 10], [20, 0, 40, 16], [52, 50, 60, 56]], float)
+    scores = np.array([0.3, 0.9, 0.6])
+    out = descent.miss_details(gt, labels, np.array([False, True, True]), boxes, scores)
+    assert len(out) == 2
+    # gt 1: only the 0.3 detection is at IoU >= 0.5; gt 2: none is (a box problem, not a score problem)
+    assert out[0] == {"label": 2, "width_px": 10.0, "height_px": 8.0, "best_iou": 0.8, "best_score_at_iou": 0.3}
+    assert out[1] == {"label": 1, "width_px": 4.0, "height_px": 6.0, "best_iou": 0.2, "best_score_at_iou": None}
+    assert descent.miss_details(gt, labels, np.zeros(3, bool), boxes, scores) == []
+    assert descent.miss_details(gt, labels, np.ones(3, bool), np.zeros((0, 4)), np.zeros(0))[0]["best_iou"] == 0.0
+
+
+def test_object_coverage_by_hand():
+    # object 1 in frames 1 and 2 (10 x 10), object 2 in frame 1 (4 x 6)
+    gt = np.array([[1, 1, 0, 0, 10, 10], [2, 1, 0, 0, 10, 10], [1, 2, 50, 50, 54, 56]], float)
+    dets = {1: (np.array([[0, 0, 10, 10], [50, 50, 54, 60]], float), np.array([0.4, 0.9])),  # IoU 1; 24/40 = 0.6
+            2: (np.array([[0, 0, 20, 10]], float), np.array([0.8]))}  # IoU 100/200 = 0.5
+    # tracks: frame 1 a box on object 1 shifted by 4 px (IoU 60/140 = 0.43, centres 4 px apart), frame 2 none
+    hyp = np.array([[1, 7, 4, 0, 14, 10, 0.4]], float)
+    out = descent.object_coverage(gt, dets, hyp, operating=0.5, low=0.1)
+    assert out["1"] == {"frames": 2, "median_width_px": 10.0, "median_height_px": 10.0, "detected_operating": 1,
+                        "detected_low": 2, "tracked_iou": 0, "tracked_centre": 1, "median_best_iou": 0.75,
+                        "best_score_at_iou": 0.8}
+    assert out["2"] == {"frames": 1, "median_width_px": 4.0, "median_height_px": 6.0, "detected_operating": 1,
+                        "detected_low": 1, "tracked_iou": 0, "tracked_centre": 0, "median_best_iou": 0.6,
+                        "best_score_at_iou": 0.9}
 
 
 def test_check_targets_reports_each_target():
@@ -44,6 +78,12 @@ def test_quick_run_writes_json_and_plot(tmp_path, capsys):
     # 7 frames from 150 m to 10 m: one per 20 m bin
     assert list(rows["sliced"]["bins"]) == ["10-30", "30-50", "50-70", "70-90", "90-110", "110-130", "130-150"]
     assert all(b["frames"] == 1 and b["fps"] > 0 for b in rows["dss_v2"]["bins"].values())
+    # every missed ground-truth box is listed, once
+    for row in rows.values():
+        bins = [b for b in row["bins"].values() if b["gt_boxes"]]
+        missed = sum(b["gt_boxes"] - round(b["recall"] * b["gt_boxes"]) for b in bins)
+        assert len(row["misses"]) == missed == row["overall"]["gt_boxes"] - round(
+            row["overall"]["recall"] * row["overall"]["gt_boxes"])
     sweep = result["sweep"]
     assert sweep["mode"] == "ground" and sweep["frames"] == 12
     assert {"MOTA", "IDF1", "num_switches"} <= set(sweep["mot"]) and "overhead_ms_median" in sweep["ms_per_frame"]
@@ -77,4 +117,5 @@ def test_quick_sweep_only(tmp_path, capsys):
     sweep = result["sweep"]
     assert sweep["mot_center_px"]["center_threshold_px"] == descent.CENTER_PX
     assert set(sweep["idf1_ceiling"]) == {"tracker_low", "operating"}
+    assert sum(o["frames"] for o in sweep["objects"].values()) == sweep["mot"]["num_objects"]
     assert "IDF1 ceiling" in capsys.readouterr().out
