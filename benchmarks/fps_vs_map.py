@@ -21,7 +21,8 @@ Rows (``--rows`` picks a subset):
   default).
 * ``dss_v1``, ``dss_v2``, ``dss_formula``: each altitude-aware scale policy, then 640 px tiles at 20 % overlap
   fitted to the scaled frame as `maritime-sod detect` cuts it (`STRETCH`: up to 25 % larger where that saves a row
-  or column; `maritime_sod.tiling.grid.fit_tile_size`).
+  or column; `maritime_sod.tiling.grid.fit_tile_size`; ``--max-stretch S`` sets another stretch for these rows and
+  the two-stage ones, 0 the fixed grid).
 * ``two_stage_vae``, ``two_stage_otsu``: ROI proposals, then the detector on crops (when
   :class:`maritime_sod.models.TwoStageDetector` is available).
 
@@ -45,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import threading
@@ -179,15 +181,17 @@ def ensure_test_set(full: bool = False) -> tuple[Path, Path]:
 
 
 def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.device, camera_override=None,
-                 merge: Optional[Dict[str, object]] = None) -> List[Setup]:
-    """The benchmark rows, all sharing one detector."""
+                 merge: Optional[Dict[str, object]] = None, max_stretch: float = STRETCH) -> List[Setup]:
+    """The benchmark rows, all sharing one detector. `max_stretch`: the tile fitting of the DSS and two-stage
+    rows (`SlicedDetector(max_stretch=...)`; default `STRETCH`, what `maritime-sod detect` cuts)."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
     from maritime_sod.models.sliced import prepare_images
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
     # the DSS and two-stage rows cut their scaled frames as `maritime-sod detect` does: tiles fitted to the frame
     # (DEFAULT_MAX_STRETCH), since DSS sizes are on the tile ladder in width but not in height
-    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, max_stretch=STRETCH, **merge)
+    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, max_stretch=max_stretch,
+                            **merge)
     # the SAHI row: the common tools' fixed grid + the full-frame pass (on by default in the tools the thesis
     # measured); the DSS rows' frames are mostly a few tiles, where the extra pass costs more than it finds
     sahi = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, full_image_pass=True,
@@ -209,7 +213,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
         def tiles(h, w, meta):
             nh, nw = det.target_sizes([torch.empty(0, h, w)], metas=[meta])[0]
-            return count_tiles(nh, nw, TILE, OVERLAP, STRETCH if policy_name != "longest_side" else 0.0)
+            return count_tiles(nh, nw, TILE, OVERLAP, max_stretch if policy_name != "longest_side" else 0.0)
 
         return run, tiles
 
@@ -297,7 +301,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
 
     detector = load_detector(args.weights, device=device).eval()
     merge = {"merge": args.merge, "match_metric": args.match_metric, "match_threshold": args.match_threshold}
-    setups = build_setups(detector, args.rows, device, camera_override, merge)
+    setups = build_setups(detector, args.rows, device, camera_override, merge,
+                          max_stretch=getattr(args, "max_stretch", STRETCH))
 
     preds: Dict[str, list] = {s.name: [] for s in setups}
     times: Dict[str, List[float]] = {s.name: [] for s in setups}
@@ -392,6 +397,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "annotations": str(ann) if args.coco else f"synthetic {'full' if args.full else 'default'} test set",
         "device": str(device),
         "merge": merge_desc(args),
+        "max_stretch": getattr(args, "max_stretch", STRETCH),
         "machine": machine_summary(device),
         "peak_memory": "CUDA max_memory_allocated" if device.type == "cuda" else "process RSS growth during the call",
         "command": "python -m benchmarks.fps_vs_map " + " ".join(sys.argv[1:]),
@@ -548,6 +554,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--merge", default=DEFAULT_MERGE["merge"], help="greedy_nmm | nmm | nms | none (default nms)")
     p.add_argument("--match-metric", default=DEFAULT_MERGE["match_metric"], help="iou | ios (default iou)")
     p.add_argument("--match-threshold", type=float, default=DEFAULT_MERGE["match_threshold"])
+    p.add_argument("--max-stretch", type=float, default=STRETCH, metavar="S",
+                   help=f"tile stretch of the DSS and two-stage rows (SlicedDetector(max_stretch=S), default "
+                        f"{STRETCH:g} as maritime-sod detect; 0: the fixed grid; the sliced row always cuts the "
+                        "fixed grid)")
     p.add_argument("--out-dir", default=None,
                    help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "
                         "--coco runs/fps_vs_map_<annotation file stem> under the current directory, so a run on "
@@ -564,6 +574,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.threads < 1:
             p.error(f"--threads: expected an int >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
+    if not (args.max_stretch >= 0 and math.isfinite(args.max_stretch)):
+        p.error(f"--max-stretch: expected a finite number >= 0, got {args.max_stretch:g}")
     if args.bootstrap < 0:
         p.error(f"--bootstrap: expected an int >= 0 (0 disables), got {args.bootstrap}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():

@@ -6,6 +6,7 @@ import torch
 
 from benchmarks import fps_vs_map
 from maritime_sod.models import build_detector, save_checkpoint
+from tests.models.stubs import BrightBoxModel
 
 
 @pytest.fixture(scope="module")
@@ -204,3 +205,33 @@ def test_own_annotations_never_overwrite_the_shipped_results(tiny_setup, tmp_pat
     assert [p.read_bytes() if p.exists() else None for p in shipped] == before
     # no temporary file is left beside what was written
     assert not [p for p in (tmp_path / "runs").rglob("*") if ".tmp" in p.name]
+
+
+@pytest.mark.parametrize("stretch, shapes", [
+    # A 1920 x 1080 frame without altitude stays native. By hand, 640 px tiles at 20 % overlap (128 px):
+    # fixed grid 4 columns (1 + ceil(1280 / 512)) x 2 rows (1 + ceil(440 / 512));
+    (0.0, [(640, 640)] * 8),
+    # stretch 0.25 (tiles up to 800 px): 3 columns overlapping twice by 128 px, ceil((1920 + 2 * 128) / 3) = 726
+    # px wide (3 * 726 - 2 * 128 = 1922 >= 1920); 2 rows kept (one row would need 1080 px > 800): 640 x 726;
+    (0.25, [(640, 726)] * 6),
+    # stretch 2 (up to 1920 px): the same 3 columns and one row of the whole 1080 px height.
+    (2.0, [(1080, 726)] * 3),
+])
+def test_max_stretch_cuts_the_dss_rows_tiles(stretch, shapes):
+    rec = BrightBoxModel()  # finds nothing on a black frame, records its inputs
+    (dss,) = fps_vs_map.build_setups(rec, ["dss_v2"], torch.device("cpu"), max_stretch=stretch)
+    dss.run(torch.zeros(3, 1080, 1920), {})
+    assert [shape[-2:] for call in rec.calls for shape in call] == shapes
+    assert dss.tiles(1080, 1920, {}) == len(shapes)
+
+
+def test_max_stretch_flag_is_checked_and_recorded(tiny_setup, capsys):
+    ann, images, ckpt, root = tiny_setup
+    with pytest.raises(SystemExit):
+        fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--max-stretch", "-1",
+                         "--out-dir", str(root / "r5")])
+    assert "--max-stretch: expected a finite number >= 0, got -1" in capsys.readouterr().err
+    out = root / "r6"
+    assert fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2",
+                            "--max-stretch", "0", "--bootstrap", "0", "--out-dir", str(out)]) == 0
+    assert json.loads((out / "fps_vs_map.json").read_text())["max_stretch"] == 0.0
