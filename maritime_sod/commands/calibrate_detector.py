@@ -26,6 +26,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--images", metavar="DIR", help="image folder of --val (default: next to the JSON)")
     p.add_argument("--max-images", type=int, default=None, metavar="N", help="use the first N frames only")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint to write (may be --weights itself)")
+    p.add_argument("--device", default=None, help="cpu | cuda | cuda:N (default cpu)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -35,15 +36,18 @@ def run(args: argparse.Namespace) -> int:
     from ..checkpoint_io import read_checkpoint, write_checkpoint
     from ..models.checkpoint import CHECKPOINT_FORMAT
     from ..models.pipeline import calibrate_operating_threshold
+    from ._common import resolve_device
 
     for name, path in (("--weights", args.weights), ("--val", args.val)):
         if not Path(path).is_file():
             raise FileNotFoundError(f"{name}: no such file {path!r}")
     if args.max_images is not None and args.max_images < 1:
         raise ValueError(f"--max-images: expected an int >= 1, got {args.max_images}")
+    device = None if args.device is None else resolve_device(args.device)
     ckpt = read_checkpoint(Path(args.weights), CHECKPOINT_FORMAT)
     result = calibrate_operating_threshold(args.weights, args.val, image_dir=args.images,
-                                           max_images=args.max_images, progress=not args.no_progress)
+                                           max_images=args.max_images, progress=not args.no_progress,
+                                           device=device)
     ckpt.setdefault("meta", {})["operating_threshold"] = result
     write_checkpoint(Path(args.out), ckpt)
     print(f"operating threshold {result['threshold']:.3f}: precision {result['precision']:.3f}, recall "

@@ -46,6 +46,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     data.add_argument("--synthetic-scales", nargs="+", default=["none"], metavar="POLICY", choices=names("scale policy"),
                       help="with --synthetic: tile every frame at each of these scale policies (e.g. none dss_v2: "
                            "native and DSS-scaled tiles; default none)")
+    data.add_argument("--synthetic-workers", type=int, default=2, metavar="N",
+                      help="with --synthetic: processes that render the frames (default 2)")
     data.add_argument("--empty-share", type=float, default=None, metavar="F",
                       help="with --synthetic: empty tiles up to this share of the set, hard negatives first "
                            "(default: 15 %% of the empty tiles)")
@@ -75,6 +77,11 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of data order, augmentation and weights (0)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default torch's; 1 is faster on a CPU shared with other jobs)")
+    p.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="processes that load and augment the training samples ahead of the steps (default 0: in "
+                        "the training process, as every shipped round; N >= 1 seeds each sample's augmentation "
+                        "from (seed, epoch, batch, position): the same batches with any N, not those of 0; for a "
+                        "GPU, which otherwise waits for one core's JPEG decoding)")
     p.add_argument("--metrics-out", metavar="JSON", help="write validation/test metrics here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -118,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
         init_preset = (init_ck.get("model") or {}).get("preset")
         if init_preset != args.preset:
             raise ValueError(f"--init {args.init!r}: holds a {init_preset!r} model, expected --preset {args.preset!r}")
+    for name, value, low in (("--workers", args.workers, 0), ("--synthetic-workers", args.synthetic_workers, 1)):
+        if value < low:
+            raise ValueError(f"{name}: expected an int >= {low}, got {value}")
     if args.max_minutes is not None and not (args.max_minutes > 0 and args.max_minutes < float("inf")):
         raise ValueError(f"--max-minutes: expected a positive number of minutes, got {args.max_minutes!r}")
     lock = RunLock(out.parent, name=f".{out.name}.lock", option="--out")
@@ -140,7 +150,7 @@ def _run(args: argparse.Namespace, started: float, command: str) -> int:
         with rank0_first("train-detector: synthetic data"):  # torchrun: rank 0 generates, the others reuse
             sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress,
                                           num_train=args.synthetic_images, scales=args.synthetic_scales,
-                                          empty_share=args.empty_share)
+                                          empty_share=args.empty_share, workers=args.synthetic_workers)
         train_json, val_json = str(sets["train"]), str(sets["val"])
         test_json = test_json or str(sets["test"])
     if not train_json:
@@ -155,6 +165,7 @@ def _run(args: argparse.Namespace, started: float, command: str) -> int:
         lr=args.lr, warmup_steps=args.warmup_steps, augment=aug, val_every=args.val_every,
         val_max_images=args.val_max_images,
         device=args.device, seed=args.seed, resume=args.resume, init=args.init, threads=args.threads,
+        workers=args.workers,
         progress=False if args.no_progress else None, meta={"command": command},
         overrides={} if args.cls_loss in (None, "focal") else {"cls_loss": args.cls_loss},
     )

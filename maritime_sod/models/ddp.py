@@ -37,8 +37,8 @@ from .. import distributed as D
 from ..trainer import TrainingLoop, log_line, torch_threads
 from .checkpoint import load_checkpoint, save_checkpoint
 from .factory import build_detector
-from .training import (TrainConfig, WarmupCosine, check_train_config, evaluate_detector, init_weights, load_sample,
-                       metrics_summary, rng_state, schedule_progress)
+from .training import (TrainConfig, WarmupCosine, check_train_config, epoch_order, evaluate_detector, init_weights,
+                       load_sample, metrics_summary, rng_state, schedule_progress)
 
 __all__ = ["train_ddp", "rank_batch", "steps_per_epoch", "rank_generator", "agree", "wrap_model",
            "sync_buffers", "weights_checksum"]
@@ -154,10 +154,14 @@ def train_ddp(config: TrainConfig) -> Dict[str, Any]:
         rank's unwrapped model).
 
     Raises:
-        ValueError: bad settings (messages name the field), or a resume across world sizes from inside an epoch.
+        ValueError: bad settings (messages name the field; `workers` must be 0), or a resume across world sizes
+            from inside an epoch.
         RuntimeError: the ranks' weights differ at the end, or a rank did not arrive within the timeout.
     """
     cfg = check_train_config(config)
+    if cfg.workers:
+        raise ValueError(f"workers: expected 0 under torchrun (each rank loads its own share of a batch), got "
+                         f"{cfg.workers}")
     with torch_threads(cfg.threads):  # restored after training, as in `train`
         return _train_ddp(cfg)
 
@@ -268,7 +272,7 @@ def _train_ddp(cfg: TrainConfig) -> Dict[str, Any]:
         t_step = time.perf_counter()
         if ep not in orders:  # one order per epoch for all ranks, from (seed, epoch) only
             orders.clear()
-            orders[ep] = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(cfg.seed * 100003 + ep))
+            orders[ep] = epoch_order(len(dataset), cfg.seed, ep)
         g = state["g"] = rank_generator(cfg.seed, info.rank, state["step"])
         samples = [load_sample(dataset, int(i), cfg.augment, g)
                    for i in rank_batch(orders[ep], b, cfg.batch_size, info.rank, world)]

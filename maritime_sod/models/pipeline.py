@@ -182,12 +182,14 @@ def predict_frames(detector: nn.Module, ann_file: Any, image_dir: Any = None, ma
 
 def calibrate_operating_threshold(weights: Any, ann_file: Any, image_dir: Any = None,
                                   max_images: Optional[int] = None, progress: bool = False,
+                                  device: Optional[Union[str, torch.device]] = None,
                                   **pipeline: Any) -> Dict[str, Any]:
     """Choose the operating threshold of a detector on validation frames (maritime_sod.eval.operating).
 
     Runs `build_field_detector(weights, score_threshold=None, **pipeline)` (every box the pipeline shows before
     a threshold: DSS, size prior, one box per object) on the frames of `ann_file` with their meta, then picks the
-    F1-best threshold of the class-agnostic matches (IoU 0.5).
+    F1-best threshold of the class-agnostic matches (IoU 0.5). `device`: where the detector runs (as in
+    `build_field_detector`; not part of the stored pipeline options, it does not change the threshold).
 
     Returns:
         the dict of `operating_threshold` plus `boxes_per_object` at the threshold, `annotations` and `pipeline`
@@ -195,7 +197,7 @@ def calibrate_operating_threshold(weights: Any, ann_file: Any, image_dir: Any = 
     """
     from ..eval.operating import boxes_per_object, operating_threshold
 
-    det = build_field_detector(weights, score_threshold=None, **pipeline)
+    det = build_field_detector(weights, device=device, score_threshold=None, **pipeline)
     preds, gts, _ = predict_frames(det, ann_file, image_dir, max_images, progress)
     result = operating_threshold(preds, gts)
     result["boxes_per_object"] = round(boxes_per_object(preds, gts, result["threshold"]), 4)

@@ -34,7 +34,8 @@ from ..trainer import TrainingLoop, log_line, torch_threads
 from ..validation import check_int, check_number
 from .sliced import model_device
 
-__all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "init_weights", "check_train_config", "schedule_progress", "prepare_synthetic_data"]
+__all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "init_weights", "check_train_config", "schedule_progress", "prepare_synthetic_data", "BatchPrefetcher", "epoch_order",
+           "sample_seed"]
 
 PathLike = Union[str, Path]
 
@@ -72,6 +73,11 @@ class TrainConfig:
         meta: extra metadata stored in the checkpoint (e.g. the command line).
         threads: ``torch.set_num_threads`` for the run (``None``: torch's default), restored when training ends.
             On a CPU shared with other jobs, 1 thread can be several times faster than 2 (no OpenMP spinning).
+        workers: processes that load and augment the training samples ahead of the steps (a GPU otherwise
+            waits for JPEG decoding and augmentation on one core). 0 (default): in the training process, one
+            random stream for the whole run (what every shipped round used). >= 1: each sample's augmentation is
+            drawn from its own generator, seeded from (seed, epoch, batch, position) (`sample_seed`), so a run
+            gives the same batches with any number of workers and after a resume, but not those of 0 workers.
     """
 
     train: PathLike = ""
@@ -102,6 +108,7 @@ class TrainConfig:
     max_steps: Optional[int] = None
     meta: Dict[str, Any] = field(default_factory=dict)
     threads: Optional[int] = None
+    workers: int = 0
 
     def to_dict(self) -> Dict[str, Any]:
         d = asdict(self)
@@ -264,6 +271,97 @@ def _log(msg: str) -> None:
     log_line(msg)
 
 
+def epoch_order(num_samples: int, seed: int, epoch: int) -> Tensor:
+    """The sample order of an epoch (LongTensor[num_samples]): a permutation that depends on (seed, epoch) only,
+    so a mid-epoch resume sees the same order."""
+    return torch.randperm(num_samples, generator=torch.Generator().manual_seed(seed * 100003 + epoch))
+
+
+def sample_seed(seed: int, epoch: int, batch: int, position: int) -> int:
+    """Seed of the augmentation of one sample with `TrainConfig.workers` >= 1: a function of the run's seed, the
+    epoch, the batch within it and the sample's position in the batch (a 63-bit integer)."""
+    h = 1469598103934665603  # FNV-1a over the four numbers
+    for v in (seed, epoch, batch, position):
+        h = ((h ^ (int(v) & 0xFFFFFFFFFFFFFFFF)) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
+    return h >> 1
+
+
+class _BatchSource(torch.utils.data.Dataset):
+    """Item (epoch, batch) -> that batch's samples, each augmented with its `sample_seed` (worker processes)."""
+
+    def __init__(self, dataset: Any, aug: Optional[AugmentConfig], seed: int, batch_size: int) -> None:
+        self.dataset, self.aug, self.seed, self.batch_size = dataset, aug, seed, batch_size
+        self._order: Optional[tuple] = None  # (epoch, order) of the last epoch seen, per worker
+
+    def __len__(self) -> int:  # not used: the sampler decides
+        return 0
+
+    def __getitem__(self, key):
+        epoch, batch = key
+        if self._order is None or self._order[0] != epoch:
+            self._order = (epoch, epoch_order(len(self.dataset), self.seed, epoch))
+        idx = self._order[1][batch * self.batch_size:(batch + 1) * self.batch_size]
+        return [load_sample(self.dataset, int(i), self.aug,
+                            torch.Generator().manual_seed(sample_seed(self.seed, epoch, batch, j)))
+                for j, i in enumerate(idx.tolist())]
+
+
+class _Batches(torch.utils.data.Sampler):
+    """(epoch, batch) keys from `start` on, epoch by epoch, up to `epochs`."""
+
+    def __init__(self, start: tuple, epochs: int, steps_per_epoch: int) -> None:
+        self.start, self.epochs, self.steps_per_epoch = start, epochs, steps_per_epoch
+
+    def __iter__(self):
+        epoch, batch = self.start
+        while epoch < self.epochs:
+            yield epoch, batch
+            batch += 1
+            if batch == self.steps_per_epoch:
+                epoch, batch = epoch + 1, 0
+
+    def __len__(self) -> int:
+        return max(0, (self.epochs - self.start[0]) * self.steps_per_epoch - self.start[1])
+
+
+def _as_is(batch: Any) -> Any:
+    return batch
+
+
+class BatchPrefetcher:
+    """The training samples of `TrainConfig.workers` >= 1: `batch(epoch, b)` returns that batch's samples, loaded
+    ahead by `workers` processes (a torch DataLoader over the keys that follow). Asked for another key than the
+    next one (only after a resume or in tests), it starts over from there. `close()` ends the workers."""
+
+    def __init__(self, dataset: Any, aug: Optional[AugmentConfig], seed: int, batch_size: int, epochs: int,
+                 steps_per_epoch: int, workers: int, pin_memory: bool = False) -> None:
+        self.source = _BatchSource(dataset, aug, seed, batch_size)
+        self.epochs, self.steps_per_epoch = epochs, steps_per_epoch
+        self.workers = check_int("workers", workers, 1)
+        self.pin_memory = pin_memory
+        self._it = None
+        self._next: Optional[tuple] = None
+
+    def batch(self, epoch: int, b: int) -> List[Any]:
+        if self._it is None or self._next != (epoch, b):
+            self.close()
+            loader = torch.utils.data.DataLoader(
+                self.source, sampler=_Batches((epoch, b), self.epochs, self.steps_per_epoch), batch_size=None,
+                collate_fn=_as_is, num_workers=self.workers, prefetch_factor=4, pin_memory=self.pin_memory)
+            self._it = iter(loader)
+        out = next(self._it)
+        b += 1
+        self._next = (epoch + 1, 0) if b == self.steps_per_epoch else (epoch, b)
+        return out
+
+    def close(self) -> None:
+        if self._it is not None:
+            shutdown = getattr(self._it, "_shutdown_workers", None)
+            if shutdown is not None:
+                shutdown()
+            self._it = None
+
+
 def train(config: TrainConfig) -> Dict[str, Any]:
     """Train a detector as configured; returns a summary (``checkpoint``, ``steps``, ``epochs``, ``history``,
     ``val`` metrics of the last validation, ``minutes``, ``stopped``).
@@ -311,6 +409,7 @@ def check_train_config(cfg: TrainConfig) -> TrainConfig:
     check_number("max_minutes", cfg.max_minutes, 0.0, low_open=True, allow_none=True,
                  what="a positive number or None")
     check_int("threads", cfg.threads, 1, allow_none=True, what="None or an int >= 1")
+    check_int("workers", cfg.workers, 0, what="an int >= 0")
     if cfg.init and cfg.resume:
         raise ValueError(f"train: expected init or resume, got both (init={str(cfg.init)!r}, "
                          f"resume={str(cfg.resume)!r})")
@@ -393,14 +492,19 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
         return m
 
     orders: Dict[int, Tensor] = {}
+    prefetch = None if cfg.workers == 0 else BatchPrefetcher(
+        dataset, cfg.augment, cfg.seed, cfg.batch_size, cfg.epochs, steps_per_epoch, cfg.workers,
+        pin_memory=device.type == "cuda")
 
     def step_fn(ep: int, b: int) -> Dict[str, float]:
-        # the order of an epoch depends on (seed, epoch) only, so a mid-epoch resume sees the same order
-        if ep not in orders:
-            orders.clear()
-            orders[ep] = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(cfg.seed * 100003 + ep))
-        idx = orders[ep][b * cfg.batch_size:(b + 1) * cfg.batch_size]
-        samples = [load_sample(dataset, int(i), cfg.augment, g) for i in idx]
+        if prefetch is not None:
+            samples = prefetch.batch(ep, b)
+        else:
+            if ep not in orders:
+                orders.clear()
+                orders[ep] = epoch_order(len(dataset), cfg.seed, ep)
+            idx = orders[ep][b * cfg.batch_size:(b + 1) * cfg.batch_size]
+            samples = [load_sample(dataset, int(i), cfg.augment, g) for i in idx]
         images = [s[0].to(device, non_blocking=True) for s in samples]
         targets = [{k: v.to(device) for k, v in s[1].items()} for s in samples]
         with torch.autocast(device.type, enabled=use_amp):
@@ -429,7 +533,11 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
     _log(f"training {cfg.preset} on {len(dataset)} images ({steps_per_epoch} steps/epoch, schedule of {total_steps} "
          f"steps{budget}) on {device}")
     model.train()
-    result = loop.run(step_fn, start_epoch=epoch, start_step=step, on_epoch_end=on_epoch_end)
+    try:
+        result = loop.run(step_fn, start_epoch=epoch, start_step=step, on_epoch_end=on_epoch_end)
+    finally:
+        if prefetch is not None:
+            prefetch.close()
     state["epoch"], state["step"] = result.epoch, result.step
     last_val = validate()
     save(cfg.out)

@@ -37,6 +37,35 @@ def test_calibrate_detector_errors(tmp_path, capsys):
     assert "--weights: no such file" in capsys.readouterr().err
 
 
+def test_calibrate_detector_device(tmp_path, quick_set, capsys, monkeypatch):
+    import maritime_sod.models.pipeline as pipeline
+
+    seen = []
+    build = pipeline.build_field_detector
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("device"))
+        return build(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "build_field_detector", spy)
+    from maritime_sod.models.checkpoint import default_weights_path
+
+    out = tmp_path / "cpu.pt"
+    assert main(["calibrate-detector", "--weights", str(default_weights_path()), "--val", str(quick_set),
+                 "--out", str(out), "--no-progress", "--max-images", "1", "--device", "cpu"]) == 0
+    assert seen == [torch.device("cpu")]
+    assert "device" not in torch.load(out, weights_only=True)["meta"]["operating_threshold"]["pipeline"]
+    capsys.readouterr()
+    assert main(["calibrate-detector", "--weights", str(default_weights_path()), "--val", str(quick_set),
+                 "--out", str(tmp_path / "bad.pt"), "--device", "tpu"]) == 2
+    assert "--device: expected cpu, cuda or cuda:N, got 'tpu'" in capsys.readouterr().err
+    assert not (tmp_path / "bad.pt").exists()
+    if not torch.cuda.is_available():
+        assert main(["calibrate-detector", "--weights", str(default_weights_path()), "--val", str(quick_set),
+                     "--out", str(tmp_path / "bad.pt"), "--device", "cuda"]) == 2
+        assert "--device cuda: no CUDA GPU is available" in capsys.readouterr().err
+
+
 def test_average_weights_command(tmp_path, capsys):
     from maritime_sod.models import build_detector, load_checkpoint, save_checkpoint
 

@@ -118,3 +118,20 @@ def test_train_detector_cls_loss_is_stored_and_kept_on_resume(toy_coco, tmp_path
     assert main(["train-detector", *args, "--out", str(tmp_path / "r.pt"), "--epochs", "2",
                  "--resume", str(out)]) == 0
     assert torch.load(tmp_path / "r.pt", weights_only=True)["model"]["overrides"] == {"cls_loss": "quality_focal"}
+
+
+@pytest.mark.parametrize("flag, value, message", [
+    ("--workers", "-1", "--workers: expected an int >= 0, got -1"),
+    ("--synthetic-workers", "0", "--synthetic-workers: expected an int >= 1, got 0"),
+])
+def test_train_detector_worker_counts_are_checked(toy_coco, tmp_path, capsys, flag, value, message):
+    rc = main(["train-detector", "--train", str(toy_coco), "--out", str(tmp_path / "w.pt"), flag, value])
+    assert rc == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "w.pt").exists()
+
+
+def test_train_detector_workers_reach_the_run(toy_coco, tmp_path):
+    out = tmp_path / "w.pt"
+    assert main(["train-detector", "--train", str(toy_coco), "--batch-size", "3", "--crop-size", "64", "--epochs", "1",
+                 "--no-progress", "--threads", "1", "--workers", "2", "--out", str(out)]) == 0
+    assert torch.load(out, weights_only=True)["meta"]["train_config"]["workers"] == 2

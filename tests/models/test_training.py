@@ -129,3 +129,82 @@ def test_schedule_progress():
     assert schedule_progress(25, 100, 0.6, 0.5) == pytest.approx(0.8)
     assert schedule_progress(90, 100, 0.0, 0.5) == pytest.approx(0.9)  # steps further than the budget
     assert schedule_progress(3, 0) == pytest.approx(3.0)  # no division by zero (the schedule clamps to 1)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Sample-loading workers (TrainConfig.workers)
+# ----------------------------------------------------------------------------------------------------------------
+class _IndexSet:
+    """A dataset whose sample i is an image filled with i (and one swimmer box)."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        return torch.full((3, 4, 4), float(i)), {"boxes": torch.tensor([[0.0, 0.0, 2.0, 2.0]]),
+                                                 "labels": torch.tensor([1])}, None
+
+
+def _expected_order(n, seed, epoch):
+    # the documented rule: a permutation seeded with seed * 100003 + epoch
+    return torch.randperm(n, generator=torch.Generator().manual_seed(seed * 100003 + epoch)).tolist()
+
+
+def test_prefetcher_gives_each_epochs_order_in_batches_and_starts_over_on_a_jump():
+    from maritime_sod.models.training import BatchPrefetcher
+
+    n, bs, seed = 7, 3, 5
+    pf = BatchPrefetcher(_IndexSet(n), None, seed, bs, epochs=3, steps_per_epoch=3, workers=2)
+    try:
+        def ids(samples):
+            return [int(img[0, 0, 0]) for img, _ in samples]
+
+        e0, e1 = _expected_order(n, seed, 0), _expected_order(n, seed, 1)
+        # epoch 0's three batches (the last one short: 7 = 3 + 3 + 1), then epoch 1 follows on its own
+        assert [ids(pf.batch(0, b)) for b in range(3)] == [e0[0:3], e0[3:6], e0[6:7]]
+        assert ids(pf.batch(1, 0)) == e1[0:3]
+        # a jump (a resume) starts over from the asked key
+        assert ids(pf.batch(2, 1)) == _expected_order(n, seed, 2)[3:6]
+        assert ids(pf.batch(0, 2)) == e0[6:7]
+        assert pf.batch(0, 2)[0][1]["labels"].tolist() == [1]  # asked again: starts over; targets come along
+    finally:
+        pf.close()
+
+
+def test_sample_seeds_differ_per_sample_and_fit_in_63_bits():
+    from maritime_sod.models.training import sample_seed
+
+    keys = [(s, e, b, j) for s in (0, 1) for e in range(3) for b in range(4) for j in range(8)]
+    seeds = [sample_seed(*k) for k in keys]
+    assert len(set(seeds)) == len(keys)
+    assert all(0 <= x < 2 ** 63 for x in seeds)
+    assert sample_seed(3, 1, 2, 0) == sample_seed(3, 1, 2, 0)
+
+
+def test_workers_give_the_same_run_with_any_count_and_resume_exactly(toy_coco, tmp_path):
+    one = train(_cfg(toy_coco, tmp_path / "one", max_steps=5, val=None, workers=1))
+    two = train(_cfg(toy_coco, tmp_path / "two", max_steps=5, val=None, workers=2))
+    np.testing.assert_allclose(one["losses"], two["losses"], rtol=1e-5)
+    train(_cfg(toy_coco, tmp_path / "res", max_steps=2, val=None, workers=2))
+    resumed = train(_cfg(toy_coco, tmp_path / "res", max_steps=5, val=None, workers=2,
+                         resume=str(tmp_path / "res" / "det.pt")))
+    np.testing.assert_allclose(resumed["losses"], one["losses"][2:], rtol=1e-4)
+    a = load_checkpoint(tmp_path / "one" / "det.pt")[0].state_dict()
+    b = load_checkpoint(tmp_path / "two" / "det.pt")[0].state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+    # the in-process loader (workers=0) draws one stream for the run: other batches, other losses
+    zero = train(_cfg(toy_coco, tmp_path / "zero", max_steps=5, val=None))
+    assert not np.allclose(zero["losses"], one["losses"])
+
+
+def test_workers_errors(toy_coco, tmp_path):
+    from maritime_sod.models.ddp import train_ddp
+
+    with pytest.raises(ValueError, match="workers: expected an int >= 0, got -1"):
+        train(_cfg(toy_coco, tmp_path, workers=-1))
+    with pytest.raises(ValueError, match=r"workers: expected 0 under torchrun .*got 2"):
+        train_ddp(_cfg(toy_coco, tmp_path, workers=2))
