@@ -38,6 +38,19 @@ mkdir -p "$OUT" runs
 python3 -c "import torch, torchvision, cv2, numpy, pycocotools; print('torch', torch.__version__, 'cuda',
 torch.cuda.is_available(), 'cores', $CORES)"
 sod() { python3 -m maritime_sod "$@"; }
+# the weights alone (config, classes, meta; no optimizer state: a fcos_small checkpoint with it is over the 16 MB a
+# device call brings back per file), written after every stage and on any exit, so a failed later step (or the
+# call's time limit) still leaves the last checkpoint in $OUT
+export_weights() {
+  [ -f "$CKPT" ] || return 0
+  python3 - "$CKPT" "$OUT/detector_$PRESET.pt" <<'PY' || true
+import sys
+from maritime_sod.models import load_checkpoint, save_checkpoint
+model, ck = load_checkpoint(sys.argv[1])
+save_checkpoint(sys.argv[2], model, meta=ck["meta"])
+PY
+}
+trap export_weights EXIT
 
 if [ "$stage" != select ]; then
   sod train-detector --synthetic "$DATA" --synthetic-images "$FRAMES" --synthetic-workers "$CORES" \
@@ -53,12 +66,7 @@ if [ "$stage" != train ]; then
     --workers "$CORES" --out "$VAL2" --no-progress
   sod calibrate-detector --weights "$CKPT" --val "$DATA/splits/val.json" --images "$DATA/train_full/images" \
     --out "$CKPT" --device "$DEVICE" --no-progress
-  python3 - "$CKPT" "$OUT/detector_$PRESET.pt" <<'PY'
-import sys
-from maritime_sod.models import load_checkpoint, save_checkpoint
-model, ck = load_checkpoint(sys.argv[1])
-save_checkpoint(sys.argv[2], model, meta=ck["meta"])  # weights, config, classes, meta: no optimizer state
-PY
+  export_weights
   for name in new shipped; do
     w=$CKPT; [ "$name" = shipped ] && w=$SHIPPED
     for v in 1 2; do
