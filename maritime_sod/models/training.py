@@ -34,7 +34,8 @@ from ..trainer import TrainingLoop, log_line, torch_threads
 from ..validation import check_int, check_number
 from .sliced import model_device
 
-__all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "init_weights", "check_train_config", "schedule_progress", "prepare_synthetic_data", "BatchPrefetcher", "epoch_order",
+__all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "init_weights",
+           "check_train_config", "schedule_progress", "prepare_synthetic_data", "BatchPrefetcher", "epoch_order",
            "sample_seed"]
 
 PathLike = Union[str, Path]
@@ -293,9 +294,6 @@ class _BatchSource(torch.utils.data.Dataset):
         self.dataset, self.aug, self.seed, self.batch_size = dataset, aug, seed, batch_size
         self._order: Optional[tuple] = None  # (epoch, order) of the last epoch seen, per worker
 
-    def __len__(self) -> int:  # not used: the sampler decides
-        return 0
-
     def __getitem__(self, key):
         epoch, batch = key
         if self._order is None or self._order[0] != epoch:
@@ -355,11 +353,7 @@ class BatchPrefetcher:
         return out
 
     def close(self) -> None:
-        if self._it is not None:
-            shutdown = getattr(self._it, "_shutdown_workers", None)
-            if shutdown is not None:
-                shutdown()
-            self._it = None
+        self._it = None  # the DataLoader iterator's finaliser ends its workers
 
 
 def train(config: TrainConfig) -> Dict[str, Any]:

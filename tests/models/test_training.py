@@ -1,4 +1,6 @@
 """maritime_sod.models.training: a short run reduces the loss; resume; time bound; schedule; errors."""
+import multiprocessing
+
 import numpy as np
 import pytest
 import torch
@@ -157,6 +159,7 @@ def test_prefetcher_gives_each_epochs_order_in_batches_and_starts_over_on_a_jump
     from maritime_sod.models.training import BatchPrefetcher
 
     n, bs, seed = 7, 3, 5
+    before = len(multiprocessing.active_children())
     pf = BatchPrefetcher(_IndexSet(n), None, seed, bs, epochs=3, steps_per_epoch=3, workers=2)
     try:
         def ids(samples):
@@ -170,8 +173,10 @@ def test_prefetcher_gives_each_epochs_order_in_batches_and_starts_over_on_a_jump
         assert ids(pf.batch(2, 1)) == _expected_order(n, seed, 2)[3:6]
         assert ids(pf.batch(0, 2)) == e0[6:7]
         assert pf.batch(0, 2)[0][1]["labels"].tolist() == [1]  # asked again: starts over; targets come along
+        assert len(multiprocessing.active_children()) == before + 2
     finally:
         pf.close()
+    assert len(multiprocessing.active_children()) == before  # close() ends the workers
 
 
 def test_sample_seeds_differ_per_sample_and_fit_in_63_bits():
