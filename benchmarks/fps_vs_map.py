@@ -27,7 +27,8 @@ Rows (``--rows`` picks a subset):
   :class:`maritime_sod.models.TwoStageDetector` is available).
 
 Besides AP, each row reports the rescue metric (swimmer recall at <= 1 false alarm per image, "swimmer R@1FA":
-`maritime_sod.eval.recall_at_fppi`) and, against ``sliced``, a paired bootstrap 95 % interval over images of
+`maritime_sod.eval.recall_at_fppi`) with a bootstrap 95 % interval over images
+(`maritime_sod.eval.recall_at_fppi_interval`, ``swimmer_rescue["interval_95"]``) and, against ``sliced``, a paired bootstrap 95 % interval over images of
 the AP50 and AP50_small differences (``--bootstrap B`` resamples, default 200, 0 disables;
 `maritime_sod.eval.paired_bootstrap` with its exact match-table fast path, the same resamples for every row).
 The thesis's Table 4.1 figures follow as reference rows (copied from the thesis, not measured here).
@@ -60,7 +61,7 @@ import torch
 from benchmarks._common import default_output, machine_summary, pyplot, save_figure
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
-from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap
+from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap, recall_at_fppi_interval
 from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU
 from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
@@ -388,6 +389,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         rows.append(row)
     t0 = time.perf_counter()
     bootstrap = bootstrap_vs_baseline(gt, results, rows, getattr(args, "bootstrap", DEFAULT_BOOTSTRAP))
+    rescue_intervals(gt, results, rows, bootstrap["num_samples"])
     bootstrap_s = time.perf_counter() - t0
     return {
         "rows": rows,
@@ -436,6 +438,20 @@ def bootstrap_vs_baseline(gt: dict, results: Dict[str, list], rows: List[dict], 
     return info
 
 
+def rescue_intervals(gt: dict, results: Dict[str, list], rows: List[dict], num_samples: int,
+                     seed: int = BOOTSTRAP_SEED) -> None:
+    """Adds ``row["swimmer_rescue"]["interval_95"] = [low, high]`` (a bootstrap over images of the rescue metric,
+    `maritime_sod.eval.recall_at_fppi_interval`, the same draws for every row) to every row, in place; nothing
+    when `num_samples` is 0 or a row has no swimmer ground truth."""
+    if num_samples <= 0:
+        return
+    for row in rows:
+        if row.get("swimmer_recall_at_1fppi", -1.0) < 0:
+            continue
+        r = recall_at_fppi_interval(gt, results[row["setup"]], num_samples=num_samples, seed=seed)
+        row.setdefault("swimmer_rescue", {})["interval_95"] = [_finite_or_none(r["low"]), _finite_or_none(r["high"])]
+
+
 def _finite_or_none(value: float) -> Optional[float]:
     return float(value) if value == value and abs(value) != float("inf") else None
 
@@ -478,7 +494,7 @@ def markdown_table(result: dict) -> str:
     cols = ["setup", "AP", "AP50", "AP50_small", "AP50_medium", "AP50_large", "fps", "ms_per_image",
             "tiles_per_image", "peak_memory_mb"]
     baseline = result.get("bootstrap", {}).get("baseline", BASELINE_ROW)
-    extra = ["swimmer R@1FA", f"dAP50 vs {baseline} [95 % CI]", f"dAP50_small vs {baseline} [95 % CI]"]
+    extra = ["swimmer R@1FA [95 % CI]", f"dAP50 vs {baseline} [95 % CI]", f"dAP50_small vs {baseline} [95 % CI]"]
     lines = ["| " + " | ".join(cols + extra) + " |", "|" + "---|" * (len(cols) + len(extra))]
     for r in result["rows"]:
         cells = []
@@ -486,7 +502,9 @@ def markdown_table(result: dict) -> str:
             v = r[c]
             cells.append(v if isinstance(v, str) else (f"{v:.1f}" if c in ("ms_per_image", "peak_memory_mb", "tiles_per_image") else f"{v:.3f}"))
         recall = r.get("swimmer_recall_at_1fppi")
-        cells.append("" if recall is None else ("-" if recall < 0 else f"{recall:.3f}"))
+        interval = (r.get("swimmer_rescue") or {}).get("interval_95")
+        ci = "" if not interval or None in interval else f" [{interval[0]:.3f}, {interval[1]:.3f}]"
+        cells.append("" if recall is None else ("-" if recall < 0 else f"{recall:.3f}{ci}"))
         vs = r.get(f"vs_{baseline}", {})
         cells += [_ci_cell(vs.get("AP50")), _ci_cell(vs.get("AP50_small"))]
         lines.append("| " + " | ".join(cells) + " |")
@@ -498,7 +516,8 @@ def markdown_table(result: dict) -> str:
     if boot.get("num_samples"):
         lines += ["", f"d = row minus {baseline}; 95 % percentile interval of a paired bootstrap over images "
                       f"({boot['num_samples']} resamples, seed {boot['seed']}). swimmer R@1FA: swimmer recall at "
-                      "<= 1 false alarm per image (IoU 0.5). Reference rows: the thesis's own figures on its "
+                      "<= 1 false alarm per image (IoU 0.5), with the 95 % percentile interval of a bootstrap over "
+                      "images (the same draws). Reference rows: the thesis's own figures on its "
                       "SeaDronesSee test split, not measured here."]
     bins = sorted({b for r in result["rows"] for b in r["AP50_by_altitude"]}, key=_bin_key)
     if bins:

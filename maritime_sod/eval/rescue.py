@@ -30,10 +30,10 @@ import numpy as np
 from maritime_sod.classes import CLASS_IDS
 
 from .coco_eval import PathLike
-from ..validation import check_number
+from ..validation import check_int, check_number
 from .matching import FALSE_POSITIVE, TRUE_POSITIVE, MatchResult, check_iou, coco_match
 
-__all__ = ["recall_at_fppi", "rescue_key", "SWIMMER_ID"]
+__all__ = ["recall_at_fppi", "recall_at_fppi_interval", "rescue_key", "SWIMMER_ID"]
 
 #: The class the rescue metric is about.
 SWIMMER_ID: int = CLASS_IDS["swimmer"]
@@ -83,6 +83,13 @@ def _from_matches(m: MatchResult, category_id: int, max_fppi: float) -> Dict[str
                             m.num_gt.get(category_id, 0), m.num_images, max_fppi)
 
 
+def _check_args(category_id: Any, max_fppi: Any, iou: Any) -> tuple:
+    """(category id as int, max_fppi, iou), checked as `recall_at_fppi` documents."""
+    if isinstance(category_id, bool) or not isinstance(category_id, (int, np.integer)):
+        raise ValueError(f"category_id: expected an int class id, got {category_id!r}")
+    return int(category_id), check_max_fppi(max_fppi), check_iou(iou)
+
+
 def recall_at_fppi(
     gt: Union[PathLike, Mapping[str, Any]],
     predictions: Union[PathLike, Sequence[Mapping[str, Any]]],
@@ -109,13 +116,71 @@ def recall_at_fppi(
     Raises:
         ValueError: bad inputs, `max_fppi` negative or not finite, `iou` outside (0, 1], `category_id` not an int.
     """
-    if isinstance(category_id, bool) or not isinstance(category_id, (int, np.integer)):
-        raise ValueError(f"category_id: expected an int class id, got {category_id!r}")
-    max_fppi = check_max_fppi(max_fppi)
-    iou = check_iou(iou)
-    m = coco_match(gt, predictions, categories=[int(category_id)], iou=iou)
-    return {**_from_matches(m, int(category_id), max_fppi), "category_id": int(category_id), "max_fppi": max_fppi,
-            "iou": iou}
+    cid, max_fppi, iou = _check_args(category_id, max_fppi, iou)
+    m = coco_match(gt, predictions, categories=[cid], iou=iou)
+    return {**_from_matches(m, cid, max_fppi), "category_id": cid, "max_fppi": max_fppi, "iou": iou}
+
+
+def recall_at_fppi_interval(
+    gt: Union[PathLike, Mapping[str, Any]],
+    predictions: Union[PathLike, Sequence[Mapping[str, Any]]],
+    category_id: int = SWIMMER_ID,
+    max_fppi: float = 1.0,
+    iou: float = 0.5,
+    num_samples: int = 200,
+    seed: int = 0,
+    level: float = 0.95,
+) -> Dict[str, Any]:
+    """A bootstrap interval over images of `recall_at_fppi`: how much the rescue metric of a test set of this size
+    moves with the images drawn.
+
+    The detections are judged once (COCO matching is per image); each resample draws the images with replacement
+    (`maritime_sod.eval.stats.bootstrap_indices`, duplicates counted: an image drawn twice brings its boxes, hits,
+    false alarms and ground truth twice), and its operating point is found as in `recall_at_fppi` with the
+    resample's image count and ground-truth count. Resamples without ground truth of the class are left out.
+
+    Args:
+        gt, predictions, category_id, max_fppi, iou: as `recall_at_fppi`.
+        num_samples: resamples (>= 1); seed: of the draws; level: of the central percentile interval, in (0, 1).
+
+    Returns:
+        dict with `recall` (of the set as given), `low`, `high` (the interval; NaN when no resample has ground
+        truth), `mean` (of the resamples), `num_samples` (those with ground truth), `seed`, `level`.
+    """
+    from .stats import bootstrap_indices, percentile_interval
+
+    cid, max_fppi, iou = _check_args(category_id, max_fppi, iou)
+    level = check_number("level", level, 0.0, 1.0, low_open=True, high_open=True)
+    check_int("num_samples", num_samples, 1)
+    m = coco_match(gt, predictions, categories=[cid], iou=iou)
+    point = _from_matches(m, cid, max_fppi)
+    images = [int(im["id"]) for im in m.data["images"]]
+    out = {"recall": point["recall"], "low": float("nan"), "high": float("nan"), "mean": float("nan"),
+           "num_samples": 0, "seed": int(seed), "level": float(level)}
+    if not images:
+        return out
+    position = {image_id: k for k, image_id in enumerate(images)}
+    gt_per_image = np.zeros(len(images), dtype=np.int64)
+    for a in m.data["annotations"]:
+        if a["category_id"] == cid and not a["iscrowd"]:
+            gt_per_image[position[int(a["image_id"])]] += 1
+    sel = m.labels == cid
+    scores, status = m.scores[sel], m.status[sel]
+    det_image = np.array([position[int(i)] for i in m.image_ids[sel]], dtype=np.int64)
+    recalls = []
+    for draw in bootstrap_indices(len(images), num_samples, seed):
+        times = np.bincount(draw, minlength=len(images))  # how often each image was drawn
+        num_gt = int((gt_per_image * times).sum())
+        if num_gt == 0:
+            continue
+        rep = np.repeat(np.arange(scores.size), times[det_image])
+        op = _operating_point(scores[rep], status[rep] == TRUE_POSITIVE, status[rep] == FALSE_POSITIVE, num_gt,
+                              len(images), max_fppi)
+        recalls.append(op["recall"])
+    if recalls:
+        low, high = percentile_interval(recalls, level)
+        out.update(low=low, high=high, mean=float(np.mean(recalls)), num_samples=len(recalls))
+    return out
 
 
 def rescue_block(data: dict, results: list, max_fppi: float) -> Dict[str, Any]:

@@ -107,13 +107,20 @@ def test_table_has_the_rescue_and_ci_columns_and_reference_rows():
     for r in rows:
         r.update(AP=0.1, AP50=0.2, AP50_small=0.3, AP50_medium=0.4, AP50_large=0.5, fps=1.0, ms_per_image=1000.0,
                  tiles_per_image=1.0, peak_memory_mb=1.0, AP50_by_altitude={}, swimmer_recall_at_1fppi=0.75)
+    fps_vs_map.rescue_intervals(gt, results, rows, num_samples=20)
+    # full_res finds both swimmers: every resample 1.0; dss_v2 finds the swimmer of image 1 only, so a resample
+    # recalls 0 (image 2 twice), 0.5 (both) or 1 (image 1 twice)
+    by = {r["setup"]: r for r in rows}
+    assert by["full_res"]["swimmer_rescue"]["interval_95"] == [1.0, 1.0]
+    low, high = by["dss_v2"]["swimmer_rescue"]["interval_95"]
+    assert low in (0.0, 0.5) and high in (0.5, 1.0) and low < high
     result = {"rows": rows, "reference_rows": fps_vs_map.reference_rows(),
               "bootstrap": {"num_samples": 20, "seed": 0, "baseline": "sliced"}}
     table = fps_vs_map.markdown_table(result)
     header = table.splitlines()[0]
-    assert header.endswith("| swimmer R@1FA | dAP50 vs sliced [95 % CI] | dAP50_small vs sliced [95 % CI] |")
+    assert header.endswith("| swimmer R@1FA [95 % CI] | dAP50 vs sliced [95 % CI] | dAP50_small vs sliced [95 % CI] |")
     line = next(x for x in table.splitlines() if x.startswith("| full_res |"))
-    assert line.endswith("| 0.750 | +0.000 [+0.000, +0.000] | +0.000 [+0.000, +0.000] |")
+    assert line.endswith("| 0.750 [1.000, 1.000] | +0.000 [+0.000, +0.000] | +0.000 [+0.000, +0.000] |")
     # thesis Table 4.1: fixed slicing ("SAHI") AP50 0.62, small 0.42 at 0.60 fps; DSS v2 small 0.47 at 1.87 fps
     ref = next(x for x in table.splitlines() if x.startswith("| sliced (thesis Table 4.1, reference) |"))
     assert "| 0.34 | 0.62 | 0.42 | 0.75 | 0.91 | 0.60 |" in ref

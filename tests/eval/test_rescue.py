@@ -199,3 +199,48 @@ def test_cli_json_and_flag(two_images, tmp_path, capsys):
     assert "swimmer recall at <= 1 false alarm / image" in capsys.readouterr().out
     assert main(args + ["--max-fppi", "-1"]) == 2  # the CLI reports errors as one line, exit code 2
     assert "--max-fppi: expected a finite number >= 0" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# recall_at_fppi_interval: bootstrap over images
+# ----------------------------------------------------------------------------------------------------------------
+def test_interval_values_by_hand(two_images):
+    from maritime_sod.eval import recall_at_fppi_interval
+
+    # At most 0.5 false alarms per image. A resample draws two images with replacement:
+    # images 1 and 2 (either order): the set as given, recall 2/3 (threshold 0.7);
+    # image 1 twice: hits 0.9 x2, false alarms 0.8 x2 (2 > 1 allowed: the tie goes as a whole), so threshold 0.9:
+    #   2 of its 4 swimmers, 0.5;
+    # image 2 twice: hits 0.7 x2, false alarms 0.6 x2: threshold 0.7, 2 of 2 swimmers, 1.0.
+    # Probabilities 1/2, 1/4, 1/4: mean 0.7083, central 95 % interval [0.5, 1.0].
+    r = recall_at_fppi_interval(*two_images, max_fppi=0.5, num_samples=4000, seed=1)
+    assert r["recall"] == pytest.approx(2 / 3)
+    assert (r["low"], r["high"]) == (0.5, 1.0)
+    assert r["mean"] == pytest.approx(0.25 * 0.5 + 0.5 * 2 / 3 + 0.25 * 1.0, abs=0.01)
+    assert r["num_samples"] == 4000 and r["seed"] == 1 and r["level"] == 0.95
+
+
+def test_interval_of_one_image_is_its_value_and_resamples_without_swimmers_are_left_out():
+    from maritime_sod.eval import recall_at_fppi_interval
+
+    gt = {"images": [_image(1)], "annotations": [_ann(1, 1, SWIMMER, A), _ann(2, 1, SWIMMER, B)]}
+    dets = [_det(1, SWIMMER, A, 0.9), _det(1, SWIMMER, EMPTY[0], 0.8)]
+    r = recall_at_fppi_interval(gt, dets, num_samples=50)
+    assert r["recall"] == r["low"] == r["high"] == r["mean"] == 0.5 and r["num_samples"] == 50
+    # a second image without swimmers: the resamples that draw it twice have no swimmer and are not counted
+    gt2 = {"images": [_image(1), _image(2)], "annotations": gt["annotations"]}
+    r2 = recall_at_fppi_interval(gt2, dets, num_samples=400, seed=0)
+    assert 0 < r2["num_samples"] < 400
+    assert r2["low"] == r2["high"] == 0.5  # budget 2 false alarms: image 1 drawn twice brings 2, which fit
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(level=1.0), r"level: expected a number in \(0(\.0)?, 1(\.0)?\), got 1.0"),
+    (dict(num_samples=0), "num_samples: expected an int >= 1, got 0"),
+    (dict(max_fppi=-1), "max_fppi: expected a finite number >= 0"),
+])
+def test_interval_errors(two_images, kwargs, message):
+    from maritime_sod.eval import recall_at_fppi_interval
+
+    with pytest.raises(ValueError, match=message):
+        recall_at_fppi_interval(*two_images, **kwargs)
