@@ -45,7 +45,7 @@ import torch
 from torch import Tensor, nn
 
 from ..proposers import OtsuProposer, Proposer, grayscale, proposer_images
-from ..validation import check_number
+from ..validation import check_int, check_number
 from .patches import patchify, unpatchify
 from .roi import expand_blocks, extract_rois, max_pool_heatmap, smooth_heatmap
 from .scores import PIXEL_ERRORS, feature_score
@@ -111,6 +111,9 @@ class RoiProposer(nn.Module):
         samples: stochastic reconstructions averaged per patch (default 1: on the validation set, default recipe
             seed 1, 1 and 4 gave the same pixel AUROC, recall and flagged share, 0.906 / 0.918 / 5.5 %, and the VAE
             costs a quarter; the thesis's alibi-detect averaged several).
+        seed: the latent samples of each call come from a generator seeded with it, so an image gives the same
+            ROIs on every run and whatever ran before (default 0); None: torch's global RNG (run-to-run
+            variation unless the caller seeds it).
         batch_size: patches per VAE forward pass.
         error: per-pixel error of `feature_score`, "mse" or "glitter" (`maritime_sod.vae.scores.PIXEL_ERRORS`);
             None (default): the checkpoint's `calibration["error"]` ("mse" if it has none). The calibrated
@@ -142,7 +145,8 @@ class RoiProposer(nn.Module):
                  scaling: Union[str, int, None] = "thesis", background_quantile: float = 97.5,
                  min_peak: Optional[float] = None, target_m: float = SMALLEST_TARGET_M,
                  target_px: float = SMALLEST_TARGET_PX, error: Optional[str] = None,
-                 error_kwargs: Optional[Dict[str, float]] = None, frame_quantile: float = 97.0) -> None:
+                 error_kwargs: Optional[Dict[str, float]] = None, frame_quantile: float = 97.0,
+                 seed: Optional[int] = 0) -> None:
         super().__init__()
         if vae is None:
             from .train import load_vae
@@ -197,6 +201,7 @@ class RoiProposer(nn.Module):
         self.smoothing_kwargs = dict(smoothing_kwargs or {})
         self.samples = samples
         self.batch_size = batch_size
+        self.seed = check_int("seed", seed, 0, allow_none=True, what="None or an int >= 0")
         self.min_score = float(calibration.get("min_score", 0.0)) if min_score is None else float(min_score)
         self.min_peak = None if min_peak is None else float(min_peak)
         self.min_area = min_area
@@ -244,8 +249,9 @@ class RoiProposer(nn.Module):
             chunks.append(p)
         if not chunks:
             return []
+        generator = None if self.seed is None else torch.Generator(device=device).manual_seed(self.seed)
         scores = feature_score(self.vae, torch.cat(chunks), self.samples, self.batch_size, self.error,
-                               self.error_kwargs)
+                               self.error_kwargs, generator=generator)
         out = []
         for layout, fs in zip(layouts, scores.split([lay.num_patches for lay in layouts])):
             m = max_pool_heatmap(unpatchify(fs, layout), self.pool, expand=False)

@@ -86,7 +86,8 @@ PIXEL_ERRORS: Registry = Registry("pixel error", {"mse": squared_error, "glitter
 
 @torch.no_grad()
 def feature_score(model: nn.Module, patches: Tensor, samples: int = 4, batch_size: Optional[int] = 256,
-                  error: str = "mse", error_kwargs: Optional[Dict[str, float]] = None) -> Tensor:
+                  error: str = "mse", error_kwargs: Optional[Dict[str, float]] = None,
+                  generator: Optional[torch.Generator] = None) -> Tensor:
     """Per-pixel outlier score of each patch.
 
     Args:
@@ -96,6 +97,8 @@ def feature_score(model: nn.Module, patches: Tensor, samples: int = 4, batch_siz
         batch_size: patches per forward pass (each pass holds ``batch_size * samples`` reconstructions); None: all.
         error: per-pixel error, a name of `PIXEL_ERRORS`: "mse" (default, `squared_error`) or "glitter"
             (`glitter_aware_error`); error_kwargs: its keyword arguments (e.g. `bright_weight`).
+        generator: where the latent samples come from (``model(x, generator=...)``, a generator on the model's
+            device), so the same patches give the same scores whatever ran before; None: torch's global RNG.
 
     Returns:
         Tensor[N, 1, S, S]: the error averaged over the samples (for "mse" ``mean_samples mean_channels
@@ -118,7 +121,7 @@ def feature_score(model: nn.Module, patches: Tensor, samples: int = 4, batch_siz
     for start in range(0, n, max(step, 1)):
         x = patches[start:start + step].to(device=param.device, dtype=param.dtype)
         xr = x.repeat(samples, 1, 1, 1)
-        x_hat = model(xr)[0]
+        x_hat = (model(xr) if generator is None else model(xr, generator=generator))[0]
         err = err_fn(xr, x_hat, **kwargs)
         out[start:start + x.shape[0]] = err.reshape(samples, x.shape[0], 1, h, w).mean(0)
     model.train(was_training)

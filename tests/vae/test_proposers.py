@@ -157,3 +157,52 @@ def test_error_option_and_its_calibration(trained_ckpt, tmp_path):
     prop = RoiProposer(load_vae(out))
     assert prop.error == "glitter" and prop.error_kwargs == {"bright_weight": 0.05}
     assert prop.min_score == cal["min_score"] > 0
+
+
+def test_proposals_are_reproducible_whatever_ran_before():
+    from maritime_sod.vae import ConvVAE
+
+    torch.manual_seed(0)
+    vae = ConvVAE("compact").eval()
+    img = torch.rand(3, 120, 160)
+
+    def heat(prop, global_seed):
+        torch.manual_seed(global_seed)  # what ran before: a different global RNG state each time
+        torch.rand(int(global_seed) + 1)
+        return prop([img])[0]["heatmap"]
+
+    seeded = RoiProposer(vae, threshold=0.0, samples=2)  # seed 0 by default
+    assert torch.equal(heat(seeded, 1), heat(seeded, 2))
+    other = RoiProposer(vae, threshold=0.0, samples=2, seed=1)
+    assert not torch.equal(heat(seeded, 1), heat(other, 1))  # the seed does choose the samples
+    unseeded = RoiProposer(vae, threshold=0.0, samples=2, seed=None)  # torch's global RNG: follows its state
+    assert not torch.equal(heat(unseeded, 1), heat(unseeded, 2))
+    assert torch.equal(heat(unseeded, 3), heat(unseeded, 3))
+
+
+def test_vae_sample_comes_from_the_generator():
+    from maritime_sod.vae import ConvVAE
+    from maritime_sod.vae.scores import feature_score
+
+    torch.manual_seed(0)
+    vae = ConvVAE("compact").eval()
+    side = vae.config.input_size
+    x = torch.rand(4, 3, side, side)
+    a = vae(x, generator=torch.Generator().manual_seed(5))[0]
+    torch.rand(10)  # global RNG moves; the generator's draws do not
+    b = vae(x, generator=torch.Generator().manual_seed(5))[0]
+    assert torch.equal(a, b)
+    # the latent noise is the generator's: mu + eps * exp(logvar / 2) with eps = randn(seed 5)
+    mu, logvar = vae.encode(x)
+    eps = torch.randn(mu.shape, generator=torch.Generator().manual_seed(5))
+    torch.testing.assert_close(a, vae.decode(mu + eps * torch.exp(0.5 * logvar)))
+    fa = feature_score(vae, x, samples=3, generator=torch.Generator().manual_seed(2))
+    fb = feature_score(vae, x, samples=3, generator=torch.Generator().manual_seed(2))
+    assert torch.equal(fa, fb)
+
+
+def test_proposer_seed_is_checked():
+    from maritime_sod.vae import ConvVAE
+
+    with pytest.raises(ValueError, match="seed: expected None or an int >= 0, got -1"):
+        RoiProposer(ConvVAE("compact"), seed=-1)
