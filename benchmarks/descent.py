@@ -112,6 +112,15 @@ def _ground_truth(folder: Path) -> Tuple[np.ndarray, Dict[int, int], Dict[Tuple[
 # ---------------------------------------------------------------------------------------------------------------
 
 
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix (ndarray[len(a), len(b)], float64) of two sets of x1, y1, x2, y2 pixel boxes; empty sets allowed."""
+    from maritime_sod.tiling.boxes import box_iou
+
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)))
+    return box_iou(torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)).numpy()
+
+
 def match_frame(gt_boxes: np.ndarray, gt_labels: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
                 labels: np.ndarray, iou: float = IOU) -> Tuple[np.ndarray, np.ndarray]:
     """Which ground-truth boxes of one frame are found: detections greedy by score, each matched to the unmatched
@@ -124,12 +133,10 @@ def match_frame(gt_boxes: np.ndarray, gt_labels: np.ndarray, boxes: np.ndarray, 
     Returns:
         (found, found_class_aware): ndarray[G] bool each; class-aware matches a detection to boxes of its class only.
     """
-    from maritime_sod.tiling.boxes import box_iou
-
     if len(gt_boxes) == 0 or len(boxes) == 0:
         none = np.zeros(len(gt_boxes), bool)
         return none, none.copy()
-    ious = box_iou(torch.as_tensor(boxes, dtype=torch.float64), torch.as_tensor(gt_boxes, dtype=torch.float64)).numpy()
+    ious = _iou(boxes, gt_boxes)
     order = np.argsort(-scores, kind="stable")
     out = []
     for aware in (False, True):
@@ -159,16 +166,11 @@ def miss_details(gt_boxes: np.ndarray, gt_labels: np.ndarray, missed: np.ndarray
         any detection with it, 0 with none) and `best_score_at_iou` (the highest score of a detection overlapping
         it at IoU >= `iou`; None where none does: a box problem, not a score problem).
     """
-    from maritime_sod.tiling.boxes import box_iou
-
     idx = np.flatnonzero(missed)
     if len(idx) == 0:
         return []
     g = gt_boxes[idx]
-    if len(boxes):
-        ious = box_iou(torch.as_tensor(g, dtype=torch.float64), torch.as_tensor(boxes, dtype=torch.float64)).numpy()
-    else:
-        ious = np.zeros((len(idx), 0))
+    ious = _iou(g, boxes)
     out = []
     for k, j in enumerate(idx.tolist()):
         near = ious[k] >= iou
@@ -272,7 +274,6 @@ def georef_errors(rows, gt: np.ndarray, truth: Dict[Tuple[int, int], Tuple[float
     """Metres between each tracked row's (lat, lon) and the true position of the ground-truth object its box
     matches in that frame (one-to-one, greedy by IoU >= `iou`), and the same relative to the frame's altitude."""
     from maritime_sod.geo import latlon_to_enu
-    from maritime_sod.tiling.boxes import box_iou
 
     by_frame: Dict[int, list] = {}
     for r in rows:
@@ -283,8 +284,7 @@ def georef_errors(rows, gt: np.ndarray, truth: Dict[Tuple[int, int], Tuple[float
         g = gt[gt[:, 0] == frame]
         if len(g) == 0:
             continue
-        ious = box_iou(torch.tensor([h.box for h in hyps], dtype=torch.float64),
-                       torch.as_tensor(g[:, 2:6], dtype=torch.float64)).numpy()
+        ious = _iou(np.array([h.box for h in hyps], dtype=np.float64), g[:, 2:6])
         pairs = sorted(((ious[i, j], i, j) for i in range(len(hyps)) for j in range(len(g)) if ious[i, j] >= iou),
                        reverse=True)
         used_h, used_g = set(), set()
@@ -326,17 +326,13 @@ def idf1_ceiling(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.ndar
         gt (ndarray[N, >= 6]): ground-truth rows (frame, id, x1, y1, x2, y2, ...).
         detections: frame -> (boxes ndarray[K, 4], scores ndarray[K]), the detector's output per frame.
     """
-    from maritime_sod.tiling.boxes import box_iou
-
     covered = 0
     for frame in np.unique(gt[:, 0]).astype(int).tolist():
         boxes, scores = detections.get(frame, (np.zeros((0, 4)), np.zeros(0)))
         keep = scores >= threshold
         g = gt[gt[:, 0] == frame]
         if keep.any():
-            ious = box_iou(torch.as_tensor(g[:, 2:6], dtype=torch.float64),
-                           torch.as_tensor(boxes[keep], dtype=torch.float64)).numpy()
-            covered += int((ious.max(1) >= iou).sum())
+            covered += int((_iou(g[:, 2:6], boxes[keep]).max(1) >= iou).sum())
     n = len(gt)
     return {"threshold": float(threshold), "gt_boxes_covered": covered, "gt_boxes": n,
             "idf1_max": 2.0 * covered / (n + covered) if n else float("nan")}
@@ -360,19 +356,12 @@ def object_coverage(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.n
         `median_best_iou` (median over its frames of the highest IoU of a detection scoring >= `low`) and
         `best_score_at_iou` (the highest score of a detection at IoU >= `iou` in any frame; None: never).
     """
-    from maritime_sod.tiling.boxes import box_iou
-
-    def iou_with(g: np.ndarray, b: np.ndarray) -> np.ndarray:
-        if len(b) == 0:
-            return np.zeros((len(g), 0))
-        return box_iou(torch.as_tensor(g, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)).numpy()
-
     per: Dict[int, Dict[str, list]] = {}
     for frame in np.unique(gt[:, 0]).astype(int).tolist():
         g = gt[gt[:, 0] == frame]
         boxes, scores = detections.get(frame, (np.zeros((0, 4)), np.zeros(0)))
         h = hyp[hyp[:, 0] == frame, 2:6]
-        d_iou, h_iou = iou_with(g[:, 2:6], boxes), iou_with(g[:, 2:6], h)
+        d_iou, h_iou = _iou(g[:, 2:6], boxes), _iou(g[:, 2:6], h)
         g_c = (g[:, 2:4] + g[:, 4:6]) / 2.0
         h_c = (h[:, 0:2] + h[:, 2:4]) / 2.0
         dist = np.linalg.norm(g_c[:, None, :] - h_c[None, :, :], axis=2)

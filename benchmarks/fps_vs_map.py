@@ -28,8 +28,8 @@ Rows (``--rows`` picks a subset):
 
 Besides AP, each row reports the rescue metric (swimmer recall at <= 1 false alarm per image, "swimmer R@1FA":
 `maritime_sod.eval.recall_at_fppi`) with a bootstrap 95 % interval over images
-(`maritime_sod.eval.recall_at_fppi_interval`, ``swimmer_rescue["interval_95"]``) and, against ``sliced``, a paired bootstrap 95 % interval over images of
-the AP50 and AP50_small differences (``--bootstrap B`` resamples, default 200, 0 disables;
+(`maritime_sod.eval.recall_at_fppi_interval`, ``swimmer_rescue["interval_95"]``) and, against ``sliced``, a paired
+bootstrap 95 % interval over images of the AP50 and AP50_small differences (``--bootstrap B`` resamples, default 200, 0 disables;
 `maritime_sod.eval.paired_bootstrap` with its exact match-table fast path, the same resamples for every row).
 The thesis's Table 4.1 figures follow as reference rows (copied from the thesis, not measured here).
 

@@ -28,6 +28,7 @@ __all__ = ["register", "run"]
 
 def register(subparsers) -> argparse.ArgumentParser:
     from ..registry import names
+    from ._common import positive_int
 
     p = subparsers.add_parser("train-detector", help="train a small-object detector (FCOS) on COCO tiles",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -46,7 +47,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     data.add_argument("--synthetic-scales", nargs="+", default=["none"], metavar="POLICY", choices=names("scale policy"),
                       help="with --synthetic: tile every frame at each of these scale policies (e.g. none dss_v2: "
                            "native and DSS-scaled tiles; default none)")
-    data.add_argument("--synthetic-workers", type=int, default=2, metavar="N",
+    data.add_argument("--synthetic-workers", type=positive_int, default=2, metavar="N",
                       help="with --synthetic: processes that render the frames (default 2)")
     data.add_argument("--empty-share", type=float, default=None, metavar="F",
                       help="with --synthetic: empty tiles up to this share of the set, hard negatives first "
@@ -125,9 +126,8 @@ def run(args: argparse.Namespace) -> int:
         init_preset = (init_ck.get("model") or {}).get("preset")
         if init_preset != args.preset:
             raise ValueError(f"--init {args.init!r}: holds a {init_preset!r} model, expected --preset {args.preset!r}")
-    for name, value, low in (("--workers", args.workers, 0), ("--synthetic-workers", args.synthetic_workers, 1)):
-        if value < low:
-            raise ValueError(f"{name}: expected an int >= {low}, got {value}")
+    if args.workers < 0:
+        raise ValueError(f"--workers: expected an int >= 0, got {args.workers}")
     if args.max_minutes is not None and not (args.max_minutes > 0 and args.max_minutes < float("inf")):
         raise ValueError(f"--max-minutes: expected a positive number of minutes, got {args.max_minutes!r}")
     lock = RunLock(out.parent, name=f".{out.name}.lock", option="--out")
