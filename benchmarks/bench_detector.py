@@ -103,7 +103,7 @@ def batched_throughput(model: nn.Module, image: torch.Tensor, device: torch.devi
         batch = list(tiles[:bs].unbind(0))
         model_s = median_seconds(lambda: model(batch), device, repeat)
         sliced = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=bs, merge="nms", match_metric="iou")
-        aware = AltitudeAwareDetector(sliced, policy="none", size_prior=None)
+        aware = AltitudeAwareDetector(sliced, policy="none", size_prior=None, verifier=None)
         sliced_s = median_seconds(lambda: sliced([frame]), device, max(3, repeat // 3))
         aware_s = median_seconds(lambda: aware([frame], altitudes=[40.0]), device, max(3, repeat // 3))
         rows.append({"batch": bs, "model_tiles_per_s": round(bs / model_s, 2),

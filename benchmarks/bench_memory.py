@@ -111,7 +111,8 @@ def _child(setting: Dict[str, Any]) -> Dict[str, Any]:
     else:
         camera = get_camera("dji_mavic_4k") if setting["frame"] == "4k" else Camera(
             name="generic_100mp", width=width, height=height, hfov_deg=65.0)
-        detector = AltitudeAwareDetector(sliced, policy=setting["policy"], camera=camera, size_prior=None)
+        detector = AltitudeAwareDetector(sliced, policy=setting["policy"], camera=camera, size_prior=None,
+                                         verifier=None)
         altitudes = [setting.get("altitude")]
         scaled = detector.policy.target_size(height, width, altitude_m=altitudes[0], camera=camera)
     frame_rss = _status_kb("VmRSS")

@@ -24,9 +24,13 @@ levers are replayed exactly on its outputs:
   `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`, what `maritime-sod detect` cuts);
 * `+ NMS IoU 0.3`: the same with `maritime-sod detect`'s merge threshold
   (`maritime_sod.models.pipeline.DEFAULT_MERGE_IOU`, chosen on validation frames; every row above merges at 0.5);
+  the rows up to here run `AltitudeAwareDetector(..., verifier=None)`;
+* `+ zoom verification`: the pipeline's last stage (`maritime_sod.models.verify.ZoomVerifier()`, the
+  AltitudeAwareDetector default) on the boxes of the row above: its best boxes looked at again at native
+  resolution and re-scored;
 * `detect defaults`: `build_field_detector()`'s post-processing (one box per object, the checkpoint's operating
-  threshold) on `dss_v2 + fragments + size_prior + fitted tiles + NMS IoU 0.3`: boxes shown per ground-truth
-  object and the AP50 of exactly those boxes.
+  threshold) on `... + NMS IoU 0.3 + zoom verification`: boxes shown per ground-truth object and the AP50 of
+  exactly those boxes.
 
 Every row reports AP, AP50, AP50_small (COCO, maritime_sod.eval.evaluate_coco) and, where the evaluation offers it,
 swimmer recall at <= 1 false alarm per image. JSON: benchmarks/results/detector_levers.json.
@@ -49,6 +53,7 @@ from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, p
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD,
                                           FieldDetector, stored_operating_threshold)
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
+from maritime_sod.models.verify import ZoomVerifier
 from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling.fragments import FragmentFilter
 
@@ -58,6 +63,7 @@ RESULTS = REPO / "benchmarks" / "results"
 
 #: The row of `detect`'s merge threshold (the name shows the value).
 IOU_ROW = f"dss_v2 + fragments + size_prior + fitted tiles + NMS IoU {DEFAULT_MERGE_IOU:g}"
+VERIFY_ROW = IOU_ROW + " + zoom verification"
 
 
 def ensure_set(seed: int, num_images: Optional[int] = None) -> Path:
@@ -94,15 +100,20 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
                          **merge)
     spec = MergeSpec(**merge)  # the merge of `raw`, replayed on its unmerged boxes
     dss = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, fragments=False,
-                                               **merge), policy="dss_v2", size_prior=None)
+                                               **merge), policy="dss_v2", size_prior=None,
+                                verifier=None)
     dss_frag = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, **merge),
-                                     policy="dss_v2", size_prior=None)
+                                     policy="dss_v2", size_prior=None, verifier=None)
     dss_fit = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8,
-                                                   max_stretch=DEFAULT_MAX_STRETCH, **merge), policy="dss_v2")
+                                                   max_stretch=DEFAULT_MAX_STRETCH, **merge), policy="dss_v2",
+                                    verifier=None)
     # the last lever: `detect`'s merge threshold (DEFAULT_MERGE_IOU, chosen on validation frames) for the 0.5 above
     dss_iou = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8,
                                                    max_stretch=DEFAULT_MAX_STRETCH,
-                                                   **dict(merge, match_threshold=DEFAULT_MERGE_IOU)), policy="dss_v2")
+                                                   **dict(merge, match_threshold=DEFAULT_MERGE_IOU)), policy="dss_v2",
+                                    verifier=None)
+    # and the pipeline's last stage, the zoom verification of `detect` (the defaults), on the row above's boxes
+    verifier = ZoomVerifier()
     prior = SizePrior()
     field = FieldDetector(dss_iou, score_threshold=threshold if threshold is not None else FALLBACK_THRESHOLD)
     dataset = CocoDetection(ann)
@@ -110,7 +121,7 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
     rows: Dict[str, List[Dict[str, Any]]] = {k: [] for k in (
         "sliced", "sliced + full_image_pass", "sliced + full_image_pass + fragments",
         "sliced + full_image_pass + fragments + size_prior", "dss_v2", "dss_v2 + fragments",
-        "dss_v2 + fragments + size_prior", "dss_v2 + fragments + size_prior + fitted tiles", IOU_ROW, "detect defaults")}
+        "dss_v2 + fragments + size_prior", "dss_v2 + fragments + size_prior + fitted tiles", IOU_ROW, VERIFY_ROW, "detect defaults")}
     t0 = time.perf_counter()
     with torch.inference_mode():
         for i in range(n):
@@ -135,14 +146,15 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
             d_prior = gated(d_frag)
             d_fit = dss_fit([image], metas=[meta])[0]
             d_iou = dss_iou([image], metas=[meta])[0]
-            shown = field.postprocess(d_iou)
+            d_ver = verifier(model, prepare_images([image], model_device(model)), [d_iou])[0]
+            shown = field.postprocess(d_ver)
             for key, p in (("sliced", sliced), ("sliced + full_image_pass", sliced_full),
                            ("sliced + full_image_pass + fragments", sliced_frag),
                            ("sliced + full_image_pass + fragments + size_prior", gated(sliced_frag)),
                            ("dss_v2", d), ("dss_v2 + fragments", d_frag),
                            ("dss_v2 + fragments + size_prior", d_prior),
                            ("dss_v2 + fragments + size_prior + fitted tiles", d_fit), (IOU_ROW, d_iou),
-                           ("detect defaults", shown)):
+                           (VERIFY_ROW, d_ver), ("detect defaults", shown)):
                 rows[key].append({"image_id": image_id, **{k: v.cpu() for k, v in p.items()
                                                             if k in ("boxes", "scores", "labels")}})
     seconds = time.perf_counter() - t0

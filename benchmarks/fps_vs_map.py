@@ -26,6 +26,11 @@ Rows (``--rows`` picks a subset):
 * ``two_stage_vae``, ``two_stage_otsu``: ROI proposals, then the detector on crops (when
   :class:`maritime_sod.models.TwoStageDetector` is available).
 
+The DSS and two-stage rows end, as `maritime-sod detect` does, with the zoom verification
+(`maritime_sod.models.verify.ZoomVerifier`: each frame's 16 best boxes looked at again in 128 px windows of the
+original frame and re-scored; inside the timed call); ``--no-verify`` turns it off for them. ``full_res``,
+``resized_640`` and ``sliced`` are the thesis's baselines and never verify.
+
 Besides AP, each row reports the rescue metric (swimmer recall at <= 1 false alarm per image, "swimmer R@1FA":
 `maritime_sod.eval.recall_at_fppi`) with a bootstrap 95 % interval over images
 (`maritime_sod.eval.recall_at_fppi_interval`, ``swimmer_rescue["interval_95"]``) and, against ``sliced``, a paired
@@ -182,9 +187,11 @@ def ensure_test_set(full: bool = False) -> tuple[Path, Path]:
 
 
 def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.device, camera_override=None,
-                 merge: Optional[Dict[str, object]] = None, max_stretch: float = STRETCH) -> List[Setup]:
+                 merge: Optional[Dict[str, object]] = None, max_stretch: float = STRETCH,
+                 verify: bool = True) -> List[Setup]:
     """The benchmark rows, all sharing one detector. `max_stretch`: the tile fitting of the DSS and two-stage
-    rows (`SlicedDetector(max_stretch=...)`; default `STRETCH`, what `maritime-sod detect` cuts)."""
+    rows (`SlicedDetector(max_stretch=...)`; default `STRETCH`, what `maritime-sod detect` cuts). `verify`: the
+    zoom verification of the DSS and two-stage rows (the pipelines' default)."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
     from maritime_sod.models.sliced import prepare_images
 
@@ -206,8 +213,9 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
     def altitude_row(policy_name: str, **options):
         policy = dss_policy(policy_name, **options)
-        det = AltitudeAwareDetector(sliced if policy_name != "longest_side" else whole, policy=policy,
-                                    camera=camera_override)
+        resize_only = policy_name == "longest_side"  # the resize baseline: one pass, nothing more
+        det = AltitudeAwareDetector(whole if resize_only else sliced, policy=policy, camera=camera_override,
+                                    verifier="default" if verify and not resize_only else None)
 
         def run(image, meta):
             return det([image], metas=[meta])[0]
@@ -232,7 +240,8 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
         elif name == "dss_formula":
             out.append(Setup(name, *altitude_row("formula", tile_size=TILE, overlap=OVERLAP)))
         elif name in ("two_stage_vae", "two_stage_otsu"):
-            setup = _two_stage_setup(name, detector, sliced, camera=camera_override)  # None: skipped, says why
+            setup = _two_stage_setup(name, detector, sliced, camera=camera_override,
+                                     verify=verify)  # None: skipped, says why
             if setup is not None:
                 out.append(setup)
         else:
@@ -240,7 +249,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
     return out
 
 
-def _two_stage_setup(name: str, detector, sliced, camera=None) -> Optional[Setup]:
+def _two_stage_setup(name: str, detector, sliced, camera=None, verify: bool = True) -> Optional[Setup]:
     """The ``two_stage_vae`` / ``two_stage_otsu`` rows: :class:`maritime_sod.models.two_stage.TwoStageDetector`
     with the named proposer (``vae``: the shipped VAE) around the shared sliced detector, dss_v2 scaling.
 
@@ -257,7 +266,8 @@ def _two_stage_setup(name: str, detector, sliced, camera=None) -> Optional[Setup
         return None
     proposer = name[len("two_stage_"):]
     try:
-        det = TwoStageDetector.from_names(proposer=proposer, detector=sliced, camera=camera)
+        det = TwoStageDetector.from_names(proposer=proposer, detector=sliced, camera=camera,
+                                          verifier="default" if verify else None)
     except (FileNotFoundError, ValueError) as exc:
         print(f"skipping row {name}: {exc}", file=sys.stderr)
         return None
@@ -303,7 +313,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     detector = load_detector(args.weights, device=device).eval()
     merge = {"merge": args.merge, "match_metric": args.match_metric, "match_threshold": args.match_threshold}
     setups = build_setups(detector, args.rows, device, camera_override, merge,
-                          max_stretch=getattr(args, "max_stretch", STRETCH))
+                          max_stretch=getattr(args, "max_stretch", STRETCH),
+                          verify=not getattr(args, "no_verify", False))
 
     preds: Dict[str, list] = {s.name: [] for s in setups}
     times: Dict[str, List[float]] = {s.name: [] for s in setups}
@@ -400,6 +411,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "device": str(device),
         "merge": merge_desc(args),
         "max_stretch": getattr(args, "max_stretch", STRETCH),
+        "zoom_verification": not getattr(args, "no_verify", False),
         "machine": machine_summary(device),
         "peak_memory": "CUDA max_memory_allocated" if device.type == "cuda" else "process RSS growth during the call",
         "command": "python -m benchmarks.fps_vs_map " + " ".join(sys.argv[1:]),
@@ -577,6 +589,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help=f"tile stretch of the DSS and two-stage rows (SlicedDetector(max_stretch=S), default "
                         f"{STRETCH:g} as maritime-sod detect; 0: the fixed grid; the sliced row always cuts the "
                         "fixed grid)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="no zoom verification in the DSS and two-stage rows (default: on, as maritime-sod detect)")
     p.add_argument("--out-dir", default=None,
                    help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "
                         "--coco runs/fps_vs_map_<annotation file stem> under the current directory, so a run on "

@@ -315,13 +315,15 @@ def resolve_video_camera(camera: Union[str, Camera, None], width: int, height: i
 def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_v2",
                          camera: Union[str, Camera, None] = None, device: Optional[Union[str, torch.device]] = None,
                          low_threshold: float = DEFAULT_LOW_THRESHOLD, tile_size: int = 640, overlap: float = 0.2,
-                         batch_size: int = 8, max_stretch: Optional[float] = None) -> Tuple[torch.nn.Module, float]:
+                         batch_size: int = 8, max_stretch: Optional[float] = None,
+                         verifier: Any = "default") -> Tuple[torch.nn.Module, float]:
     """The detector of `maritime-sod track` and its operating threshold.
 
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
     tiles, 20 % overlap, tiles fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`),
-    NMS at IoU 0.5, the metric size prior), class-agnostic merging (one box per object, for the tracker) and every
-    box down to `low_threshold` kept.
+    NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`), class-agnostic merging
+    (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's
+    re-scoring).
 
     Returns:
         (detector, operating threshold): the threshold stored in the checkpoint by `maritime-sod
@@ -344,7 +346,7 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
                             match_metric="iou", match_threshold=DEFAULT_MERGE_IOU, class_agnostic=True,
                             score_threshold=low,
                             max_stretch=DEFAULT_MAX_STRETCH if max_stretch is None else max_stretch)
-    return AltitudeAwareDetector(sliced, policy=policy, camera=camera), operating
+    return AltitudeAwareDetector(sliced, policy=policy, camera=camera, verifier=verifier), operating
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -5,7 +5,7 @@ Example:
     maritime-sod calibrate-detector --weights runs/det.pt --val runs/synth/splits/val.json \
         --images runs/synth/train_full/images --out runs/det.pt
 
-Runs the pipeline of `maritime-sod detect` with its defaults (DSS v2, sliced, size prior, one box per object)
+Runs the pipeline of `maritime-sod detect` with its defaults (DSS v2, sliced, size prior, zoom verification, one box per object)
 without a threshold on the full validation frames, picks the F1-best score threshold of class-agnostic matches
 (IoU 0.5, maritime_sod.eval.operating) and writes the checkpoint with it in `meta["operating_threshold"]`
 (threshold, precision, recall, F1, boxes per object, the curve). `maritime-sod detect` then uses it by default.

@@ -9,8 +9,9 @@ Examples:
 
 The pipeline is maritime_sod.models.pipeline.build_field_detector with its defaults: each frame is rescaled by
 the DSS policy for its altitude (`--policy`), sliced into tiles, merged (NMS), boxes of a size no object of their
-class has at that altitude are dropped (the metric size prior; `--no-size-prior`), boxes of different classes on
-one object become one box with the best class (class consensus; `--no-consensus` for per-class boxes), and boxes
+class has at that altitude are dropped (the metric size prior; `--no-size-prior`), the best boxes of each frame are
+looked at again at native resolution and re-scored (zoom verification, maritime_sod.models.verify; `--no-verify`),
+boxes of different classes on one object become one box with the best class (class consensus; `--no-consensus` for per-class boxes), and boxes
 below the operating threshold are not shown. That threshold is the one `maritime-sod calibrate-detector` chose on
 validation frames and stored in the checkpoint (`meta["operating_threshold"]`); a checkpoint without one uses the
 fallback (maritime_sod.models.pipeline.FALLBACK_THRESHOLD); `--score-threshold` overrides both.
@@ -124,6 +125,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-size-prior", action="store_true",
                    help="keep boxes of any metric size (default: drop sizes no object of the class has, whenever "
                         "the altitude and camera are known)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="skip the zoom verification (default: each frame's 16 best boxes are looked at again in "
+                        "128 px windows of the original frame and re-scored, maritime_sod.models.verify)")
     p.add_argument("--full-image-pass", action="store_true",
                    help="also run the model once on each whole (scaled) frame resized to the tile size, for "
                         "objects larger than a tile")
@@ -260,7 +264,7 @@ class DetectPipeline:
         self.two_stage = bool(getattr(args, "two_stage", False))
         # plans with the detector's own rules (maritime_sod.meta keys, camera choice), nothing is run
         self._planner = AltitudeAwareDetector(nn.Identity(), policy=args.policy, camera=args.camera,
-                                              size_prior=None)
+                                              size_prior=None, verifier=None)
 
         def base(images, altitudes, metas):
             return self.field(images, altitudes=altitudes, metas=metas)
@@ -345,6 +349,7 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
         match_metric=args.match_metric,
         **({} if args.match_threshold is None else {"match_threshold": args.match_threshold}),
         full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options,
+        verifier=None if getattr(args, "no_verify", False) else "default",
         **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}))
     return DetectPipeline(field_detector, threshold, source, args)
 
@@ -755,7 +760,8 @@ def run(args: argparse.Namespace) -> int:
                 "images_without_meta": missing_meta,
                 "score_threshold": {"value": pipeline.threshold, "source": pipeline.threshold_source},
                 "consensus_iou": None if args.no_consensus else args.consensus_iou,
-                "size_prior": not args.no_size_prior, "policy": args.policy,
+                "size_prior": not args.no_size_prior, "zoom_verification": not args.no_verify,
+                "policy": args.policy,
                 "altitude_sources": sources, "images_without_altitude": no_altitude, "counts": totals}
             if args.geojson:
                 extra["geojson"] = {"written": written_geojson, "features": len(features),
@@ -767,7 +773,8 @@ def run(args: argparse.Namespace) -> int:
     consensus = "per-class boxes" if args.no_consensus else f"one box per object (class consensus at IoU " \
                                                             f"{args.consensus_iou:g})"
     print(f"shown: {_threshold_text(pipeline)}; {consensus}; size prior "
-          f"{'off' if args.no_size_prior else 'on where the altitude is known'}")
+          f"{'off' if args.no_size_prior else 'on where the altitude is known'}; zoom verification "
+          f"{'off' if args.no_verify else 'on'}")
     print(counts_table(rows, f"all {_plural(batch.done, 'image')}"))
     if len(rows) > _TABLE_ROWS:
         print(f"(counts per image: {out_dir / 'images.json'})")

@@ -67,6 +67,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--policy", default="dss_v2", choices=["dss_v2", "dss_v1", "formula", "none"],
                    help="rescaling policy before slicing, from each frame's altitude (default dss_v2)")
     p.add_argument("--every", type=positive_int, default=1, metavar="N", help="process every N-th frame (default 1)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="skip the zoom verification of each frame's best boxes at native resolution (default: on, "
+                        "as in maritime-sod detect)")
     p.add_argument("--weights", metavar="CKPT", help="detector checkpoint (default: the shipped weights)")
     p.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N",
@@ -410,7 +413,8 @@ def run(args: argparse.Namespace) -> int:
                 key = None if camera is None else (camera.name, camera.width, camera.height)
                 if key not in detectors:  # built once per camera (the detector's DSS and size prior use it)
                     detectors[key] = build_video_detector(args.weights, policy=args.policy, camera=camera,
-                                                          device=device, low_threshold=args.min_score)
+                                                          device=device, low_threshold=args.min_score,
+                                                          verifier=None if args.no_verify else "default")
                 detector, operating = detectors[key]
                 if args.track_threshold is not None:
                     operating = args.track_threshold

@@ -2,7 +2,8 @@
 
 Any model following torchvision's detection interface (`model(list of Tensor[3, h, w] in [0, 1])` in eval
 mode returns `list[dict(boxes, scores, labels)]`) plugs into `SlicedDetector`, `AltitudeAwareDetector` and
-`TwoStageDetector`, thin compositions of the inference core `maritime_sod.models.core`.
+`TwoStageDetector`, thin compositions of the inference core `maritime_sod.models.core`; both altitude-aware
+pipelines end with the zoom verification (`ZoomVerifier`, `maritime_sod.models.verify`).
 """
 from .factory import (DEFAULT_PRESET, DETECTOR_PRESETS, DetectorConfig, NativeScaleTransform, build_detector,
                       get_detector_config, quality_focal_loss)
@@ -12,6 +13,7 @@ from .augment import AugmentConfig
 from .training import TrainConfig, evaluate_detector, train
 from .two_stage import TwoStageDetector
 from .size_prior import SizePrior
+from .verify import ZoomVerifier
 from .pipeline import FieldDetector, build_field_detector, calibrate_operating_threshold
 
 __all__ = [
@@ -19,5 +21,5 @@ __all__ = [
     "NativeScaleTransform", "SlicedDetector", "AltitudeAwareDetector", "prepare_images",
     "load_detector", "save_checkpoint", "load_checkpoint", "default_weights_path", "average_checkpoints",
     "AugmentConfig", "TrainConfig", "train", "evaluate_detector", "TwoStageDetector",
-    "SizePrior", "FieldDetector", "build_field_detector", "calibrate_operating_threshold", "quality_focal_loss",
+    "SizePrior", "ZoomVerifier", "FieldDetector", "build_field_detector", "calibrate_operating_threshold", "quality_focal_loss",
 ]

@@ -1,7 +1,7 @@
 """What an operator is shown: one box per object, above a threshold chosen on validation data.
 
 `FieldDetector` composes a detector that maps frames to boxes in original pixels (an `AltitudeAwareDetector`, which
-applies DSS, slicing, merging and the metric size prior, or a `TwoStageDetector`) with two operator-level stages:
+applies DSS, slicing, merging, the metric size prior and the zoom verification, or a `TwoStageDetector`) with two operator-level stages:
 
 1. `class_consensus` (maritime_sod.tiling.merge): boxes of different classes on one object (IoU >= `consensus_iou`)
    become one box with the best class, and every class's score is kept in `class_scores` (Tensor[K, C]);
@@ -109,13 +109,14 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
                          match_metric: Optional[str] = None, match_threshold: float = DEFAULT_MERGE_IOU,
                          full_image_pass: bool = False, two_stage: Optional[str] = None,
                          two_stage_options: Optional[Mapping[str, Any]] = None,
-                         max_stretch: float = DEFAULT_MAX_STRETCH) -> FieldDetector:
+                         max_stretch: float = DEFAULT_MAX_STRETCH, verifier: Any = "default") -> FieldDetector:
     """The pipeline of `maritime-sod detect` (its defaults are these defaults).
 
     Args:
         weights: a detector checkpoint path (None: the shipped weights) or an already built torchvision-style model
             (then "auto" thresholds fall back to `FALLBACK_THRESHOLD`).
-        policy, camera, size_prior: as in AltitudeAwareDetector.
+        policy, camera, size_prior, verifier: as in AltitudeAwareDetector (`verifier`: the zoom verification,
+            `maritime_sod.models.verify.ZoomVerifier`; None: off).
         score_threshold: "auto" (the checkpoint's calibrated operating threshold, else `FALLBACK_THRESHOLD`), a
             number, or None (keep every box the model returns).
         consensus_iou: as in FieldDetector.
@@ -150,9 +151,11 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
         from .two_stage import TwoStageDetector
 
         inner: nn.Module = TwoStageDetector.from_names(two_stage, sliced, proposer_options=two_stage_options,
-                                                       policy=policy, camera=camera, size_prior=size_prior)
+                                                       policy=policy, camera=camera, size_prior=size_prior,
+                                                       verifier=verifier)
     else:
-        inner = AltitudeAwareDetector(sliced, policy=policy, camera=camera, size_prior=size_prior)
+        inner = AltitudeAwareDetector(sliced, policy=policy, camera=camera, size_prior=size_prior,
+                                      verifier=verifier)
     return FieldDetector(inner, score_threshold=threshold, consensus_iou=consensus_iou)
 
 

@@ -3,7 +3,7 @@
 Both are thin compositions of the inference core (`maritime_sod.models.core`): `SlicedDetector` = tiles (+ the
 full-frame pass) -> model on batches of tiles -> boxes shifted and clipped -> merged per image;
 `AltitudeAwareDetector` = frame geometry -> policy size -> resize -> `SlicedDetector.detect` -> boxes mapped back
--> size prior. Both take any model that follows torchvision's detection interface: in eval mode,
+-> size prior -> zoom verification (`maritime_sod.models.verify`). Both take any model that follows torchvision's detection interface: in eval mode,
 `model(list of Tensor[3, h, w] float in [0, 1]) -> list of dict(boxes Tensor[K, 4], scores Tensor[K],
 labels LongTensor[K])` with boxes x1, y1, x2, y2 in absolute pixels of each input.
 """
@@ -23,6 +23,7 @@ from ..validation import check_int, check_number
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
                    images_for_resize, merge_per_image, model_device, prepare_images, rescale, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, unscale_results)
+from .verify import resolve_verifier
 
 __all__ = ["SlicedDetector", "AltitudeAwareDetector", "prepare_images", "images_for_resize", "model_device"]
 
@@ -172,6 +173,9 @@ class AltitudeAwareDetector(nn.Module):
             (boxes whose long side in metres, at the GSD of the box's position — oblique geometry when the meta
             has a `gimbal_pitch` — no object of their class has are dropped or down-weighted); "default" (the
             default): `SizePrior()`; None: off.
+        verifier: the second look at each frame's best boxes at the original resolution
+            (`maritime_sod.models.verify.ZoomVerifier`, after the size prior): "default" (the default):
+            `ZoomVerifier()`; a `ZoomVerifier` for other settings; None: off.
 
     `forward(images, altitudes=None, metas=None)`: `images` as `prepare_images` takes them (uint8
     images are resized before their conversion to float, which is cheaper on CPU); `altitudes` is a list of
@@ -179,13 +183,14 @@ class AltitudeAwareDetector(nn.Module):
     `maritime_sod.data.coco.CocoDetection` or raw SeaDronesSee meta: the keys of `maritime_sod.meta`,
     `altitude_m`, `height_above_takeoff(meter)`, `altitude`; an unknown `camera` name is an error). Returns the
     sliced detector's dicts with boxes mapped back to the input resolution with the exact scale factors of the resize
-    (`maritime_sod.tiling.scaling.unscale_boxes`).
+    (`maritime_sod.tiling.scaling.unscale_boxes`), then re-scored by the verifier.
     """
 
     def __init__(self, sliced: nn.Module, policy: Any = None, camera: Any = None,
-                 size_prior: Any = "default") -> None:
+                 size_prior: Any = "default", verifier: Any = "default") -> None:
         super().__init__()
         self.size_prior = resolve_size_prior(size_prior)
+        self.verifier = resolve_verifier(verifier)
         self.policy = resolve_policy(policy)
         self.camera = resolve_camera_arg(camera)
         self.sliced = sliced
@@ -216,4 +221,5 @@ class AltitudeAwareDetector(nn.Module):
         targets = target_sizes(self.policy, sizes, [g[0] for g in geometry], [g[1] for g in geometry])
         scaled, scales = rescale(imgs, targets)
         results = sliced.detect(scaled) if sliced is not None else self.sliced(scaled)
-        return apply_size_prior(unscale_results(results, scales, sizes), geometry, sizes, self.size_prior)
+        results = apply_size_prior(unscale_results(results, scales, sizes), geometry, sizes, self.size_prior)
+        return results if self.verifier is None else self.verifier(model, imgs, results)

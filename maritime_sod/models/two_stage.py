@@ -13,7 +13,7 @@ detector only sees detector-sized crops around them. `TwoStageDetector.forward` 
    scaled frame (`extract="resize"`: the exact pixels of the DSS-sliced pass) or cut from the original with
    `crop_and_resize` (`"roi_align"`; `"auto"`: on CUDA); boxes shifted back and clipped (`detect_windows`).
 5. **Merge**: boxes mapped to original pixels and merged per image as tiles are (`merge_per_image`); the size
-   prior.
+   prior; the zoom verification (`maritime_sod.models.verify`), as in `AltitudeAwareDetector`.
 
 An image without ROIs gets no detections (`no_roi="none"`) or the full DSS-sliced pass (`no_roi="sliced"`). Only
 the `max_rois` best-scored ROIs of an image are kept (default 32; ties keep the proposer's order; the others are
@@ -41,6 +41,7 @@ from ..validation import check_choice, check_int, check_number, check_positive_i
 from .core import (Detections, ImagesLike, LazyFrames, StageTimer, apply_size_prior, detect_windows, image_sizes,
                    images_for_resize, iter_window_batches, merge_per_image, model_device, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, size_scale, unscale_results)
+from .verify import resolve_verifier
 from .sliced import SlicedDetector
 
 __all__ = ["TwoStageDetector", "merge_rois", "plan_crops", "PROPOSERS", "get_proposer", "register_proposer"]
@@ -84,6 +85,8 @@ class TwoStageDetector(nn.Module):
             that pass (default 1); 0: every image goes through the proposer.
         size_prior: as in AltitudeAwareDetector ("default": `SizePrior()` whenever the altitude and camera are
             known; None: off).
+        verifier: as in AltitudeAwareDetector ("default": `ZoomVerifier()`, the second look at each frame's best
+            boxes at the original resolution, after the size prior; None: off).
 
     `forward(images, altitudes=None, cameras=None, metas=None) -> list[dict(boxes Tensor[K, 4], scores Tensor[K],
     labels LongTensor[K])]`, boxes in original pixels on the detector's device. `images`: a list of
@@ -126,7 +129,7 @@ class TwoStageDetector(nn.Module):
                  match_threshold: Optional[float] = None, batch_size: Optional[int] = None,
                  crop_overlap: Union[float, int] = 0.2, extract: str = "auto", cap_crops: bool = True,
                  proposer_input: str = "original", direct_max_tiles: int = 1, size_prior: Any = "default",
-                 max_rois: Optional[int] = 32, altitude_proposals: bool = False) -> None:
+                 max_rois: Optional[int] = 32, altitude_proposals: bool = False, verifier: Any = "default") -> None:
         super().__init__()
         if not callable(proposer):
             raise ValueError(f"proposer: expected a callable images -> list of dict(boxes, scores), "
@@ -164,6 +167,7 @@ class TwoStageDetector(nn.Module):
         self.policy = resolve_policy(policy)
         self.camera = resolve_camera_arg(camera)
         self.size_prior = resolve_size_prior(size_prior)
+        self.verifier = resolve_verifier(verifier)
         self.proposer = proposer
         self.crop_overlap = crop_overlap
         self.cap_crops = bool(cap_crops)
@@ -240,6 +244,9 @@ class TwoStageDetector(nn.Module):
                 for i, res in zip(full, unscale_results(passes, scales, [sizes[i] for i in full])):
                     results[i] = res
             results = apply_size_prior(results, geometry, sizes, self.size_prior)
+            if self.verifier is not None:
+                with timer("model_s"):
+                    results = self.verifier(self.sliced.model, imgs, results)
         sliced_tiles = sum(self._tiles(targets[i]) for i in full)
         n_crops = sum(p.shape[0] for p in plans.values())
         pass_pixels = sum(self._pass_pixels(targets[i]) for i in full)

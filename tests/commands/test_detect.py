@@ -172,7 +172,8 @@ def test_the_size_prior_drops_sizes_no_object_has_when_the_altitude_is_known(tmp
     use_model(FixedBoxModel([[10.0, 10.0, 210.0, 60.0], [250.0, 100.0, 280.0, 110.0]], scores=[0.9, 0.8],
                             labels=[1, 1]))
     image = square_image(tmp_path / "in" / "a.png")
-    common = ["--out", None, "--camera", "dji_mavic_4k", "--policy", "none", "--no-progress", "--no-draw"]
+    common = ["--out", None, "--camera", "dji_mavic_4k", "--policy", "none", "--no-progress", "--no-draw",
+              "--no-verify"]  # the stub's fixed boxes would land elsewhere in the verification's windows
 
     def widths(*extra, out):
         argv = [a if a is not None else tmp_path / out for a in common]
@@ -485,9 +486,27 @@ def test_detect_fits_tiles_to_the_scaled_frame_and_max_stretch_0_keeps_the_fixed
     for extra, out_dir, tiles in (((), "o1", 2), (("--max-stretch", "0"), "o2", 4)):
         model.calls.clear()
         rc, _, _ = cli("detect", image, "--altitude", "45", "--camera", "dji_mavic_4k", "--out", tmp_path / out_dir,
-                       "--no-progress", "--no-draw", "--no-size-prior", *extra)
+                       "--no-progress", "--no-draw", "--no-size-prior", "--no-verify", *extra)
         assert rc == 0
         (entry,) = json.loads((tmp_path / out_dir / "images.json").read_text())
         assert (entry["scaled_size"], entry["tiles"]) == ([1152, 648], tiles)
         assert sum(len(c) for c in model.calls) == tiles
+        assert entry["counts"] == {"swimmer": 1}
+
+
+def test_detect_verifies_its_best_boxes_unless_no_verify(tmp_path, cli, use_model):
+    # the same frame as above (2 fitted tiles at 45 m): one swimmer box, so the verification adds one 128 px window
+    # of the original frame; both looks score it 0.9, so it stays shown
+    model = use_model(BrightBoxModel())
+    image = square_image(tmp_path / "in" / "a.png", centre=(100, 100), side=32)
+    for extra, out_dir, inputs, verified in (((), "on", 3, True), (("--no-verify",), "off", 2, False)):
+        model.calls.clear()
+        rc, stdout, _ = cli("detect", image, "--altitude", "45", "--camera", "dji_mavic_4k", "--out",
+                            tmp_path / out_dir, "--no-progress", "--no-draw", "--no-size-prior", *extra)
+        assert rc == 0
+        assert sum(len(c) for c in model.calls) == inputs
+        assert ((3, 128, 128) in model.calls[-1]) is verified
+        assert json.loads((tmp_path / out_dir / "run.json").read_text())["zoom_verification"] is verified
+        assert f"zoom verification {'on' if verified else 'off'}" in stdout
+        (entry,) = json.loads((tmp_path / out_dir / "images.json").read_text())
         assert entry["counts"] == {"swimmer": 1}

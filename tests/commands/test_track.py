@@ -245,3 +245,18 @@ def test_track_several_finds_one_srt_beside_each(tmp_path):
     if not (tmp_path / "DJI_0001.SRT").samefile(tmp_path / "DJI_0001.srt"):  # a case-sensitive file system
         with pytest.raises(ValueError, match="2 SRT files beside it"):
             srt_beside(tmp_path / "DJI_0001.MP4")
+
+
+def test_track_passes_the_zoom_verification_setting_to_its_detector(flight, monkeypatch, tmp_path, capsys):
+    seen = []
+
+    def build(*args, **kwargs):
+        seen.append(kwargs.get("verifier", "not given"))
+        return FixedDetector(), 0.5
+
+    monkeypatch.setattr(video, "build_video_detector", build)
+    for extra, out in (((), "on"), (("--no-verify",), "off")):
+        rc, _, err = run([flight / "flight.mp4", "--srt", flight / "flight.srt", "--camera", "dji_m210_1080p",
+                          "--out", tmp_path / out, *extra], capsys)
+        assert rc == 0, err
+    assert seen == ["default", None]

@@ -50,3 +50,15 @@ def test_stored_threshold_and_fallback():
     assert build_field_detector(BrightBoxModel(), score_threshold=0.2).score_threshold == 0.2
     with pytest.raises(ValueError, match="score_threshold: expected 'auto'"):
         build_field_detector(BrightBoxModel(), score_threshold="high")
+
+
+def test_the_field_and_video_detectors_verify_by_default():
+    from maritime_sod.models.verify import ZoomVerifier
+    from maritime_sod.video import build_video_detector
+
+    assert build_field_detector().detector.verifier == ZoomVerifier()
+    assert build_field_detector(verifier=None).detector.verifier is None
+    assert build_field_detector(two_stage="otsu", verifier=None).detector.verifier is None
+    assert build_field_detector(verifier=ZoomVerifier(window=96)).detector.verifier.window == 96
+    assert build_video_detector()[0].verifier == ZoomVerifier()
+    assert build_video_detector(verifier=None)[0].verifier is None

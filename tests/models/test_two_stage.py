@@ -132,7 +132,9 @@ def test_plan_crops_cover_every_roi_on_random_inputs():
 
 
 def _det640(*args, **kwargs):
-    """A TwoStageDetector with 640 px crops (the expected values below are derived for that crop size)."""
+    """A TwoStageDetector with 640 px crops (the expected values below are derived for that crop size) and, unless
+    asked, no zoom verification (these tests count the crops' model calls; tests/models/test_verify.py has its own)."""
+    kwargs.setdefault("verifier", None)
     return TwoStageDetector(*args, crop_size=640, **kwargs)
 
 
