@@ -187,7 +187,8 @@ def _bin_of(altitude: float, lo: float) -> str:
     return f"{a:g}-{a + BIN_M:g}"
 
 
-def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True) -> dict:
+def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True,
+                verify: bool = True) -> dict:
     from benchmarks.fps_vs_map import build_setups
     from maritime_sod.telemetry import read_srt, telemetry_at
     from maritime_sod.video import FrameSource
@@ -195,7 +196,7 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
     gt, classes, _ = _ground_truth(folder)
     records = read_srt(folder / "flight.srt")
     frames = FrameSource(folder / "flight.mp4")
-    setups = build_setups(detector, list(ROWS), device, camera_override=camera)
+    setups = build_setups(detector, list(ROWS), device, camera_override=camera, verify=verify)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     alts = [r.rel_altitude_m for r in records]
     lo = math.floor(min(alts) / 10.0) * 10.0
@@ -388,12 +389,13 @@ def object_coverage(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.n
             for oid, r in sorted(per.items())}
 
 
-def run_sweep(folder: Path, weights, device, camera) -> dict:
+def run_sweep(folder: Path, weights, device, camera, verify: bool = True) -> dict:
     from maritime_sod.eval.mot import evaluate_mot
     from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, mot_rows, track_video
 
     gt, _, truth = _ground_truth(folder)
-    detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device)
+    detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device,
+                                               verifier="default" if verify else None)
     raw: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
 
     def keep_raw(frame, step):
@@ -571,6 +573,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--sweep-frames", type=int, default=None, help="frames of the sweep (default 200)")
     p.add_argument("--cache-dir", default=str(CACHE), help="where rendered flights are kept")
     p.add_argument("--out-dir", default=str(RESULTS), help="where descent.json and descent.png go")
+    p.add_argument("--no-verify", action="store_true",
+                   help="no zoom verification in the dss_v2 rows and the sweep's tracker (default: on, as "
+                        "maritime-sod detect and track; the operating threshold stays the checkpoint's)")
     args = p.parse_args(argv)
     if args.threads < 1:
         p.error(f"--threads: expected an int >= 1, got {args.threads}")
@@ -601,16 +606,17 @@ def main(argv: Optional[List[str]] = None) -> int:
         stored = stored_operating_threshold(ckpt)
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
         detector = load_detector(args.weights, device=device).eval()
-        descent = run_descent(descent_dir, detector, device, camera, threshold)
+        descent = run_descent(descent_dir, detector, device, camera, threshold, verify=not args.no_verify)
     t_descent = time.perf_counter()
     if run_s:
-        sweep = run_sweep(sweep_dir, args.weights, device, camera)
+        sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=not args.no_verify)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),
         "quick": bool(args.quick),
         "weights": str(args.weights or default_weights_path()),
         "camera": args.camera, "seed": args.seed, "scenario": args.scenario,
+        "zoom_verification": not args.no_verify,
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),

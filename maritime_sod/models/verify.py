@@ -14,11 +14,13 @@ native-resolution box is the better placed). A box that is not verified (below `
 `max_candidates` best) is treated as unconfirmed: `score' = (1 - weight) * score`, so the fusion never lifts it
 above a verified box it was below. Boxes keep their order of appearance; nothing is dropped.
 
-Chosen on validation frames (seeds 8 and 9 of the synthetic "train" recipe, 60 each, never used for training
+Chosen on validation frames (seeds 8 and 9 of the synthetic "train" recipe, 60 frames each, never used to train
 the shipped weights; the `dss_v2` row of `benchmarks.fps_vs_map`): swimmer recall at <= 1 false alarm per image
-0.711 / 0.682 without it, 0.725 / 0.730 with the defaults; AP50 0.804 / 0.790 -> 0.844 / 0.823. Taking the
-native box only (no score fusion), the mean without the box, a class-agnostic match and a final NMS were lower
-(see `maritime_sod/weights/README.md`, "Zoom verification").
+0.711 / 0.682 without it, 0.716 / 0.738 with the defaults; AP50 0.804 / 0.790 -> 0.842 / 0.818. The other
+settings tried on those frames (the mean without taking the zoom box, the maximum or a geometric mean of the two
+scores, weights 0.3-0.6, a class-agnostic match, a match at IoU 0.5, a final NMS, 10-40 candidates, 96 px windows,
+only the small boxes, higher minimum scores) did no better on the two seeds together (`maritime_sod/weights/README.md`, "Zoom
+verification").
 
 The functions are pure tensor functions on any device (`zoom_windows`, `fuse_zoom`); `ZoomVerifier` composes
 them with the model. Host copies: one read of the window corners per frame (Python slicing of the crops).
@@ -126,7 +128,8 @@ class ZoomVerifier:
         match_iou: IoU a zoom box of the candidate's class needs to confirm it (in [0, 1]).
         context: a box longer than `window / context` gets a window `context` times its long side, resized to
             `window` (>= 1).
-        batch_size: windows per model call (>= 1).
+        batch_size: windows per model call (>= 1; the default 16 = `max_candidates`: one call per frame, about 10 %
+            faster on a CPU than two calls of 8, since a detector's per-input post-processing dominates at 128 px).
 
     Raises:
         ValueError: an argument out of its range (the message names it, with the value given).
@@ -142,7 +145,7 @@ class ZoomVerifier:
     weight: float = 0.5
     match_iou: float = 0.3
     context: float = 1.5
-    batch_size: int = 8
+    batch_size: int = 16
 
     def __post_init__(self) -> None:
         check_int("window", self.window, minimum=32)

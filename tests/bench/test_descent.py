@@ -73,6 +73,7 @@ def test_quick_run_writes_json_and_plot(tmp_path, capsys):
     out = tmp_path / "results"
     assert descent.main(["--quick", "--cache-dir", str(tmp_path / "cache"), "--out-dir", str(out)]) == 0
     result = json.loads((out / "descent.json").read_text())
+    assert result["zoom_verification"] is True
     rows = result["descent"]["rows"]
     assert list(rows) == ["sliced", "dss_v2", "resized_640"]
     # 7 frames from 150 m to 10 m: one per 20 m bin
@@ -108,9 +109,10 @@ def test_idf1_ceiling_counts_boxes_some_detection_covers():
 def test_quick_sweep_only(tmp_path, capsys):
     out = tmp_path / "results"
     assert descent.main(["--quick", "--scenario", "sweep", "--cache-dir", str(tmp_path / "cache"),
-                         "--out-dir", str(out)]) == 0
+                         "--out-dir", str(out), "--no-verify"]) == 0
     assert not (out / "descent.json").exists() and not (out / "descent.png").exists()
     result = json.loads((out / "descent_sweep.json").read_text())
+    assert result["zoom_verification"] is False
     assert result["descent"] is None and result["scenario"] == "sweep" and list(result["flights"]) == ["sweep"]
     assert set(result["targets"]) == {"sweep_idf1", "sweep_id_switches", "tracking_ms_per_frame",
                                       "georef_error_reported"}

@@ -242,3 +242,26 @@ def test_max_stretch_flag_is_checked_and_recorded(tiny_setup, capsys):
     assert fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2",
                             "--max-stretch", "0", "--bootstrap", "0", "--out-dir", str(out)]) == 0
     assert json.loads((out / "fps_vs_map.json").read_text())["max_stretch"] == 0.0
+
+
+@pytest.mark.parametrize("verify", [True, False])
+def test_the_dss_and_two_stage_rows_verify_unless_told_and_the_baselines_never(verify):
+    # one bright 10 x 8 box on a 1920 x 1080 frame without altitude (native): the zoom verification adds one
+    # 128 px window of the frame around it to the dss_v2 row's model calls; the resize and SAHI rows add none
+    frame = torch.zeros(3, 1080, 1920)
+    frame[0, 500:508, 900:910] = 1.0
+    for row, verifies in (("dss_v2", verify), ("resized_640", False), ("sliced", False)):
+        rec = BrightBoxModel()
+        (setup,) = fps_vs_map.build_setups(rec, [row], torch.device("cpu"), verify=verify)
+        out = setup.run(frame, {})
+        assert out["boxes"].shape[0] >= 1
+        assert ((128, 128) in [shape[-2:] for call in rec.calls for shape in call]) is verifies, row
+
+
+def test_no_verify_flag_is_recorded(tiny_setup):
+    ann, images, ckpt, root = tiny_setup
+    for extra, expected in (([], True), (["--no-verify"], False)):
+        out = root / f"verify_{expected}"
+        assert fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows",
+                                "dss_v2", "--bootstrap", "0", "--out-dir", str(out), *extra]) == 0
+        assert json.loads((out / "fps_vs_map.json").read_text())["zoom_verification"] is expected
