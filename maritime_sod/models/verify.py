@@ -27,6 +27,7 @@ them with the model. Host copies: one read of the window corners per frame (Pyth
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -137,6 +138,10 @@ class ZoomVerifier:
     `verifier(model, images, results) -> results`: `images` the original frames (Tensor[3, H, W], float in [0, 1]
     or uint8, on the model's device), `results` one dict per frame of `boxes` (Tensor[N, 4], x1, y1, x2, y2 in
     those frames' pixels), `scores`, `labels` (and any other per-box keys, which follow the boxes unchanged).
+
+    A model of fixed input size (`maritime_sod.models.export.OnnxTileModel`, `TorchScriptTileModel`: they pad every
+    input to their `tile_size`) runs each window as a whole tile, so 16 windows cost 16 tiles: a `UserWarning`
+    says so; pass `verifier=None` to the pipeline for such a model (or a `ZoomVerifier` with fewer candidates).
     """
 
     window: int = 128
@@ -190,6 +195,11 @@ class ZoomVerifier:
             raise ValueError(f"results: expected one dict per image ({len(images)}), got {len(results)}")
         if self.weight == 0.0:
             return [dict(r) for r in results]
+        padded = getattr(model, "tile_size", None)  # the exported tile runners' fixed input side
+        if isinstance(padded, int) and padded > self.window and any(len(r["scores"]) for r in results):
+            warnings.warn(f"ZoomVerifier: the model pads every input to its tile_size {padded} px, so each "
+                          f"{self.window} px window costs a whole tile; pass verifier=None to the pipeline for a "
+                          "fixed-size model", UserWarning, stacklevel=2)
         plans = []  # (frame, candidate indices, windows, factors)
         inputs: List[Tensor] = []
         for i, (image, res) in enumerate(zip(images, results)):

@@ -215,3 +215,12 @@ def test_two_stage_detector_takes_the_verifier_argument():
     out = det([img])[0]
     assert model.calls[-1] == [(3, 128, 128)]
     torch.testing.assert_close(out["scores"], torch.tensor([0.9]))
+
+
+def test_a_fixed_size_model_is_warned_about():
+    class PaddedTiles(BrightBoxModel):
+        tile_size = 640  # as the exported tile runners: every input padded to 640 px
+
+    res = _res([[300, 200, 312, 210]], [0.4], [1])
+    with pytest.warns(UserWarning, match="pads every input to its tile_size 640 px.*verifier=None"):
+        ZoomVerifier()(PaddedTiles(), [_image(400, 600, (300, 200, 312, 210))], [res])
