@@ -129,8 +129,7 @@ class ZoomVerifier:
         match_iou: IoU a zoom box of the candidate's class needs to confirm it (in [0, 1]).
         context: a box longer than `window / context` gets a window `context` times its long side, resized to
             `window` (>= 1).
-        batch_size: windows per model call (>= 1; the default 16 = `max_candidates`: one call per frame, about 10 %
-            faster on a CPU than two calls of 8, since a detector's per-input post-processing dominates at 128 px).
+        batch_size: windows per model call (>= 1; the default 16 = `max_candidates`: one call per frame).
 
     Raises:
         ValueError: an argument out of its range (the message names it, with the value given).
