@@ -389,13 +389,16 @@ def object_coverage(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.n
             for oid, r in sorted(per.items())}
 
 
-def run_sweep(folder: Path, weights, device, camera, verify: bool = True) -> dict:
+def run_sweep(folder: Path, weights, device, camera, verify: bool = True,
+              track_threshold: Optional[float] = None) -> dict:
     from maritime_sod.eval.mot import evaluate_mot
     from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, mot_rows, track_video
 
     gt, _, truth = _ground_truth(folder)
     detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device,
                                                verifier="default" if verify else None)
+    if track_threshold is not None:  # the score a detection needs to start or re-find a track (track's option)
+        operating = float(track_threshold)
     raw: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
 
     def keep_raw(frame, step):
@@ -573,12 +576,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--sweep-frames", type=int, default=None, help="frames of the sweep (default 200)")
     p.add_argument("--cache-dir", default=str(CACHE), help="where rendered flights are kept")
     p.add_argument("--out-dir", default=str(RESULTS), help="where descent.json and descent.png go")
+    p.add_argument("--track-threshold", type=float, default=None, metavar="S",
+                   help="sweep: the score a detection needs to start or re-find a track, in (0.1, 1] (default: the "
+                        "checkpoint's operating threshold, as maritime-sod track --track-threshold)")
     p.add_argument("--no-verify", action="store_true",
                    help="no zoom verification in the dss_v2 rows and the sweep's tracker (default: on, as "
                         "maritime-sod detect and track; the operating threshold stays the checkpoint's)")
     args = p.parse_args(argv)
     if args.threads < 1:
         p.error(f"--threads: expected an int >= 1, got {args.threads}")
+    if args.track_threshold is not None and not 0.1 < args.track_threshold <= 1.0:
+        p.error(f"--track-threshold: expected a number in (0.1, 1] (above the tracker's low threshold 0.1), got "
+                f"{args.track_threshold:g}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device: CUDA was asked for but torch.cuda.is_available() is False")
     torch.set_num_threads(args.threads)
@@ -609,7 +618,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         descent = run_descent(descent_dir, detector, device, camera, threshold, verify=not args.no_verify)
     t_descent = time.perf_counter()
     if run_s:
-        sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=not args.no_verify)
+        sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=not args.no_verify,
+                          track_threshold=args.track_threshold)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),

@@ -109,10 +109,10 @@ def test_idf1_ceiling_counts_boxes_some_detection_covers():
 def test_quick_sweep_only(tmp_path, capsys):
     out = tmp_path / "results"
     assert descent.main(["--quick", "--scenario", "sweep", "--cache-dir", str(tmp_path / "cache"),
-                         "--out-dir", str(out), "--no-verify"]) == 0
+                         "--out-dir", str(out), "--no-verify", "--track-threshold", "0.6"]) == 0
     assert not (out / "descent.json").exists() and not (out / "descent.png").exists()
     result = json.loads((out / "descent_sweep.json").read_text())
-    assert result["zoom_verification"] is False
+    assert result["zoom_verification"] is False and result["sweep"]["operating_threshold"] == 0.6
     assert result["descent"] is None and result["scenario"] == "sweep" and list(result["flights"]) == ["sweep"]
     assert set(result["targets"]) == {"sweep_idf1", "sweep_id_switches", "tracking_ms_per_frame",
                                       "georef_error_reported"}
@@ -121,3 +121,13 @@ def test_quick_sweep_only(tmp_path, capsys):
     assert set(sweep["idf1_ceiling"]) == {"tracker_low", "operating"}
     assert sum(o["frames"] for o in sweep["objects"].values()) == sweep["mot"]["num_objects"]
     assert "IDF1 ceiling" in capsys.readouterr().out
+
+
+def test_track_threshold_is_checked(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        descent.main(["--quick", "--scenario", "sweep", "--track-threshold", "0.05", "--cache-dir",
+                      str(tmp_path / "cache"), "--out-dir", str(tmp_path / "out")])
+    assert "--track-threshold: expected a number in (0.1, 1]" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
