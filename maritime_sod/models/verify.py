@@ -173,8 +173,9 @@ class ZoomVerifier:
             windows (LongTensor[K, 4]): from `zoom_windows`.
 
         Returns:
-            (list of K Tensor[3, h, w] float in [0, 1], Tensor[K] float32): the crops and each crop's factor
-            from crop pixels back to frame pixels (1 where no resize was needed).
+            (list of K Tensor[3, h, w] float in [0, 1], Tensor[K, 2] float32): the crops and each crop's factors
+            `(fx, fy)` from crop pixels back to frame pixels (the inverse of the resize's exact scale per axis; 1
+            where no resize was needed).
         """
         out, factors = [], []
         for x1, y1, x2, y2 in windows.tolist():  # one host read per frame
@@ -183,11 +184,9 @@ class ZoomVerifier:
             if side > self.window:
                 f = self.window / side
                 crop, _ = resize_image(crop, (max(1, round((y2 - y1) * f)), max(1, round((x2 - x1) * f))))
-                factors.append((x2 - x1) / crop.shape[-1])
-            else:
-                factors.append(1.0)
+            factors.append(((x2 - x1) / crop.shape[-1], (y2 - y1) / crop.shape[-2]))
             out.append(to_float_image(crop) if crop.dtype == torch.uint8 else crop)
-        return out, torch.tensor(factors, dtype=torch.float32, device=image.device)
+        return out, torch.tensor(factors, dtype=torch.float32, device=image.device).reshape(-1, 2)
 
     def __call__(self, model: Callable, images: Sequence[Tensor], results: Sequence[Result]) -> List[Result]:
         if len(images) != len(results):
@@ -220,7 +219,7 @@ class ZoomVerifier:
             mine = zoom.select((zoom.image >= first) & (zoom.image < first + k))
             local = mine.image - first
             win = windows.to(mine.boxes.dtype)
-            boxes = mine.boxes * factors[local, None].to(mine.boxes.dtype) + win[local][:, :2].repeat(1, 2)
+            boxes = mine.boxes * factors[local].to(mine.boxes.dtype).repeat(1, 2) + win[local][:, :2].repeat(1, 2)
             frame_zoom = Detections(boxes, mine.scores, mine.labels, local)
             b, s = fuse_zoom(res["boxes"], res["scores"], res["labels"], cand, frame_zoom, self.weight,
                              self.match_iou)

@@ -146,6 +146,22 @@ def test_verifier_maps_boxes_of_a_resized_window_back():
     torch.testing.assert_close(out["scores"], torch.tensor([0.5 * 0.5 + 0.5 * 0.9]))
 
 
+def test_crops_give_each_axis_its_own_factor_back():
+    # a 200 px box in a 170 px tall frame: a 300 px window cut to 300 x 170 (x 150..450), resized by 128 / 300 to
+    # 128 x round(170 * 128 / 300) = 128 x 73, so back to the frame by 300 / 128 in x and 170 / 73 in y
+    img = torch.zeros(3, 170, 600, dtype=torch.uint8)
+    v = ZoomVerifier()
+    windows = zoom_windows(torch.tensor([[200.0, 20.0, 400.0, 150.0]]), 170, 600, v.window, v.context)
+    assert windows.tolist() == [[150, 0, 450, 170]]
+    (crop,), factors = v.crops(img, windows)
+    assert crop.shape == (3, 73, 128) and crop.dtype == torch.float32
+    torch.testing.assert_close(factors, torch.tensor([[300 / 128, 170 / 73]]))
+    # a window no larger than `window` is not resized: factors 1
+    (small,), ones = v.crops(img, torch.tensor([[0, 0, 100, 80]]))
+    assert small.shape == (3, 80, 100) and ones.tolist() == [[1.0, 1.0]]
+    assert v.crops(img, torch.zeros(0, 4, dtype=torch.int64))[1].shape == (0, 2)
+
+
 def test_verifier_batches_several_frames_and_keeps_other_keys():
     imgs = [_image(200, 200, (50, 50, 60, 60)), _image(200, 200, (0, 0, 1, 1)), _image(300, 300, (100, 100, 110, 110))]
     results = [_res([[50, 50, 60, 60]], [0.6], [1]), _res([], [], []), _res([[100, 100, 110, 110], [0, 0, 5, 5]],
