@@ -188,7 +188,7 @@ def _bin_of(altitude: float, lo: float) -> str:
 
 
 def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True,
-                verify: bool = True) -> dict:
+                verify: object = True) -> dict:
     from benchmarks.fps_vs_map import build_setups
     from maritime_sod.telemetry import read_srt, telemetry_at
     from maritime_sod.video import FrameSource
@@ -389,14 +389,15 @@ def object_coverage(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.n
             for oid, r in sorted(per.items())}
 
 
-def run_sweep(folder: Path, weights, device, camera, verify: bool = True,
+def run_sweep(folder: Path, weights, device, camera, verify: object = True,
               track_threshold: Optional[float] = None) -> dict:
     from maritime_sod.eval.mot import evaluate_mot
+    from benchmarks.fps_vs_map import row_verifier
     from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, mot_rows, track_video
 
     gt, _, truth = _ground_truth(folder)
     detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device,
-                                               verifier="default" if verify else None)
+                                               verifier=row_verifier(verify))
     if track_threshold is not None:  # the score a detection needs to start or re-find a track (track's option)
         operating = float(track_threshold)
     raw: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
@@ -562,6 +563,8 @@ def plot(result: dict, path: Path) -> Optional[Path]:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
+    from benchmarks.fps_vs_map import add_verify_args, check_verify_args, verifier_from_args
+
     p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
     p.add_argument("--scenario", choices=SCENARIOS, default="both",
@@ -579,10 +582,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--track-threshold", type=float, default=None, metavar="S",
                    help="sweep: the score a detection needs to start or re-find a track, in (0.1, 1] (default: the "
                         "checkpoint's operating threshold, as maritime-sod track --track-threshold)")
-    p.add_argument("--no-verify", action="store_true",
-                   help="no zoom verification in the dss_v2 rows and the sweep's tracker (default: on, as "
-                        "maritime-sod detect and track; the operating threshold stays the checkpoint's)")
+    add_verify_args(p, "the dss_v2 rows and the sweep's tracker (the operating threshold stays the checkpoint's)")
     args = p.parse_args(argv)
+    check_verify_args(p, args)
     if args.threads < 1:
         p.error(f"--threads: expected an int >= 1, got {args.threads}")
     if args.track_threshold is not None and not 0.1 < args.track_threshold <= 1.0:
@@ -615,10 +617,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         stored = stored_operating_threshold(ckpt)
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
         detector = load_detector(args.weights, device=device).eval()
-        descent = run_descent(descent_dir, detector, device, camera, threshold, verify=not args.no_verify)
+        descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args))
     t_descent = time.perf_counter()
     if run_s:
-        sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=not args.no_verify,
+        sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
                           track_threshold=args.track_threshold)
     t_end = time.perf_counter()
     result = {
@@ -627,6 +629,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "weights": str(args.weights or default_weights_path()),
         "camera": args.camera, "seed": args.seed, "scenario": args.scenario,
         "zoom_verification": not args.no_verify,
+        "zoom_magnify": args.zoom_magnify,
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),

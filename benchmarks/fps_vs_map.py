@@ -188,10 +188,11 @@ def ensure_test_set(full: bool = False) -> tuple[Path, Path]:
 
 def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.device, camera_override=None,
                  merge: Optional[Dict[str, object]] = None, max_stretch: float = STRETCH,
-                 verify: bool = True) -> List[Setup]:
+                 verify: object = True) -> List[Setup]:
     """The benchmark rows, all sharing one detector. `max_stretch`: the tile fitting of the DSS and two-stage
     rows (`SlicedDetector(max_stretch=...)`; default `STRETCH`, what `maritime-sod detect` cuts). `verify`: the
-    zoom verification of the DSS and two-stage rows (the pipelines' default)."""
+    zoom verification of the DSS and two-stage rows (True: the pipelines' default, False: none, or a
+    `ZoomVerifier`; `row_verifier`)."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
     from maritime_sod.models.sliced import prepare_images
 
@@ -215,7 +216,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
         policy = dss_policy(policy_name, **options)
         resize_only = policy_name == "longest_side"  # the resize baseline: one pass, nothing more
         det = AltitudeAwareDetector(whole if resize_only else sliced, policy=policy, camera=camera_override,
-                                    verifier="default" if verify and not resize_only else None)
+                                    verifier=None if resize_only else row_verifier(verify))
 
         def run(image, meta):
             return det([image], metas=[meta])[0]
@@ -249,7 +250,42 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
     return out
 
 
-def _two_stage_setup(name: str, detector, sliced, camera=None, verify: bool = True) -> Optional[Setup]:
+def row_verifier(verify: object) -> object:
+    """The pipelines' `verifier` argument for a row: True -> "default", False / None -> None, a
+    `maritime_sod.models.verify.ZoomVerifier` as it is."""
+    if verify is True:
+        return "default"
+    return None if verify is False or verify is None else verify
+
+
+def verifier_from_args(args: argparse.Namespace) -> object:
+    """`verify` of `build_setups` from `--no-verify` and `--zoom-magnify` (checked by `check_verify_args`)."""
+    from maritime_sod.models.verify import ZoomVerifier
+
+    if getattr(args, "no_verify", False):
+        return False
+    magnify = getattr(args, "zoom_magnify", 1.0)
+    return True if magnify == 1.0 else ZoomVerifier(magnify=magnify)
+
+
+def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
+    """`--no-verify` and `--zoom-magnify M`, shared by this benchmark and `benchmarks.descent`."""
+    p.add_argument("--no-verify", action="store_true",
+                   help=f"no zoom verification in {rows} (default: on, as maritime-sod detect and track)")
+    p.add_argument("--zoom-magnify", type=float, default=1.0, metavar="M",
+                   help="the zoom verification's magnification of small boxes (ZoomVerifier(magnify=M), >= 1; "
+                        "default 1, the pipelines' default: windows of 128 original pixels)")
+
+
+def check_verify_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.zoom_magnify) and args.zoom_magnify >= 1.0):
+        p.error(f"--zoom-magnify: expected a finite number >= 1, got {args.zoom_magnify:g}")
+    if args.no_verify and args.zoom_magnify != 1.0:
+        p.error(f"--zoom-magnify: applies to the zoom verification, which --no-verify turns off (got "
+                f"--zoom-magnify {args.zoom_magnify:g} with --no-verify)")
+
+
+def _two_stage_setup(name: str, detector, sliced, camera=None, verify: object = True) -> Optional[Setup]:
     """The ``two_stage_vae`` / ``two_stage_otsu`` rows: :class:`maritime_sod.models.two_stage.TwoStageDetector`
     with the named proposer (``vae``: the shipped VAE) around the shared sliced detector, dss_v2 scaling.
 
@@ -267,7 +303,7 @@ def _two_stage_setup(name: str, detector, sliced, camera=None, verify: bool = Tr
     proposer = name[len("two_stage_"):]
     try:
         det = TwoStageDetector.from_names(proposer=proposer, detector=sliced, camera=camera,
-                                          verifier="default" if verify else None)
+                                          verifier=row_verifier(verify))
     except (FileNotFoundError, ValueError) as exc:
         print(f"skipping row {name}: {exc}", file=sys.stderr)
         return None
@@ -314,7 +350,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     merge = {"merge": args.merge, "match_metric": args.match_metric, "match_threshold": args.match_threshold}
     setups = build_setups(detector, args.rows, device, camera_override, merge,
                           max_stretch=getattr(args, "max_stretch", STRETCH),
-                          verify=not getattr(args, "no_verify", False))
+                          verify=verifier_from_args(args))
 
     preds: Dict[str, list] = {s.name: [] for s in setups}
     times: Dict[str, List[float]] = {s.name: [] for s in setups}
@@ -412,6 +448,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "merge": merge_desc(args),
         "max_stretch": getattr(args, "max_stretch", STRETCH),
         "zoom_verification": not getattr(args, "no_verify", False),
+        "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
         "machine": machine_summary(device),
         "peak_memory": "CUDA max_memory_allocated" if device.type == "cuda" else "process RSS growth during the call",
         "command": "python -m benchmarks.fps_vs_map " + " ".join(sys.argv[1:]),
@@ -589,8 +626,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help=f"tile stretch of the DSS and two-stage rows (SlicedDetector(max_stretch=S), default "
                         f"{STRETCH:g} as maritime-sod detect; 0: the fixed grid; the sliced row always cuts the "
                         "fixed grid)")
-    p.add_argument("--no-verify", action="store_true",
-                   help="no zoom verification in the DSS and two-stage rows (default: on, as maritime-sod detect)")
+    add_verify_args(p, "the DSS and two-stage rows")
     p.add_argument("--out-dir", default=None,
                    help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "
                         "--coco runs/fps_vs_map_<annotation file stem> under the current directory, so a run on "
@@ -609,6 +645,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         torch.set_num_threads(args.threads)
     if not (args.max_stretch >= 0 and math.isfinite(args.max_stretch)):
         p.error(f"--max-stretch: expected a finite number >= 0, got {args.max_stretch:g}")
+    check_verify_args(p, args)
     if args.bootstrap < 0:
         p.error(f"--bootstrap: expected an int >= 0 (0 disables), got {args.bootstrap}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():

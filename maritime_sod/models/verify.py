@@ -27,6 +27,7 @@ them with the model. Host copies: one read of the window corners per frame (Pyth
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
@@ -130,6 +131,10 @@ class ZoomVerifier:
         context: a box longer than `window / context` gets a window `context` times its long side, resized to
             `window` (>= 1).
         batch_size: windows per model call (>= 1; the default 16 = `max_candidates`: one call per frame).
+        magnify: how much the second look may enlarge a small box (>= 1; 1: never). With `magnify` m a box's
+            window is `max(ceil(window / m), ceil(context * long side))` original pixels, resized by
+            `min(m, window / side)`, so a box shorter than `window / (m * context)` is seen m times larger and
+            every window up to `window` px reaches the model at about `window` px (the same cost as m = 1).
 
     Raises:
         ValueError: an argument out of its range (the message names it, with the value given).
@@ -150,6 +155,7 @@ class ZoomVerifier:
     match_iou: float = 0.3
     context: float = 1.5
     batch_size: int = 16
+    magnify: float = 1.0
 
     def __post_init__(self) -> None:
         check_int("window", self.window, minimum=32)
@@ -158,6 +164,12 @@ class ZoomVerifier:
         for name in ("min_score", "weight", "match_iou"):
             object.__setattr__(self, name, check_fraction(name, getattr(self, name)))
         object.__setattr__(self, "context", check_number("context", self.context, 1.0))
+        object.__setattr__(self, "magnify", check_number("magnify", self.magnify, 1.0))
+
+    @property
+    def min_side(self) -> int:
+        """The smallest window side in original pixels: `ceil(window / magnify)`."""
+        return max(1, math.ceil(self.window / self.magnify - 1e-9))
 
     def candidates(self, scores: Tensor) -> Tensor:
         """LongTensor[K]: indices of the boxes looked at again (score >= `min_score`, the `max_candidates` best,
@@ -166,7 +178,8 @@ class ZoomVerifier:
         return order[scores[order] >= self.min_score]
 
     def crops(self, image: Tensor, windows: Tensor) -> Tuple[List[Tensor], Tensor]:
-        """The window pixels of one frame, each resized so that its longer side is at most `window`.
+        """The window pixels of one frame, each resized by `min(magnify, window / longer side)` (with the default
+        `magnify` 1: only windows longer than `window`, down to `window`).
 
         Args:
             image (Tensor[3, H, W]): float in [0, 1] or uint8.
@@ -181,9 +194,10 @@ class ZoomVerifier:
         for x1, y1, x2, y2 in windows.tolist():  # one host read per frame
             crop = image[:, y1:y2, x1:x2]
             side = max(x2 - x1, y2 - y1)
-            if side > self.window:
-                f = self.window / side
-                crop, _ = resize_image(crop, (max(1, round((y2 - y1) * f)), max(1, round((x2 - x1) * f))))
+            f = min(self.magnify, self.window / side)
+            size = (max(1, round((y2 - y1) * f)), max(1, round((x2 - x1) * f)))
+            if size != (y2 - y1, x2 - x1):
+                crop, _ = resize_image(crop, size)
             factors.append(((x2 - x1) / crop.shape[-1], (y2 - y1) / crop.shape[-2]))
             out.append(to_float_image(crop) if crop.dtype == torch.uint8 else crop)
         return out, torch.tensor(factors, dtype=torch.float32, device=image.device).reshape(-1, 2)
@@ -203,7 +217,7 @@ class ZoomVerifier:
         for i, (image, res) in enumerate(zip(images, results)):
             cand = self.candidates(res["scores"])
             h, w = image.shape[-2:]
-            windows = zoom_windows(res["boxes"][cand], int(h), int(w), self.window, self.context)
+            windows = zoom_windows(res["boxes"][cand], int(h), int(w), self.min_side, self.context)
             pixels, factors = self.crops(image, windows)
             inputs.extend(pixels)
             plans.append((cand, windows, factors))

@@ -131,3 +131,15 @@ def test_track_threshold_is_checked(tmp_path, capsys):
                       str(tmp_path / "cache"), "--out-dir", str(tmp_path / "out")])
     assert "--track-threshold: expected a number in (0.1, 1]" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_zoom_magnify_is_checked(tmp_path, capsys):
+    import pytest
+
+    for extra, message in ((["--zoom-magnify", "nan"], "--zoom-magnify: expected a finite number >= 1, got nan"),
+                           (["--zoom-magnify", "1.5", "--no-verify"], "which --no-verify turns off")):
+        with pytest.raises(SystemExit):
+            descent.main(["--quick", "--scenario", "sweep", "--cache-dir", str(tmp_path / "cache"), "--out-dir",
+                          str(tmp_path / "out"), *extra])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()

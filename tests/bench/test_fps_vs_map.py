@@ -258,10 +258,32 @@ def test_the_dss_and_two_stage_rows_verify_unless_told_and_the_baselines_never(v
         assert ((128, 128) in [shape[-2:] for call in rec.calls for shape in call]) is verifies, row
 
 
-def test_no_verify_flag_is_recorded(tiny_setup):
+def test_a_zoom_verifier_given_to_the_rows_is_the_one_they_run():
+    from maritime_sod.models.verify import ZoomVerifier
+
+    frame = torch.zeros(3, 1080, 1920)
+    frame[0, 500:508, 900:910] = 1.0
+    rec = BrightBoxModel()
+    (setup,) = fps_vs_map.build_setups(rec, ["dss_v2"], torch.device("cpu"), verify=ZoomVerifier(window=96))
+    setup.run(frame, {})
+    shapes = [shape[-2:] for call in rec.calls for shape in call]
+    assert (96, 96) in shapes and (128, 128) not in shapes
+
+
+def test_no_verify_and_zoom_magnify_flags_are_recorded_and_checked(tiny_setup, capsys):
     ann, images, ckpt, root = tiny_setup
-    for extra, expected in (([], True), (["--no-verify"], False)):
-        out = root / f"verify_{expected}"
-        assert fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows",
-                                "dss_v2", "--bootstrap", "0", "--out-dir", str(out), *extra]) == 0
-        assert json.loads((out / "fps_vs_map.json").read_text())["zoom_verification"] is expected
+    base = ["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2",
+            "--bootstrap", "0"]
+    for extra, verified, magnify in (([], True, 1.0), (["--no-verify"], False, 1.0),
+                                     (["--zoom-magnify", "1.5"], True, 1.5)):
+        out = root / f"verify_{verified}_{magnify}"
+        assert fps_vs_map.main([*base, "--out-dir", str(out), *extra]) == 0
+        result = json.loads((out / "fps_vs_map.json").read_text())
+        assert result["zoom_verification"] is verified and result["zoom_magnify"] == magnify
+    for extra, message in ((["--zoom-magnify", "0.5"], "--zoom-magnify: expected a finite number >= 1, got 0.5"),
+                           (["--zoom-magnify", "2", "--no-verify"],
+                            "--zoom-magnify: applies to the zoom verification, which --no-verify turns off")):
+        with pytest.raises(SystemExit):
+            fps_vs_map.main([*base, "--out-dir", str(root / "bad"), *extra])
+        assert message in capsys.readouterr().err
+    assert not (root / "bad").exists()

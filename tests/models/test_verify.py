@@ -162,6 +162,39 @@ def test_crops_give_each_axis_its_own_factor_back():
     assert v.crops(img, torch.zeros(0, 4, dtype=torch.int64))[1].shape == (0, 2)
 
 
+def test_magnify_enlarges_small_boxes_windows_at_the_same_input_size():
+    img = _image(400, 600, (300, 200, 312, 210))
+    res = _res([[298, 199, 314, 211]], [0.4], [1])
+    model = BrightBoxModel()
+    v = ZoomVerifier(window=64, magnify=2.0)
+    assert v.min_side == 32
+    out = v(model, [img], [res])[0]
+    # a 16 px box: a 32 px window (max(64 / 2, 1.5 * 16 = 24)) centred on (306, 205): x 290..322, y 189..221,
+    # resized by 2 to 64 px. The bright pixels (10..22, 11..21 in the window) upsampled bilinearly cross 0.5 at
+    # 2 * 10 = 20 and 2 * 22 = 44 (x), 22 and 42 (y), and map back by 0.5 to the frame's (300, 200, 312, 210)
+    assert model.calls == [[(3, 64, 64)]]
+    torch.testing.assert_close(out["boxes"], torch.tensor([[300.0, 200.0, 312.0, 210.0]]))
+    torch.testing.assert_close(out["scores"], torch.tensor([0.5 * 0.4 + 0.5 * 0.9]))
+
+
+def test_magnify_crops_and_factors():
+    img = torch.zeros(3, 300, 400, dtype=torch.uint8)
+    v = ZoomVerifier(magnify=2.0)  # window 128: min side 64, up to 2x
+    # a 60 px window -> 120 px (2x, not 128 / 60); a 100 px window -> 128 px; a 256 px window -> 128 px (down)
+    windows = torch.tensor([[0, 0, 60, 60], [0, 0, 100, 100], [0, 0, 256, 256]])
+    crops, factors = v.crops(img, windows)
+    assert [tuple(c.shape[-2:]) for c in crops] == [(120, 120), (128, 128), (128, 128)]
+    torch.testing.assert_close(factors, torch.tensor([[0.5, 0.5], [100 / 128, 100 / 128], [2.0, 2.0]]))
+    # a frame smaller than the window: 30 x 20 px, enlarged by 2 (the cap) to 60 x 40
+    (tiny,), f = v.crops(torch.zeros(3, 20, 30), zoom_windows(torch.tensor([[5.0, 5.0, 10.0, 10.0]]), 20, 30,
+                                                             v.min_side, v.context))
+    assert tiny.shape == (3, 40, 60) and f.tolist() == [[0.5, 0.5]]
+    # magnify 1 (the default) never enlarges: the window of a small box is `window` px, as it is
+    assert ZoomVerifier().min_side == 128
+    with pytest.raises(ValueError, match="magnify"):
+        ZoomVerifier(magnify=0.5)
+
+
 def test_verifier_batches_several_frames_and_keeps_other_keys():
     imgs = [_image(200, 200, (50, 50, 60, 60)), _image(200, 200, (0, 0, 1, 1)), _image(300, 300, (100, 100, 110, 110))]
     results = [_res([[50, 50, 60, 60]], [0.6], [1]), _res([], [], []), _res([[100, 100, 110, 110], [0, 0, 5, 5]],
