@@ -20,7 +20,8 @@ the shipped weights; the `dss_v2` row of `benchmarks.fps_vs_map`): swimmer recal
 settings tried on those frames (the mean without taking the zoom box, the maximum or a geometric mean of the two
 scores, weights 0.3-0.6, a class-agnostic match, a match at IoU 0.5, a final NMS, 10-40 candidates, 96 px windows,
 only the small boxes, higher minimum scores) did no better on the two seeds together (`maritime_sod/weights/README.md`, "Zoom
-verification").
+verification"). `magnify` > 1 (a magnified second look of small boxes) gained on those frames and lost on the
+validation flight's tracks, so it is off by default ("After the zoom verification" there).
 
 The functions are pure tensor functions on any device (`zoom_windows`, `fuse_zoom`); `ZoomVerifier` composes
 them with the model. Host copies: one read of the window corners per frame (Python slicing of the crops).
