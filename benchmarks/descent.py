@@ -630,6 +630,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "camera": args.camera, "seed": args.seed, "scenario": args.scenario,
         "zoom_verification": not args.no_verify,
         "zoom_magnify": args.zoom_magnify,
+        "zoom_take_box": None if args.no_verify else args.zoom_take_box,
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),

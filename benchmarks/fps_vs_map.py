@@ -259,22 +259,32 @@ def row_verifier(verify: object) -> object:
 
 
 def verifier_from_args(args: argparse.Namespace) -> object:
-    """`verify` of `build_setups` from `--no-verify` and `--zoom-magnify` (checked by `check_verify_args`)."""
+    """`verify` of `build_setups` from `--no-verify`, `--zoom-magnify` and `--zoom-take-box` (checked by
+    `check_verify_args`): True (the pipelines' default verifier) unless one of them differs from the default."""
     from maritime_sod.models.verify import ZoomVerifier
 
     if getattr(args, "no_verify", False):
         return False
     magnify = getattr(args, "zoom_magnify", 1.0)
-    return True if magnify == 1.0 else ZoomVerifier(magnify=magnify)
+    take_box = getattr(args, "zoom_take_box", ZoomVerifier.take_box)
+    if magnify == 1.0 and take_box == ZoomVerifier.take_box:
+        return True
+    return ZoomVerifier(magnify=magnify, take_box=take_box)
 
 
 def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
-    """`--no-verify` and `--zoom-magnify M`, shared by this benchmark and `benchmarks.descent`."""
+    """`--no-verify`, `--zoom-magnify M` and `--zoom-take-box`, shared by this benchmark and `benchmarks.descent`."""
+    from maritime_sod.models.verify import TAKE_BOX_CHOICES, ZoomVerifier
+
     p.add_argument("--no-verify", action="store_true",
                    help=f"no zoom verification in {rows} (default: on, as maritime-sod detect and track)")
     p.add_argument("--zoom-magnify", type=float, default=1.0, metavar="M",
                    help="the zoom verification's magnification of small boxes (ZoomVerifier(magnify=M), >= 1; "
                         "default 1, the pipelines' default: windows of 128 original pixels)")
+    p.add_argument("--zoom-take-box", choices=TAKE_BOX_CHOICES, default=ZoomVerifier.take_box,
+                   help="when a verified box takes the second look's box (ZoomVerifier(take_box=...)): native = "
+                        "whenever its window was not downscaled, higher = only when it scored higher "
+                        f"(default {ZoomVerifier.take_box}, the pipelines' default)")
 
 
 def check_verify_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -283,6 +293,10 @@ def check_verify_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> N
     if args.no_verify and args.zoom_magnify != 1.0:
         p.error(f"--zoom-magnify: applies to the zoom verification, which --no-verify turns off (got "
                 f"--zoom-magnify {args.zoom_magnify:g} with --no-verify)")
+    default_take = p.get_default("zoom_take_box")
+    if args.no_verify and args.zoom_take_box != default_take:
+        p.error(f"--zoom-take-box: applies to the zoom verification, which --no-verify turns off (got "
+                f"--zoom-take-box {args.zoom_take_box} with --no-verify)")
 
 
 def _two_stage_setup(name: str, detector, sliced, camera=None, verify: object = True) -> Optional[Setup]:
@@ -449,6 +463,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "max_stretch": getattr(args, "max_stretch", STRETCH),
         "zoom_verification": not getattr(args, "no_verify", False),
         "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
+        "zoom_take_box": None if getattr(args, "no_verify", False) else getattr(args, "zoom_take_box", "native"),
         "machine": machine_summary(device),
         "peak_memory": "CUDA max_memory_allocated" if device.type == "cuda" else "process RSS growth during the call",
         "command": "python -m benchmarks.fps_vs_map " + " ".join(sys.argv[1:]),

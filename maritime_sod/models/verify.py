@@ -9,8 +9,10 @@ same model in batches, and each candidate's score becomes the mean of its two lo
     score' = (1 - weight) * score + weight * zoom_score
 
 where `zoom_score` is the best score of a box of the candidate's class in its window that overlaps it with IoU >=
-`match_iou` (0 when there is none), and the candidate takes that box when its zoom score is the higher one (the
-native-resolution box is the better placed). A box that is not verified (below `min_score`, or beyond the
+`match_iou` (0 when there is none), and the candidate takes that box (`take_box="native"`, the default) whenever
+its window reached the model at native resolution (not downscaled: boxes up to `window / context` px), the
+native-resolution box being the better placed, and otherwise (a large box, whose window was shrunk) only when its
+zoom score is the higher one; `take_box="higher"` takes it only then. A box that is not verified (below `min_score`, or beyond the
 `max_candidates` best) is treated as unconfirmed: `score' = (1 - weight) * score`, so the fusion never lifts it
 above a verified box it was below. Boxes keep their order of appearance; nothing is dropped.
 
@@ -21,7 +23,9 @@ settings tried on those frames (the mean without taking the zoom box, the maximu
 scores, weights 0.3-0.6, a class-agnostic match, a match at IoU 0.5, a final NMS, 10-40 candidates, 96 px windows,
 only the small boxes, higher minimum scores) did no better on the two seeds together (`maritime_sod/weights/README.md`, "Zoom
 verification"). `magnify` > 1 (a magnified second look of small boxes) gained on those frames and lost on the
-validation flight's tracks, so it is off by default ("After the zoom verification" there).
+validation flight's tracks, so it is off by default ("After the zoom verification" there). `take_box="native"`
+(before: "higher") lifted the recall on those frames to 0.743 / 0.742 (AP50 0.843 / 0.819, AP 0.605 / 0.604
+against 0.627 / 0.606) and the validation flight's IDF1 from 0.826 to 0.844 ("Taking the native box" there).
 
 The functions are pure tensor functions on any device (`zoom_windows`, `fuse_zoom`); `ZoomVerifier` composes
 them with the model. Host copies: one read of the window corners per frame (Python slicing of the crops).
@@ -38,10 +42,15 @@ from torch import Tensor
 
 from ..data.image import to_float_image
 from ..tiling.scaling import resize_image
-from ..validation import check_fraction, check_int, check_number
+from ..validation import check_choice, check_fraction, check_int, check_number
 from .core import Detections, run_model
 
-__all__ = ["ZoomVerifier", "zoom_windows", "fuse_zoom", "resolve_verifier"]
+__all__ = ["ZoomVerifier", "zoom_windows", "fuse_zoom", "resolve_verifier", "TAKE_BOX_CHOICES"]
+
+#: `ZoomVerifier(take_box=...)`: when a candidate takes its confirming zoom box. "native" (the default): whenever
+#: its window reached the model at native resolution or finer (not downscaled), else only when the zoom box scored
+#: higher; "higher": only when it scored higher (the behaviour before "native").
+TAKE_BOX_CHOICES = ("native", "higher")
 
 Result = Dict[str, Tensor]
 
@@ -79,7 +88,8 @@ def zoom_windows(boxes: Tensor, height: int, width: int, window: int = 128, cont
 
 
 def fuse_zoom(boxes: Tensor, scores: Tensor, labels: Tensor, candidates: Tensor, zoom: Detections,
-              weight: float = 0.5, match_iou: float = 0.3) -> Tuple[Tensor, Tensor]:
+              weight: float = 0.5, match_iou: float = 0.3, prefer_zoom: Optional[Tensor] = None
+              ) -> Tuple[Tensor, Tensor]:
     """New boxes and scores of one frame's detections from the second look at its candidates.
 
     Args:
@@ -89,10 +99,12 @@ def fuse_zoom(boxes: Tensor, scores: Tensor, labels: Tensor, candidates: Tensor,
             of the window box m was found in.
         weight: the second look's share of the fused score, in [0, 1].
         match_iou: IoU with the candidate a zoom box of its class needs to confirm it, in [0, 1].
+        prefer_zoom (BoolTensor[K], optional): candidates that take their best confirming zoom box whatever its
+            score (`ZoomVerifier(take_box="native")`: the windows seen at native resolution); default none.
 
     Returns:
         (Tensor[N, 4], Tensor[N]): the boxes (a candidate takes its best confirming zoom box when that scored
-        higher) and the fused scores `(1 - weight) * score + weight * zoom_score` (zoom score 0 for boxes that
+        higher, or when `prefer_zoom` marks it) and the fused scores `(1 - weight) * score + weight * zoom_score` (zoom score 0 for boxes that
         are not candidates or found no confirming box).
     """
     from torchvision.ops import box_iou
@@ -102,6 +114,9 @@ def fuse_zoom(boxes: Tensor, scores: Tensor, labels: Tensor, candidates: Tensor,
     n, k = int(boxes.shape[0]), int(candidates.shape[0])
     if candidates.ndim != 1:
         raise ValueError(f"candidates: expected a LongTensor[K], got shape {tuple(candidates.shape)}")
+    if prefer_zoom is not None and (prefer_zoom.dtype != torch.bool or tuple(prefer_zoom.shape) != (k,)):
+        raise ValueError(f"prefer_zoom: expected a BoolTensor[{k}] (one flag per candidate), got "
+                         f"{prefer_zoom.dtype} of shape {tuple(prefer_zoom.shape)}")
     fused = scores * (1.0 - weight)
     out_boxes = boxes.clone()
     if n == 0 or k == 0 or len(zoom) == 0:
@@ -115,6 +130,8 @@ def fuse_zoom(boxes: Tensor, scores: Tensor, labels: Tensor, candidates: Tensor,
     best, where = masked.max(dim=1)  # (K,): 0 where nothing confirms
     fused[candidates] = (1.0 - weight) * cand_scores + weight * best
     take = best > cand_scores
+    if prefer_zoom is not None:
+        take = take | (prefer_zoom & (best > 0))
     out_boxes[candidates] = torch.where(take[:, None], zoom.boxes[where].to(boxes.dtype), cand_boxes)
     return out_boxes, fused
 
@@ -136,6 +153,9 @@ class ZoomVerifier:
             window is `max(ceil(window / m), ceil(context * long side))` original pixels, resized by
             `min(m, window / side)`, so a box shorter than `window / (m * context)` is seen m times larger and
             every window up to `window` px reaches the model at about `window` px (the same cost as m = 1).
+        take_box: when a candidate takes its confirming zoom box (`TAKE_BOX_CHOICES`): "native" (default)
+            whenever its window was not downscaled (the box of a look at full resolution is the better placed),
+            and otherwise only when the zoom box scored higher; "higher": only when it scored higher.
 
     Raises:
         ValueError: an argument out of its range (the message names it, with the value given).
@@ -157,6 +177,7 @@ class ZoomVerifier:
     context: float = 1.5
     batch_size: int = 16
     magnify: float = 1.0
+    take_box: str = "native"
 
     def __post_init__(self) -> None:
         check_int("window", self.window, minimum=32)
@@ -166,6 +187,7 @@ class ZoomVerifier:
             object.__setattr__(self, name, check_fraction(name, getattr(self, name)))
         object.__setattr__(self, "context", check_number("context", self.context, 1.0))
         object.__setattr__(self, "magnify", check_number("magnify", self.magnify, 1.0))
+        check_choice("take_box", self.take_box, TAKE_BOX_CHOICES)
 
     @property
     def min_side(self) -> int:
@@ -236,8 +258,9 @@ class ZoomVerifier:
             win = windows.to(mine.boxes.dtype)
             boxes = mine.boxes * factors[local].to(mine.boxes.dtype).repeat(1, 2) + win[local][:, :2].repeat(1, 2)
             frame_zoom = Detections(boxes, mine.scores, mine.labels, local)
+            prefer = (factors <= 1.0).all(dim=1) if self.take_box == "native" else None  # not downscaled
             b, s = fuse_zoom(res["boxes"], res["scores"], res["labels"], cand, frame_zoom, self.weight,
-                             self.match_iou)
+                             self.match_iou, prefer)
             out.append({**res, "boxes": b, "scores": s})
             first += k
         return out

@@ -270,20 +270,39 @@ def test_a_zoom_verifier_given_to_the_rows_is_the_one_they_run():
     assert (96, 96) in shapes and (128, 128) not in shapes
 
 
-def test_no_verify_and_zoom_magnify_flags_are_recorded_and_checked(tiny_setup, capsys):
+def test_no_verify_zoom_magnify_and_take_box_flags_are_recorded_and_checked(tiny_setup, capsys):
     ann, images, ckpt, root = tiny_setup
     base = ["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2",
             "--bootstrap", "0"]
-    for extra, verified, magnify in (([], True, 1.0), (["--no-verify"], False, 1.0),
-                                     (["--zoom-magnify", "1.5"], True, 1.5)):
-        out = root / f"verify_{verified}_{magnify}"
+    for extra, verified, magnify, take in (([], True, 1.0, "native"), (["--no-verify"], False, 1.0, None),
+                                           (["--zoom-magnify", "1.5"], True, 1.5, "native"),
+                                           (["--zoom-take-box", "higher"], True, 1.0, "higher")):
+        out = root / f"verify_{verified}_{magnify}_{take}"
         assert fps_vs_map.main([*base, "--out-dir", str(out), *extra]) == 0
         result = json.loads((out / "fps_vs_map.json").read_text())
         assert result["zoom_verification"] is verified and result["zoom_magnify"] == magnify
+        assert result["zoom_take_box"] == take
     for extra, message in ((["--zoom-magnify", "0.5"], "--zoom-magnify: expected a finite number >= 1, got 0.5"),
                            (["--zoom-magnify", "2", "--no-verify"],
-                            "--zoom-magnify: applies to the zoom verification, which --no-verify turns off")):
+                            "--zoom-magnify: applies to the zoom verification, which --no-verify turns off"),
+                           (["--zoom-take-box", "higher", "--no-verify"],
+                            "--zoom-take-box: applies to the zoom verification, which --no-verify turns off"),
+                           (["--zoom-take-box", "always"], "--zoom-take-box: invalid choice: 'always'")):
         with pytest.raises(SystemExit):
             fps_vs_map.main([*base, "--out-dir", str(root / "bad"), *extra])
         assert message in capsys.readouterr().err
     assert not (root / "bad").exists()
+
+
+def test_verifier_from_args_builds_the_verifier_the_flags_name():
+    import argparse
+
+    from maritime_sod.models.verify import ZoomVerifier
+
+    ns = argparse.Namespace
+    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=1.0, zoom_take_box="native")) is True
+    assert fps_vs_map.verifier_from_args(ns(no_verify=True, zoom_magnify=1.0, zoom_take_box="native")) is False
+    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=1.0, zoom_take_box="higher")) \
+        == ZoomVerifier(take_box="higher")
+    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=2.0, zoom_take_box="native")) \
+        == ZoomVerifier(magnify=2.0)

@@ -109,6 +109,27 @@ def test_fuse_zoom_empty_inputs():
     assert b.tolist() == [[0.0, 0.0, 5.0, 5.0]]
 
 
+def test_fuse_zoom_prefer_zoom_takes_a_lower_scored_confirming_box():
+    boxes = torch.tensor([[50.0, 50, 60, 60], [100, 100, 110, 110]])
+    scores, labels, candidates = torch.tensor([0.4, 0.7]), torch.tensor([2, 1]), torch.tensor([0, 1])
+    # window 0: a class-2 box shifted by 1 px (IoU 90 / 110 = 0.818) at 0.2, below the candidate's 0.4;
+    # window 1: nothing of class 1
+    zoom = Detections(torch.tensor([[51.0, 50, 61, 60]]), torch.tensor([0.2]), torch.tensor([2]), torch.tensor([0]))
+    b, s = fuse_zoom(boxes, scores, labels, candidates, zoom)  # default: only a higher score takes the box
+    assert b.tolist() == boxes.tolist()
+    b, s = fuse_zoom(boxes, scores, labels, candidates, zoom, prefer_zoom=torch.tensor([True, True]))
+    # box 0 takes the zoom box whatever its score; box 1 has no confirming box and keeps its own
+    assert b.tolist() == [[51.0, 50.0, 61.0, 60.0], [100.0, 100.0, 110.0, 110.0]]
+    torch.testing.assert_close(s, torch.tensor([0.5 * 0.4 + 0.5 * 0.2, 0.5 * 0.7]))  # scores as without it
+    b, _ = fuse_zoom(boxes, scores, labels, candidates, zoom, prefer_zoom=torch.tensor([False, True]))
+    assert b.tolist() == boxes.tolist()
+    with pytest.raises(ValueError, match=r"prefer_zoom: expected a BoolTensor\[2\] \(one flag per candidate\), "
+                                         r"got torch.bool of shape \(3,\)"):
+        fuse_zoom(boxes, scores, labels, candidates, zoom, prefer_zoom=torch.ones(3, dtype=torch.bool))
+    with pytest.raises(ValueError, match="prefer_zoom: .* got torch.float32"):
+        fuse_zoom(boxes, scores, labels, candidates, zoom, prefer_zoom=torch.ones(2))
+
+
 # -------------------------------------------------------------------------------------------------- ZoomVerifier
 def test_candidates_are_the_best_scores_above_min_score():
     scores = torch.tensor([0.3, 0.9, 0.01, 0.3, 0.5])
@@ -193,6 +214,26 @@ def test_magnify_crops_and_factors():
     assert ZoomVerifier().min_side == 128
     with pytest.raises(ValueError, match="magnify"):
         ZoomVerifier(magnify=0.5)
+
+
+def test_take_box_native_takes_the_box_of_a_window_seen_at_native_resolution():
+    img = _image(400, 600, (300, 200, 312, 210))
+    res = _res([[298, 199, 314, 211]], [0.95], [1])  # scored above the model's 0.9
+    # a 64 px window, not resized: "native" (the default) takes the zoom box, "higher" keeps the candidate's;
+    # the score is the mean of the two looks either way
+    out = ZoomVerifier(window=64)(BrightBoxModel(), [img], [res])[0]
+    torch.testing.assert_close(out["boxes"], torch.tensor([[300.0, 200.0, 312.0, 210.0]]))
+    torch.testing.assert_close(out["scores"], torch.tensor([0.5 * 0.95 + 0.5 * 0.9]))
+    out = ZoomVerifier(window=64, take_box="higher")(BrightBoxModel(), [img], [res])[0]
+    torch.testing.assert_close(out["boxes"], torch.tensor([[298.0, 199.0, 314.0, 211.0]]))
+    torch.testing.assert_close(out["scores"], torch.tensor([0.5 * 0.95 + 0.5 * 0.9]))
+    # a 108 px box: a 162 px window resized down to 64 px, so "native" keeps the better-scored candidate box too
+    big = _image(600, 800, (300, 200, 400, 300))
+    res = _res([[296, 196, 404, 304]], [0.95], [1])
+    out = ZoomVerifier(window=64)(BrightBoxModel(), [big], [res])[0]
+    torch.testing.assert_close(out["boxes"], torch.tensor([[296.0, 196.0, 404.0, 304.0]]))
+    with pytest.raises(ValueError, match=r"take_box: expected one of \['native', 'higher'\], got 'always'"):
+        ZoomVerifier(take_box="always")
 
 
 def test_verifier_batches_several_frames_and_keeps_other_keys():
