@@ -23,7 +23,7 @@ from ..validation import check_int, check_number
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
                    images_for_resize, merge_per_image, model_device, prepare_images, rescale, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, unscale_results)
-from .verify import resolve_verifier
+from .verify import first_look_scales, resolve_verifier
 
 __all__ = ["SlicedDetector", "AltitudeAwareDetector", "prepare_images", "images_for_resize", "model_device"]
 
@@ -222,4 +222,6 @@ class AltitudeAwareDetector(nn.Module):
         scaled, scales = rescale(imgs, targets)
         results = sliced.detect(scaled) if sliced is not None else self.sliced(scaled)
         results = apply_size_prior(unscale_results(results, scales, sizes), geometry, sizes, self.size_prior)
-        return results if self.verifier is None else self.verifier(model, imgs, results)
+        if self.verifier is None:
+            return results
+        return self.verifier(model, imgs, results, first_scales=first_look_scales(sizes, targets))

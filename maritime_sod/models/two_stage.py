@@ -41,7 +41,7 @@ from ..validation import check_choice, check_int, check_number, check_positive_i
 from .core import (Detections, ImagesLike, LazyFrames, StageTimer, apply_size_prior, detect_windows, image_sizes,
                    images_for_resize, iter_window_batches, merge_per_image, model_device, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, size_scale, unscale_results)
-from .verify import resolve_verifier
+from .verify import first_look_scales, resolve_verifier
 from .sliced import SlicedDetector
 
 __all__ = ["TwoStageDetector", "merge_rois", "plan_crops", "PROPOSERS", "get_proposer", "register_proposer"]
@@ -246,7 +246,8 @@ class TwoStageDetector(nn.Module):
             results = apply_size_prior(results, geometry, sizes, self.size_prior)
             if self.verifier is not None:
                 with timer("model_s"):
-                    results = self.verifier(self.sliced.model, imgs, results)
+                    results = self.verifier(self.sliced.model, imgs, results,
+                                            first_scales=first_look_scales(sizes, targets))
         sliced_tiles = sum(self._tiles(targets[i]) for i in full)
         n_crops = sum(p.shape[0] for p in plans.values())
         pass_pixels = sum(self._pass_pixels(targets[i]) for i in full)

@@ -12,13 +12,14 @@ where `zoom_score` is the best score of a box of the candidate's class in its wi
 `match_iou` (0 when there is none), and the candidate takes that box (`take_box="native"`, the default) whenever
 its window reached the model at native resolution (not downscaled: boxes up to `window / context` px), the
 native-resolution box being the better placed, and otherwise (a large box, whose window was shrunk) only when its
-zoom score is the higher one; `take_box="higher"` takes it only then. A box that is not verified (below `min_score`, or beyond the
+zoom score is the higher one; `take_box="higher"` takes it only then, and `take_box="finer"` takes the native box
+only in frames the first look saw downscaled. A box that is not verified (below `min_score`, or beyond the
 `max_candidates` best) is treated as unconfirmed: `score' = (1 - weight) * score`, so the fusion never lifts it
 above a verified box it was below. Boxes keep their order of appearance; nothing is dropped.
 
 Chosen on validation frames (seeds 8 and 9 of the synthetic "train" recipe, 60 frames each, never used to train
 the shipped weights; the `dss_v2` row of `benchmarks.fps_vs_map`): swimmer recall at <= 1 false alarm per image
-0.711 / 0.682 without it, 0.716 / 0.738 with the defaults; AP50 0.804 / 0.790 -> 0.842 / 0.818. The other
+0.711 / 0.682 without it, 0.716 / 0.738 with `take_box="higher"`; AP50 0.804 / 0.790 -> 0.842 / 0.818. The other
 settings tried on those frames (the mean without taking the zoom box, the maximum or a geometric mean of the two
 scores, weights 0.3-0.6, a class-agnostic match, a match at IoU 0.5, a final NMS, 10-40 candidates, 96 px windows,
 only the small boxes, higher minimum scores) did no better on the two seeds together (`maritime_sod/weights/README.md`, "Zoom
@@ -45,12 +46,14 @@ from ..tiling.scaling import resize_image
 from ..validation import check_choice, check_fraction, check_int, check_number
 from .core import Detections, run_model
 
-__all__ = ["ZoomVerifier", "zoom_windows", "fuse_zoom", "resolve_verifier", "TAKE_BOX_CHOICES"]
+__all__ = ["ZoomVerifier", "zoom_windows", "fuse_zoom", "resolve_verifier", "first_look_scales",
+           "TAKE_BOX_CHOICES"]
 
 #: `ZoomVerifier(take_box=...)`: when a candidate takes its confirming zoom box. "native" (the default): whenever
 #: its window reached the model at native resolution or finer (not downscaled), else only when the zoom box scored
-#: higher; "higher": only when it scored higher (the behaviour before "native").
-TAKE_BOX_CHOICES = ("native", "higher")
+#: higher; "finer": the same, but only in frames the first look saw downscaled (`first_scales` < 1); "higher":
+#: only when it scored higher (the behaviour before "native").
+TAKE_BOX_CHOICES = ("native", "finer", "higher")
 
 Result = Dict[str, Tensor]
 
@@ -104,8 +107,8 @@ def fuse_zoom(boxes: Tensor, scores: Tensor, labels: Tensor, candidates: Tensor,
 
     Returns:
         (Tensor[N, 4], Tensor[N]): the boxes (a candidate takes its best confirming zoom box when that scored
-        higher, or when `prefer_zoom` marks it) and the fused scores `(1 - weight) * score + weight * zoom_score` (zoom score 0 for boxes that
-        are not candidates or found no confirming box).
+        higher, or when `prefer_zoom` marks it) and the fused scores `(1 - weight) * score + weight *
+        zoom_score` (zoom score 0 for boxes that are not candidates or found no confirming box).
     """
     from torchvision.ops import box_iou
 
@@ -155,14 +158,19 @@ class ZoomVerifier:
             every window up to `window` px reaches the model at about `window` px (the same cost as m = 1).
         take_box: when a candidate takes its confirming zoom box (`TAKE_BOX_CHOICES`): "native" (default)
             whenever its window was not downscaled (the box of a look at full resolution is the better placed),
-            and otherwise only when the zoom box scored higher; "higher": only when it scored higher.
+            and otherwise only when the zoom box scored higher; "finer": as "native" in frames whose first look
+            was downscaled (`first_scales[i] < 1`, or no `first_scales`), as "higher" in the others; "higher":
+            only when it scored higher.
 
     Raises:
         ValueError: an argument out of its range (the message names it, with the value given).
 
-    `verifier(model, images, results) -> results`: `images` the original frames (Tensor[3, H, W], float in [0, 1]
-    or uint8, on the model's device), `results` one dict per frame of `boxes` (Tensor[N, 4], x1, y1, x2, y2 in
-    those frames' pixels), `scores`, `labels` (and any other per-box keys, which follow the boxes unchanged).
+    `verifier(model, images, results, first_scales=None) -> results`: `images` the original frames
+    (Tensor[3, H, W], float in [0, 1] or uint8, on the model's device), `results` one dict per frame of `boxes`
+    (Tensor[N, 4], x1, y1, x2, y2 in those frames' pixels), `scores`, `labels` (and any other per-box keys,
+    which follow the boxes unchanged);
+    `first_scales` (optional, one float per frame): the scale at which the first look saw each frame
+    (`first_look_scales`; `AltitudeAwareDetector` and `TwoStageDetector` pass it), used by `take_box="finer"`.
 
     A model of fixed input size (`maritime_sod.models.export.OnnxTileModel`, `TorchScriptTileModel`: they pad every
     input to their `tile_size`) runs each window as a whole tile, so 16 windows cost 16 tiles: a `UserWarning`
@@ -225,9 +233,12 @@ class ZoomVerifier:
             out.append(to_float_image(crop) if crop.dtype == torch.uint8 else crop)
         return out, torch.tensor(factors, dtype=torch.float32, device=image.device).reshape(-1, 2)
 
-    def __call__(self, model: Callable, images: Sequence[Tensor], results: Sequence[Result]) -> List[Result]:
+    def __call__(self, model: Callable, images: Sequence[Tensor], results: Sequence[Result],
+                 first_scales: Optional[Sequence[float]] = None) -> List[Result]:
         if len(images) != len(results):
             raise ValueError(f"results: expected one dict per image ({len(images)}), got {len(results)}")
+        if first_scales is not None and len(first_scales) != len(images):
+            raise ValueError(f"first_scales: expected one scale per image ({len(images)}), got {len(first_scales)}")
         if self.weight == 0.0:
             return [dict(r) for r in results]
         padded = getattr(model, "tile_size", None)  # the exported tile runners' fixed input side
@@ -251,19 +262,28 @@ class ZoomVerifier:
         device = results[0]["boxes"].device if results else torch.device("cpu")
         zoom = Detections.cat(parts, device)
         out, first = [], 0
-        for res, (cand, windows, factors) in zip(results, plans):
+        for i, (res, (cand, windows, factors)) in enumerate(zip(results, plans)):
             k = int(cand.shape[0])
             mine = zoom.select((zoom.image >= first) & (zoom.image < first + k))
             local = mine.image - first
             win = windows.to(mine.boxes.dtype)
             boxes = mine.boxes * factors[local].to(mine.boxes.dtype).repeat(1, 2) + win[local][:, :2].repeat(1, 2)
             frame_zoom = Detections(boxes, mine.scores, mine.labels, local)
-            prefer = (factors <= 1.0).all(dim=1) if self.take_box == "native" else None  # not downscaled
+            prefer = None
+            if self.take_box == "native" or (self.take_box == "finer" and (first_scales is None
+                                                                           or first_scales[i] < 1.0)):
+                prefer = (factors <= 1.0).all(dim=1)  # windows not downscaled
             b, s = fuse_zoom(res["boxes"], res["scores"], res["labels"], cand, frame_zoom, self.weight,
                              self.match_iou, prefer)
             out.append({**res, "boxes": b, "scores": s})
             first += k
         return out
+
+
+def first_look_scales(sizes: Sequence[Tuple[int, int]], targets: Sequence[Tuple[int, int]]) -> List[float]:
+    """`ZoomVerifier(...)(..., first_scales=)` of a pipeline that rescaled frame i from `sizes[i]` to
+    `targets[i]` (both (h, w)) before its first look: min(new_h / h, new_w / w) per frame (1: native)."""
+    return [min(t[0] / s[0], t[1] / s[1]) for s, t in zip(sizes, targets)]
 
 
 def resolve_verifier(verifier: object) -> Optional[ZoomVerifier]:

@@ -6,7 +6,7 @@ import torch
 
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, TwoStageDetector
 from maritime_sod.models.core import Detections
-from maritime_sod.models.verify import ZoomVerifier, fuse_zoom, resolve_verifier, zoom_windows
+from maritime_sod.models.verify import ZoomVerifier, first_look_scales, fuse_zoom, resolve_verifier, zoom_windows
 from maritime_sod.tiling.scaling import dss_policy
 
 from .stubs import BrightBoxModel
@@ -232,8 +232,36 @@ def test_take_box_native_takes_the_box_of_a_window_seen_at_native_resolution():
     res = _res([[296, 196, 404, 304]], [0.95], [1])
     out = ZoomVerifier(window=64)(BrightBoxModel(), [big], [res])[0]
     torch.testing.assert_close(out["boxes"], torch.tensor([[296.0, 196.0, 404.0, 304.0]]))
-    with pytest.raises(ValueError, match=r"take_box: expected one of \['native', 'higher'\], got 'always'"):
+    with pytest.raises(ValueError, match=r"take_box: expected one of \['native', 'finer', 'higher'\], got 'always'"):
         ZoomVerifier(take_box="always")
+
+
+def test_take_box_finer_takes_the_native_box_only_where_the_first_look_was_downscaled():
+    img = _image(400, 600, (300, 200, 312, 210))
+    res = _res([[298, 199, 314, 211]], [0.95], [1])
+    zoom_box, own_box = [[300.0, 200.0, 312.0, 210.0]], [[298.0, 199.0, 314.0, 211.0]]
+    v = ZoomVerifier(window=64, take_box="finer")
+    # the first look saw the frame at half size: the native window's box is taken (as "native")
+    out = v(BrightBoxModel(), [img], [res], first_scales=[0.5])[0]
+    torch.testing.assert_close(out["boxes"], torch.tensor(zoom_box))
+    # the first look was already native: only a higher score would take it (as "higher"); the score is fused
+    out = v(BrightBoxModel(), [img], [res], first_scales=[1.0])[0]
+    torch.testing.assert_close(out["boxes"], torch.tensor(own_box))
+    torch.testing.assert_close(out["scores"], torch.tensor([0.5 * 0.95 + 0.5 * 0.9]))
+    # no scales given: as "native"
+    torch.testing.assert_close(v(BrightBoxModel(), [img], [res])[0]["boxes"], torch.tensor(zoom_box))
+    # "native" ignores the scales
+    out = ZoomVerifier(window=64)(BrightBoxModel(), [img], [res], first_scales=[1.0])[0]
+    torch.testing.assert_close(out["boxes"], torch.tensor(zoom_box))
+    with pytest.raises(ValueError, match=r"first_scales: expected one scale per image \(1\), got 2"):
+        v(BrightBoxModel(), [img], [res], first_scales=[0.5, 0.5])
+
+
+def test_first_look_scales():
+    # a 2160 x 3840 frame cut to 1080 x 1920 (exactly half), one kept native, one squeezed unevenly
+    assert first_look_scales([(2160, 3840), (720, 1280), (1000, 1000)],
+                             [(1080, 1920), (720, 1280), (500, 800)]) == [0.5, 1.0, 0.5]
+    assert first_look_scales([], []) == []
 
 
 def test_verifier_batches_several_frames_and_keeps_other_keys():
@@ -289,6 +317,26 @@ def test_altitude_aware_detector_verifies_by_default_and_not_with_none():
     off = AltitudeAwareDetector(SlicedDetector(model, tile_size=640), policy=NONE, verifier=None)
     off([img])
     assert all(shape != (3, 128, 128) for call in model.calls for shape in call)
+
+
+def test_pipelines_give_the_verifier_the_first_looks_scale(monkeypatch):
+    from .test_two_stage import FixedProposer
+
+    seen = []
+    original = ZoomVerifier.__call__
+
+    def spy(self, model, images, results, first_scales=None):
+        seen.append(first_scales)
+        return original(self, model, images, results, first_scales=first_scales)
+
+    monkeypatch.setattr(ZoomVerifier, "__call__", spy)
+    img = _image(500, 700, (300, 200, 310, 208))
+    half = dss_policy("longest_side", size=350)  # 700 x 500 -> 350 x 250: half size
+    AltitudeAwareDetector(SlicedDetector(BrightBoxModel(), tile_size=640), policy=half)([img, img])
+    AltitudeAwareDetector(SlicedDetector(BrightBoxModel(), tile_size=640), policy=NONE)([img])
+    TwoStageDetector(FixedProposer([[[295, 195, 315, 213]]]), SlicedDetector(BrightBoxModel(), tile_size=640),
+                     policy=NONE)([img])
+    assert seen == [[0.5, 0.5], [1.0], [1.0]]
 
 
 def test_two_stage_detector_takes_the_verifier_argument():
