@@ -53,7 +53,7 @@ from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, p
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD,
                                           FieldDetector, stored_operating_threshold)
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
-from maritime_sod.models.verify import ZoomVerifier
+from maritime_sod.models.verify import TAKE_BOX_CHOICES, ZoomVerifier, first_look_scales
 from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling.fragments import FragmentFilter
 
@@ -90,7 +90,10 @@ def score_predictions(gt: dict, preds: List[Dict[str, Any]]) -> Dict[str, Any]:
     return row
 
 
-def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[str, Any]:
+def run_levers(weights: Path, ann: Path, limit: Optional[int] = None,
+               verifier: Optional[ZoomVerifier] = None) -> Dict[str, Any]:
+    """The table's rows for one checkpoint and set; `verifier`: the zoom verification row's (default
+    `ZoomVerifier()`, the pipelines')."""
     model, ckpt = load_checkpoint(weights)
     model.score_thresh = 0.05
     threshold = stored_operating_threshold(ckpt)
@@ -113,7 +116,7 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
                                                    **dict(merge, match_threshold=DEFAULT_MERGE_IOU)), policy="dss_v2",
                                     verifier=None)
     # and the pipeline's last stage, the zoom verification of `detect` (the defaults), on the row above's boxes
-    verifier = ZoomVerifier()
+    verifier = ZoomVerifier() if verifier is None else verifier
     prior = SizePrior()
     field = FieldDetector(dss_iou, score_threshold=threshold if threshold is not None else FALLBACK_THRESHOLD)
     dataset = CocoDetection(ann)
@@ -146,7 +149,8 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None) -> Dict[st
             d_prior = gated(d_frag)
             d_fit = dss_fit([image], metas=[meta])[0]
             d_iou = dss_iou([image], metas=[meta])[0]
-            d_ver = verifier(model, prepare_images([image], model_device(model)), [d_iou])[0]
+            scales = first_look_scales([(h, w)], dss_iou.target_sizes([image], metas=[meta]))
+            d_ver = verifier(model, prepare_images([image], model_device(model)), [d_iou], first_scales=scales)[0]
             shown = field.postprocess(d_ver)
             for key, p in (("sliced", sliced), ("sliced + full_image_pass", sliced_full),
                            ("sliced + full_image_pass + fragments", sliced_frag),
@@ -192,6 +196,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--limit", type=int, default=None, help="first N frames of each set")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", type=Path, default=RESULTS / "detector_levers.json")
+    p.add_argument("--zoom-take-box", choices=TAKE_BOX_CHOICES, default=ZoomVerifier.take_box,
+                   help="the zoom verification row's box rule (ZoomVerifier(take_box=...); default "
+                        f"{ZoomVerifier.take_box}, the pipelines')")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -203,8 +210,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         ann = ensure_set(seed)
         for wpath in weights:
             print(f"{wpath} on seed {seed} ...", file=sys.stderr, flush=True)
-            runs.append(run_levers(wpath, ann, args.limit))
-    result = {"machine": machine_info(), "runs": runs}
+            runs.append(run_levers(wpath, ann, args.limit, ZoomVerifier(take_box=args.zoom_take_box)))
+    result = {"machine": machine_info(), "zoom_take_box": args.zoom_take_box, "runs": runs}
     atomic_write_json(args.out, result, indent=1)
     print(markdown(result))
     print(f"wrote {args.out}")

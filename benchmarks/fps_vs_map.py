@@ -282,9 +282,10 @@ def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
                    help="the zoom verification's magnification of small boxes (ZoomVerifier(magnify=M), >= 1; "
                         "default 1, the pipelines' default: windows of 128 original pixels)")
     p.add_argument("--zoom-take-box", choices=TAKE_BOX_CHOICES, default=ZoomVerifier.take_box,
-                   help="when a verified box takes the second look's box (ZoomVerifier(take_box=...)): native = "
-                        "whenever its window was not downscaled, higher = only when it scored higher "
-                        f"(default {ZoomVerifier.take_box}, the pipelines' default)")
+                   help="when a verified box takes the second look's box (ZoomVerifier(take_box=...)): higher = "
+                        "only when it scored higher, native = also whenever its window was not downscaled, finer = "
+                        "native only in frames DSS downscaled (default "
+                        f"{ZoomVerifier.take_box}, the pipelines' default)")
 
 
 def check_verify_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -463,7 +464,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "max_stretch": getattr(args, "max_stretch", STRETCH),
         "zoom_verification": not getattr(args, "no_verify", False),
         "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
-        "zoom_take_box": None if getattr(args, "no_verify", False) else getattr(args, "zoom_take_box", "native"),
+        "zoom_take_box": None if getattr(args, "no_verify", False) else getattr(args, "zoom_take_box", "higher"),
         "machine": machine_summary(device),
         "peak_memory": "CUDA max_memory_allocated" if device.type == "cuda" else "process RSS growth during the call",
         "command": "python -m benchmarks.fps_vs_map " + " ".join(sys.argv[1:]),

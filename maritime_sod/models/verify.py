@@ -9,11 +9,10 @@ same model in batches, and each candidate's score becomes the mean of its two lo
     score' = (1 - weight) * score + weight * zoom_score
 
 where `zoom_score` is the best score of a box of the candidate's class in its window that overlaps it with IoU >=
-`match_iou` (0 when there is none), and the candidate takes that box (`take_box="native"`, the default) whenever
-its window reached the model at native resolution (not downscaled: boxes up to `window / context` px), the
-native-resolution box being the better placed, and otherwise (a large box, whose window was shrunk) only when its
-zoom score is the higher one; `take_box="higher"` takes it only then, and `take_box="finer"` takes the native box
-only in frames the first look saw downscaled. A box that is not verified (below `min_score`, or beyond the
+`match_iou` (0 when there is none), and the candidate takes that box when its zoom score is the higher one
+(`take_box="higher"`, the default; the native-resolution box is the better placed). `take_box="native"` also takes
+it whenever the window reached the model at native resolution (not downscaled: boxes up to `window / context` px),
+whatever its score, and `take_box="finer"` does so only in frames the first look saw downscaled. A box that is not verified (below `min_score`, or beyond the
 `max_candidates` best) is treated as unconfirmed: `score' = (1 - weight) * score`, so the fusion never lifts it
 above a verified box it was below. Boxes keep their order of appearance; nothing is dropped.
 
@@ -25,8 +24,9 @@ scores, weights 0.3-0.6, a class-agnostic match, a match at IoU 0.5, a final NMS
 only the small boxes, higher minimum scores) did no better on the two seeds together (`maritime_sod/weights/README.md`, "Zoom
 verification"). `magnify` > 1 (a magnified second look of small boxes) gained on those frames and lost on the
 validation flight's tracks, so it is off by default ("After the zoom verification" there). `take_box="native"`
-(before: "higher") lifted the recall on those frames to 0.743 / 0.742 (AP50 0.843 / 0.819, AP 0.605 / 0.604
-against 0.627 / 0.606) and the validation flight's IDF1 from 0.826 to 0.844 ("Taking the native box" there).
+lifted the recall on those frames to 0.743 / 0.742 (AP50 0.843 / 0.819) and the validation flight's IDF1 from
+0.826 to 0.844, but not the test sets' (four sets: the mean recall 0.794 -> 0.790, AP50 0.856 -> 0.846; the test
+flight's IDF1 0.728 -> 0.723), so "higher" stays the default ("Taking the native box" there).
 
 The functions are pure tensor functions on any device (`zoom_windows`, `fuse_zoom`); `ZoomVerifier` composes
 them with the model. Host copies: one read of the window corners per frame (Python slicing of the crops).
@@ -49,11 +49,10 @@ from .core import Detections, run_model
 __all__ = ["ZoomVerifier", "zoom_windows", "fuse_zoom", "resolve_verifier", "first_look_scales",
            "TAKE_BOX_CHOICES"]
 
-#: `ZoomVerifier(take_box=...)`: when a candidate takes its confirming zoom box. "native" (the default): whenever
-#: its window reached the model at native resolution or finer (not downscaled), else only when the zoom box scored
-#: higher; "finer": the same, but only in frames the first look saw downscaled (`first_scales` < 1); "higher":
-#: only when it scored higher (the behaviour before "native").
-TAKE_BOX_CHOICES = ("native", "finer", "higher")
+#: `ZoomVerifier(take_box=...)`: when a candidate takes its confirming zoom box. "higher" (the default): only when
+#: the zoom box scored higher; "native": also whenever its window reached the model at native resolution or finer
+#: (not downscaled); "finer": as "native", but only in frames the first look saw downscaled (`first_scales` < 1).
+TAKE_BOX_CHOICES = ("higher", "native", "finer")
 
 Result = Dict[str, Tensor]
 
@@ -156,11 +155,10 @@ class ZoomVerifier:
             window is `max(ceil(window / m), ceil(context * long side))` original pixels, resized by
             `min(m, window / side)`, so a box shorter than `window / (m * context)` is seen m times larger and
             every window up to `window` px reaches the model at about `window` px (the same cost as m = 1).
-        take_box: when a candidate takes its confirming zoom box (`TAKE_BOX_CHOICES`): "native" (default)
-            whenever its window was not downscaled (the box of a look at full resolution is the better placed),
-            and otherwise only when the zoom box scored higher; "finer": as "native" in frames whose first look
-            was downscaled (`first_scales[i] < 1`, or no `first_scales`), as "higher" in the others; "higher":
-            only when it scored higher.
+        take_box: when a candidate takes its confirming zoom box (`TAKE_BOX_CHOICES`): "higher" (default) only
+            when the zoom box scored higher; "native" also whenever its window was not downscaled, whatever the
+            score; "finer": as "native" in frames whose first look was downscaled (`first_scales[i] < 1`, or no
+            `first_scales`), as "higher" in the others.
 
     Raises:
         ValueError: an argument out of its range (the message names it, with the value given).
@@ -185,7 +183,7 @@ class ZoomVerifier:
     context: float = 1.5
     batch_size: int = 16
     magnify: float = 1.0
-    take_box: str = "native"
+    take_box: str = "higher"
 
     def __post_init__(self) -> None:
         check_int("window", self.window, minimum=32)

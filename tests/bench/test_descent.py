@@ -138,7 +138,7 @@ def test_zoom_magnify_and_take_box_are_checked(tmp_path, capsys):
 
     for extra, message in ((["--zoom-magnify", "nan"], "--zoom-magnify: expected a finite number >= 1, got nan"),
                            (["--zoom-magnify", "1.5", "--no-verify"], "which --no-verify turns off"),
-                           (["--zoom-take-box", "higher", "--no-verify"], "--zoom-take-box: applies to the zoom")):
+                           (["--zoom-take-box", "native", "--no-verify"], "--zoom-take-box: applies to the zoom")):
         with pytest.raises(SystemExit):
             descent.main(["--quick", "--scenario", "sweep", "--cache-dir", str(tmp_path / "cache"), "--out-dir",
                           str(tmp_path / "out"), *extra])

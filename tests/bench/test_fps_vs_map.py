@@ -274,9 +274,9 @@ def test_no_verify_zoom_magnify_and_take_box_flags_are_recorded_and_checked(tiny
     ann, images, ckpt, root = tiny_setup
     base = ["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2",
             "--bootstrap", "0"]
-    for extra, verified, magnify, take in (([], True, 1.0, "native"), (["--no-verify"], False, 1.0, None),
-                                           (["--zoom-magnify", "1.5"], True, 1.5, "native"),
-                                           (["--zoom-take-box", "higher"], True, 1.0, "higher")):
+    for extra, verified, magnify, take in (([], True, 1.0, "higher"), (["--no-verify"], False, 1.0, None),
+                                           (["--zoom-magnify", "1.5"], True, 1.5, "higher"),
+                                           (["--zoom-take-box", "native"], True, 1.0, "native")):
         out = root / f"verify_{verified}_{magnify}_{take}"
         assert fps_vs_map.main([*base, "--out-dir", str(out), *extra]) == 0
         result = json.loads((out / "fps_vs_map.json").read_text())
@@ -285,7 +285,7 @@ def test_no_verify_zoom_magnify_and_take_box_flags_are_recorded_and_checked(tiny
     for extra, message in ((["--zoom-magnify", "0.5"], "--zoom-magnify: expected a finite number >= 1, got 0.5"),
                            (["--zoom-magnify", "2", "--no-verify"],
                             "--zoom-magnify: applies to the zoom verification, which --no-verify turns off"),
-                           (["--zoom-take-box", "higher", "--no-verify"],
+                           (["--zoom-take-box", "finer", "--no-verify"],
                             "--zoom-take-box: applies to the zoom verification, which --no-verify turns off"),
                            (["--zoom-take-box", "always"], "--zoom-take-box: invalid choice: 'always'")):
         with pytest.raises(SystemExit):
@@ -300,9 +300,9 @@ def test_verifier_from_args_builds_the_verifier_the_flags_name():
     from maritime_sod.models.verify import ZoomVerifier
 
     ns = argparse.Namespace
-    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=1.0, zoom_take_box="native")) is True
-    assert fps_vs_map.verifier_from_args(ns(no_verify=True, zoom_magnify=1.0, zoom_take_box="native")) is False
-    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=1.0, zoom_take_box="higher")) \
-        == ZoomVerifier(take_box="higher")
-    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=2.0, zoom_take_box="native")) \
+    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=1.0, zoom_take_box="higher")) is True
+    assert fps_vs_map.verifier_from_args(ns(no_verify=True, zoom_magnify=1.0, zoom_take_box="higher")) is False
+    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=1.0, zoom_take_box="finer")) \
+        == ZoomVerifier(take_box="finer")
+    assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=2.0, zoom_take_box="higher")) \
         == ZoomVerifier(magnify=2.0)

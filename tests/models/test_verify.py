@@ -219,20 +219,21 @@ def test_magnify_crops_and_factors():
 def test_take_box_native_takes_the_box_of_a_window_seen_at_native_resolution():
     img = _image(400, 600, (300, 200, 312, 210))
     res = _res([[298, 199, 314, 211]], [0.95], [1])  # scored above the model's 0.9
-    # a 64 px window, not resized: "native" (the default) takes the zoom box, "higher" keeps the candidate's;
+    # a 64 px window, not resized: "native" takes the zoom box, "higher" (the default) keeps the candidate's;
     # the score is the mean of the two looks either way
-    out = ZoomVerifier(window=64)(BrightBoxModel(), [img], [res])[0]
+    assert ZoomVerifier().take_box == "higher"
+    out = ZoomVerifier(window=64, take_box="native")(BrightBoxModel(), [img], [res])[0]
     torch.testing.assert_close(out["boxes"], torch.tensor([[300.0, 200.0, 312.0, 210.0]]))
     torch.testing.assert_close(out["scores"], torch.tensor([0.5 * 0.95 + 0.5 * 0.9]))
-    out = ZoomVerifier(window=64, take_box="higher")(BrightBoxModel(), [img], [res])[0]
+    out = ZoomVerifier(window=64)(BrightBoxModel(), [img], [res])[0]
     torch.testing.assert_close(out["boxes"], torch.tensor([[298.0, 199.0, 314.0, 211.0]]))
     torch.testing.assert_close(out["scores"], torch.tensor([0.5 * 0.95 + 0.5 * 0.9]))
     # a 108 px box: a 162 px window resized down to 64 px, so "native" keeps the better-scored candidate box too
     big = _image(600, 800, (300, 200, 400, 300))
     res = _res([[296, 196, 404, 304]], [0.95], [1])
-    out = ZoomVerifier(window=64)(BrightBoxModel(), [big], [res])[0]
+    out = ZoomVerifier(window=64, take_box="native")(BrightBoxModel(), [big], [res])[0]
     torch.testing.assert_close(out["boxes"], torch.tensor([[296.0, 196.0, 404.0, 304.0]]))
-    with pytest.raises(ValueError, match=r"take_box: expected one of \['native', 'finer', 'higher'\], got 'always'"):
+    with pytest.raises(ValueError, match=r"take_box: expected one of \['higher', 'native', 'finer'\], got 'always'"):
         ZoomVerifier(take_box="always")
 
 
@@ -251,7 +252,7 @@ def test_take_box_finer_takes_the_native_box_only_where_the_first_look_was_downs
     # no scales given: as "native"
     torch.testing.assert_close(v(BrightBoxModel(), [img], [res])[0]["boxes"], torch.tensor(zoom_box))
     # "native" ignores the scales
-    out = ZoomVerifier(window=64)(BrightBoxModel(), [img], [res], first_scales=[1.0])[0]
+    out = ZoomVerifier(window=64, take_box="native")(BrightBoxModel(), [img], [res], first_scales=[1.0])[0]
     torch.testing.assert_close(out["boxes"], torch.tensor(zoom_box))
     with pytest.raises(ValueError, match=r"first_scales: expected one scale per image \(1\), got 2"):
         v(BrightBoxModel(), [img], [res], first_scales=[0.5, 0.5])
