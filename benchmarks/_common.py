@@ -6,7 +6,7 @@ import platform
 import statistics
 import time
 from pathlib import Path
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, Iterable, Optional, Sequence
 
 import torch
 
@@ -57,6 +57,13 @@ def median_seconds(fn: Callable[[], object], device: torch.device, repeat: int, 
             sync()
             times.append(time.perf_counter() - t)
     return statistics.median(times)
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
+    """A markdown table: the header, the separator line, then one line per row (cells as `str` gives them)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
 
 
 def save_figure(fig, path, dpi: int = 100) -> Path:

@@ -152,7 +152,7 @@ def run(device_name: str, preset: str, weights: str, repeat: int, batches=None) 
         res[f"ms_per_tile_batch{bs}"] = round(1000 * sec / bs, 2)
     # the same weights in the default (NCHW) memory format, to show what channels_last buys
     contiguous = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
-    sec = median_seconds(lambda: contiguous([tiles[0]]), device, repeat)
+    sec = median_seconds(lambda m=contiguous: m([tiles[0]]), device, repeat)
     res["ms_per_tile_batch1_contiguous_format"] = round(1000 * sec, 2)
     del contiguous
     image, what = _test_image(device)

@@ -150,12 +150,12 @@ def run(settings: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
 
 
 def markdown(rows: List[Dict[str, Any]]) -> str:
-    lines = ["| setting | frame | detected at | tiles | RSS with frame (MB) | peak RSS (MB) | working (MB) |",
-             "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['name']} | {r['frame_px']} | {r['scaled_px']} | {r['tiles']} | {r['frame_rss_mb']} | "
-                     f"{r['peak_rss_mb']} | {r['working_mb']} |")
-    return "\n".join(lines)
+    from benchmarks._common import markdown_table  # here: the measuring children import nothing they don't need
+
+    return markdown_table(
+        ["setting", "frame", "detected at", "tiles", "RSS with frame (MB)", "peak RSS (MB)", "working (MB)"],
+        [(r["name"], r["frame_px"], r["scaled_px"], r["tiles"], r["frame_rss_mb"], r["peak_rss_mb"], r["working_mb"])
+         for r in rows])
 
 
 def main(argv: List[str] | None = None) -> int:

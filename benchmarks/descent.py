@@ -390,10 +390,11 @@ def object_coverage(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.n
 
 
 def run_sweep(folder: Path, weights, device, camera, verify: object = True,
-              track_threshold: Optional[float] = None) -> dict:
+              track_threshold: Optional[float] = None, assignment: Optional[str] = None) -> dict:
+    """The sweep flight through `track`'s pipeline; `assignment`: the tracker's rule (None: `Tracker`'s default)."""
     from maritime_sod.eval.mot import evaluate_mot
     from benchmarks.fps_vs_map import row_verifier
-    from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, mot_rows, track_video
+    from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, default_tracker, mot_rows, track_video
 
     gt, _, truth = _ground_truth(folder)
     detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device,
@@ -406,8 +407,11 @@ def run_sweep(folder: Path, weights, device, camera, verify: object = True,
         raw[frame.number] = (step.boxes, step.scores)
 
     t0 = time.perf_counter()
+    options = {} if assignment is None else {"assignment": assignment}
+    fps = float(json.loads((folder / "flight.json").read_text())["fps"])
+    tracker = default_tracker(operating, fps=fps, georeference=True, **options)  # track's, as VideoTracker's
     result = track_video(folder / "flight.mp4", detector, srt=folder / "flight.srt", camera=camera,
-                         operating_threshold=operating, on_frame=keep_raw)
+                         operating_threshold=operating, tracker=tracker, on_frame=keep_raw)
     wall = time.perf_counter() - t0
     hyp = mot_rows(result)
     metrics = evaluate_mot(gt, hyp, iou_threshold=IOU)
@@ -422,6 +426,7 @@ def run_sweep(folder: Path, weights, device, camera, verify: object = True,
     low = min(DEFAULT_LOW_THRESHOLD, operating)
     return {
         "frames": n_frames, "mode": result.mode, "tracks": len(result.tracks), "operating_threshold": operating,
+        "assignment": tracker.assignment,
         "mot": {k: metrics[k] for k in keys},
         # diagnostics: the same rows matched on box centres (<= CENTER_PX apart; identities without the box-size
         # error of few-pixel objects), and the IDF1 the detections allow at IoU >= IOU
@@ -582,6 +587,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--track-threshold", type=float, default=None, metavar="S",
                    help="sweep: the score a detection needs to start or re-find a track, in (0.1, 1] (default: the "
                         "checkpoint's operating threshold, as maritime-sod track --track-threshold)")
+    from maritime_sod.tracking import ASSIGNMENTS
+
+    p.add_argument("--assignment", choices=ASSIGNMENTS, default=ASSIGNMENTS[0],
+                   help=f"sweep: the tracker's assignment rule, Tracker(assignment=...) (default {ASSIGNMENTS[0]})")
     add_verify_args(p, "the dss_v2 rows and the sweep's tracker (the operating threshold stays the checkpoint's)")
     args = p.parse_args(argv)
     check_verify_args(p, args)
@@ -621,7 +630,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     t_descent = time.perf_counter()
     if run_s:
         sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
-                          track_threshold=args.track_threshold)
+                          track_threshold=args.track_threshold, assignment=args.assignment)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),

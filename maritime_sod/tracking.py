@@ -70,10 +70,25 @@ Assignment
 ----------
 `linear_assignment` finds the minimum-cost matching over the negative entries of a cost matrix (the Hungarian
 algorithm, shortest augmenting paths with potentials, on each connected component of the candidate pairs;
-isolated pairs are matched directly). The tracker uses cost = (distance + size term) - G with G a constant above
-every candidate's cost, candidates only inside their gate: this matches as many gated pairs as it can while
-minimising the summed cost of the matched pairs (as the cost-limited assignment of ByteTrack does). No scipy
-needed.
+isolated pairs are matched directly). No scipy needed. Candidates are the pairs inside their gate; two rules
+(`Tracker(assignment=...)`):
+
+* "cost_limited" (the default, the cost-limited assignment of lapjv as ByteTrack uses it): the matrix is
+  `cost - L`, L the track's gate in cost units (`gate / scale`), so the assignment maximises the summed margins
+  `L - cost` of its pairs: a pair near the edge of the gate adds little, and a pair whose size term takes its cost
+  past L is not matched. A track whose object was missed in this frame does not take a neighbour's detection to
+  let that neighbour take a third one: in a crowd that chain would swap every identity along it.
+* "max_matches" (before 2026-12-24): `cost - G` with G a constant above every candidate's cost, so it matches as
+  many gated pairs as it can and only then minimises their summed cost; in a crowd with a missed detection it
+  shifts identities along such chains.
+
+Chosen with `python -m benchmarks.bench_tracker` (simulated scenes, 300 frames; "ID purity" there, the share of
+tracked rows on their track's own object, max_matches -> cost_limited): crowded into 40 m x 40 m with 10 clutter
+detections a frame, 10 objects 0.881 -> 0.922 (ground mode) and 0.859 -> 0.896 (pixel mode), 50 objects 0.710 ->
+0.805 and 0.638 -> 0.703, 200 objects 0.328 -> 0.445 and 0.285 -> 0.358; spread over 1 km x 1 km the same within
+0.005 (200 objects: 0.999 -> 0.994, 0.993 -> 0.989). On the validation and test sweep flights (objects 100s of
+metres apart: `python -m benchmarks.descent --scenario sweep --seed 1`, and `--seed 0`) every MOT figure is
+the same under both rules (README, sweep paragraph).
 
 Memory
 ------
@@ -86,10 +101,11 @@ started, highest scores first).
 Cost
 ----
 One host copy of the inputs per frame, then numpy on arrays of the active tracks plus a Python loop over the
-matched tracks for their bookkeeping. Measured on one CPU core with 50 objects: about 0.4 ms per frame
-(median) when they are spread out, about 0.9 ms when crowded into 40 m x 40 m with 10 clutter detections a frame
-(large assignment components); these figures predate the third stage, the size term and the duplicate check
-(a few more numpy operations on the same arrays) and are to be measured again.
+matched tracks for their bookkeeping. `python -m benchmarks.bench_tracker` measures `update` on simulated scenes
+(`benchmarks/results/bench_tracker.json`, README "Tracker cost"): on one core of the project's CPU, during a slow
+spell of that machine (its 4K float resize took 280 ms against its usual 75 ms), the median per frame was 1.4-1.6 ms
+with 10 objects, 1.8-2.0 ms with 50 spread over 1 km x 1 km, 5-7 ms with 50 crowded into 40 m x 40 m with 10 clutter
+detections a frame (large assignment components) and 5.4-5.9 ms with 200 spread out.
 """
 from __future__ import annotations
 
@@ -102,7 +118,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .validation import check_int, check_number
+from .validation import check_choice, check_int, check_number
 
 __all__ = [
     "MotionNoise",
@@ -113,6 +129,7 @@ __all__ = [
     "cv_predict",
     "cv_update",
     "linear_assignment",
+    "ASSIGNMENTS",
 ]
 
 ArrayLike = Union[Tensor, np.ndarray, Sequence]
@@ -127,6 +144,8 @@ _MIN_SIZE_PX = 2.0
 _SIZE_SMOOTHING = 0.3
 #: Allowed values of `Tracker(space=...)`.
 _SPACES = ("auto", "ground", "pixel")
+#: Allowed values of `Tracker(assignment=...)` (module docstring, "Assignment"); the first is the default.
+ASSIGNMENTS = ("cost_limited", "max_matches")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -482,6 +501,9 @@ class Tracker:
             high-score detection starts one.
         size_weight: weight (>= 0) of the box-size term of the association cost, in base gates per unit of
             |ln(size ratio)|; 0: distance only.
+        assignment: how the candidates inside their gates are matched (module docstring, "Assignment"):
+            "cost_limited" (default; ByteTrack's cost-limited assignment) or "max_matches" (as many pairs as
+            possible, then the smallest summed cost: the rule before 2026-12-24).
         box_smoothing: weight in (0, 1] of the newest detection in the smoothed width and height of a track's
             output box (see "Output boxes" in the module docstring); 1: output the matched detection's box. The
             default 0.2 was chosen on a validation flight (`python -m benchmarks.descent --scenario sweep --seed 1`,
@@ -511,6 +533,7 @@ class Tracker:
         birth_overlap: Optional[float] = 0.5,
         size_weight: float = 0.5,
         box_smoothing: float = 0.2,
+        assignment: str = "cost_limited",
     ) -> None:
         for name, v in (("high_thresh", high_thresh), ("low_thresh", low_thresh)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -528,6 +551,7 @@ class Tracker:
         check_number("birth_overlap", birth_overlap, 0.0, 1.0, low_open=True, allow_none=True)
         check_number("size_weight", size_weight, 0.0, what="a finite number >= 0")
         check_number("box_smoothing", box_smoothing, 0.0, 1.0, low_open=True, what="a number in (0, 1]")
+        check_choice("assignment", assignment, ASSIGNMENTS)
         if space not in _SPACES:
             raise ValueError(f"space: expected one of {list(_SPACES)}, got {space!r}")
         for name, nz in (("noise_ground", noise_ground), ("noise_pixel", noise_pixel)):
@@ -546,6 +570,7 @@ class Tracker:
         self.birth_overlap = None if birth_overlap is None else float(birth_overlap)
         self.size_weight = float(size_weight)
         self.box_smoothing = float(box_smoothing)
+        self.assignment = assignment
         self.space = space
         self.noise_ground = noise_ground if noise_ground is not None else GROUND_NOISE
         self.noise_pixel = noise_pixel if noise_pixel is not None else PIXEL_NOISE
@@ -640,8 +665,11 @@ class Tracker:
         if self.size_weight > 0:
             ratio = np.abs(np.log(dsize[None, didx] / self._size[tidx, None]))
             cost = cost + (self.size_weight * base / scale)[:, None] * ratio
-        big = 2.0 * float(cost[inside].max()) + 1.0  # well above every candidate: as many pairs as possible first
-        r, c = linear_assignment(np.where(inside, cost - big, np.inf))
+        if self.assignment == "cost_limited":  # margins L - cost: near-edge pairs add little (module docstring)
+            limit = (gate / scale)[:, None]
+        else:  # "max_matches": a constant above every candidate, as many pairs as possible first
+            limit = 2.0 * float(cost[inside].max()) + 1.0
+        r, c = linear_assignment(np.where(inside, cost - limit, np.inf))
         return tidx[r], didx[c]
 
     def _check_inputs(

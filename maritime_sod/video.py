@@ -79,6 +79,7 @@ __all__ = [
     "FrameResult",
     "TrackSummary",
     "VideoTracker",
+    "default_tracker",
     "VideoTrackResult",
     "track_video",
     "tracks_csv",
@@ -89,6 +90,8 @@ __all__ = [
     "ANCHORS",
     "FLAGS",
     "DEFAULT_LOW_THRESHOLD",
+    "MAX_AGE_GROUND_S",
+    "MAX_AGE_PIXEL_S",
 ]
 
 PathLike = Union[str, os.PathLike]
@@ -103,8 +106,10 @@ DEFAULT_LOW_THRESHOLD = 0.1
 DEFAULT_FOLDER_FPS = 30.0
 #: Aspect-ratio difference up to which frames of another size than the camera preset are taken as resized frames.
 _ASPECT_TOLERANCE = 0.01
-_MAX_AGE_GROUND_S = 10.0
-_MAX_AGE_PIXEL_S = 1.0
+#: `VideoTracker`'s default `Tracker(max_age=...)`, in seconds of video: in ground mode and in pixel mode (module
+#: docstring, "Tracker defaults").
+MAX_AGE_GROUND_S = 10.0
+MAX_AGE_PIXEL_S = 1.0
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -468,6 +473,33 @@ def anchor_points(boxes: np.ndarray, anchor: str = "center") -> Tuple[np.ndarray
     return u, v
 
 
+def default_tracker(operating_threshold: float = 0.4, low_threshold: float = DEFAULT_LOW_THRESHOLD,
+                    fps: float = 30.0, georeference: bool = True, **options: Any) -> Tracker:
+    """The tracker `VideoTracker(tracker=None)` uses (module docstring, "Tracker defaults").
+
+    Args:
+        operating_threshold: `high_thresh`: detections at or above it start tracks.
+        low_threshold: `low_thresh` = min(low_threshold, operating_threshold).
+        fps: the video's frame rate: `max_age` = `MAX_AGE_GROUND_S` (ground) or `MAX_AGE_PIXEL_S` (pixel) seconds
+            of frames, at least 1.
+        georeference: ground mode (True) or pixel mode.
+        **options: any other `Tracker` argument (for instance `assignment="max_matches"`), passed as it is.
+
+    Returns:
+        Tracker.
+    """
+    fps = _check_fps("fps", fps)
+    if fps is None:
+        raise ValueError("fps: expected a positive number of frames per second, got None")
+    for name, value in (("operating_threshold", operating_threshold), ("low_threshold", low_threshold)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+            raise ValueError(f"{name}: expected a number in [0, 1], got {value!r}")
+    age_s = MAX_AGE_GROUND_S if georeference else MAX_AGE_PIXEL_S
+    return Tracker(high_thresh=float(operating_threshold), low_thresh=min(float(low_threshold),
+                                                                          float(operating_threshold)),
+                   max_age=max(1, int(round(age_s * fps))), space="ground" if georeference else "pixel", **options)
+
+
 class VideoTracker:
     """Detect, georeference and track frame by frame (see the module docstring).
 
@@ -511,11 +543,7 @@ class VideoTracker:
         self.anchor = _check_anchor(anchor)
         self.altitude_offset_m = float(altitude_offset_m)
         if tracker is None:
-            age_s = _MAX_AGE_GROUND_S if self.georeference else _MAX_AGE_PIXEL_S
-            tracker = Tracker(high_thresh=float(operating_threshold), low_thresh=min(float(low_threshold),
-                                                                                     float(operating_threshold)),
-                              max_age=max(1, int(round(age_s * fps))),
-                              space="ground" if self.georeference else "pixel")
+            tracker = default_tracker(operating_threshold, low_threshold, fps, self.georeference)
         self.tracker = tracker
         self.origin: Optional[Tuple[float, float]] = None
         self._tracks: "OrderedDict[int, TrackSummary]" = OrderedDict()

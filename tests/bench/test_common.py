@@ -28,3 +28,10 @@ def test_default_output():
     assert default_output(None, shipped_dir, "fps_vs_map", None) == shipped_dir
     assert default_output(None, shipped_dir, "fps_vs_map", "a/val.json") == Path("runs/fps_vs_map_val")
     assert default_output(None, shipped_file, "diag", "b/test.json") == Path("runs/diag_test/x.json")
+
+
+def test_markdown_table_by_hand():
+    from benchmarks._common import markdown_table
+
+    assert markdown_table(["a", "b"], [(1, "x"), (2.5, None)]) == "| a | b |\n|---|---|\n| 1 | x |\n| 2.5 | None |"
+    assert markdown_table(["only"], []) == "| only |\n|---|"

@@ -86,7 +86,7 @@ def test_quick_run_writes_json_and_plot(tmp_path, capsys):
         assert len(row["misses"]) == missed == row["overall"]["gt_boxes"] - round(
             row["overall"]["recall"] * row["overall"]["gt_boxes"])
     sweep = result["sweep"]
-    assert sweep["mode"] == "ground" and sweep["frames"] == 12
+    assert sweep["mode"] == "ground" and sweep["frames"] == 12 and sweep["assignment"] == "cost_limited"
     assert {"MOTA", "IDF1", "num_switches"} <= set(sweep["mot"]) and "overhead_ms_median" in sweep["ms_per_frame"]
     assert set(result["targets"]) >= {"sweep_idf1", "descent_recall_every_bin", "tracking_ms_per_frame"}
     assert result["wall_s"]["total"] > 0 and len(result["load_average_before"]) == 3
@@ -109,10 +109,12 @@ def test_idf1_ceiling_counts_boxes_some_detection_covers():
 def test_quick_sweep_only(tmp_path, capsys):
     out = tmp_path / "results"
     assert descent.main(["--quick", "--scenario", "sweep", "--cache-dir", str(tmp_path / "cache"),
-                         "--out-dir", str(out), "--no-verify", "--track-threshold", "0.6"]) == 0
+                         "--out-dir", str(out), "--no-verify", "--track-threshold", "0.6",
+                         "--assignment", "max_matches"]) == 0
     assert not (out / "descent.json").exists() and not (out / "descent.png").exists()
     result = json.loads((out / "descent_sweep.json").read_text())
     assert result["zoom_verification"] is False and result["sweep"]["operating_threshold"] == 0.6
+    assert result["sweep"]["assignment"] == "max_matches"
     assert result["descent"] is None and result["scenario"] == "sweep" and list(result["flights"]) == ["sweep"]
     assert set(result["targets"]) == {"sweep_idf1", "sweep_id_switches", "tracking_ms_per_frame",
                                       "georef_error_reported"}

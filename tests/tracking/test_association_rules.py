@@ -188,3 +188,40 @@ def test_size_term_picks_the_box_of_the_track_size(size_weight, expected):
 def test_new_option_errors(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Tracker(**kwargs)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Assignment rule: a missed object in a crowd
+# ----------------------------------------------------------------------------------------------------------------
+def _row_of_three(assignment):
+    """Objects A, B, C at east 0, 2.5, 5 m (pixel x 100, 200, 300), confirmed in frames 1-2; frame 3 misses A and
+    brings a new object D at 7.5 m (x 400). Returns {track id: box centre x} of frames 2 and 3."""
+    tr = Tracker(min_hits=2, max_age=10, assignment=assignment)
+    objs = [(_sq(100 * (k + 1), 100), 0.9, 2.5 * k, 0.0) for k in range(3)]
+    _step(tr, objs, frame=1)
+    before = {i: (b[0] + b[2]) / 2 for i, (b, _) in _step(tr, objs, frame=2).items()}
+    after = {i: (b[0] + b[2]) / 2 for i, (b, _) in _step(tr, objs[1:] + [(_sq(400, 100), 0.9, 7.5, 0.0)],
+                                                         frame=3).items()}
+    return before, after
+
+
+def test_cost_limited_assignment_keeps_identities_when_a_neighbour_is_missed():
+    # Every neighbour is 2.5 m away, inside the 3 m gate. Matching B's and C's tracks to their own detections
+    # (distance 0) has margins 2 L against 3 (L - 2.5) for the chain A->b, B->c, C->d, with L <= 6 m (the gate's
+    # cap, 2 gate_m): the chain loses, A's track coasts, D gets a tentative track of its own.
+    before, after = _row_of_three("cost_limited")
+    assert sorted(before.values()) == [100, 200, 300]
+    ids = {x: i for i, x in before.items()}
+    assert after == {ids[200]: 200, ids[300]: 300}
+
+
+def test_max_matches_assignment_shifts_identities_along_the_chain():
+    # The rule before 2026-12-24: three pairs beat two, so every identity moves one object along.
+    before, after = _row_of_three("max_matches")
+    ids = {x: i for i, x in before.items()}
+    assert after == {ids[100]: 200, ids[200]: 300, ids[300]: 400}
+
+
+def test_assignment_must_be_a_known_rule():
+    with pytest.raises(ValueError, match=r"assignment: expected one of \['cost_limited', 'max_matches'\], got 'x'"):
+        Tracker(assignment="x")

@@ -251,3 +251,41 @@ def test_outputs_geojson_kml_csv_mot(frame_dir):
     assert lines[1].split(",")[:3] == ["2", "0.100", "1"] and lines[1].endswith(",ok")
     mot = mot_rows(res)
     assert mot.shape == (5, 7) and mot[:, 1].tolist() == [1.0] * 5 and mot[0, 0] == 2
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# default_tracker: the tracker of VideoTracker(tracker=None)
+# ---------------------------------------------------------------------------------------------------------------
+def test_default_tracker_by_hand():
+    from maritime_sod.video import default_tracker
+
+    # 10 s of a 10 fps video in ground mode: max_age 100 frames; 1 s of a 25 fps one in pixel mode: 25
+    t = default_tracker(0.5, 0.1, fps=10.0, georeference=True)
+    assert (t.high_thresh, t.low_thresh, t.max_age, t.space, t.assignment) == (0.5, 0.1, 100, "ground",
+                                                                               "cost_limited")
+    t = default_tracker(0.05, 0.1, fps=25.0, georeference=False, assignment="max_matches")
+    # the low threshold never exceeds the operating one
+    assert (t.high_thresh, t.low_thresh, t.max_age, t.space, t.assignment) == (0.05, 0.05, 25, "pixel",
+                                                                               "max_matches")
+    assert default_tracker(0.5, fps=0.04).max_age == 1  # 10 s at 0.04 fps is 0.4 frames: at least 1
+
+
+def test_video_tracker_uses_default_tracker():
+    from maritime_sod.video import VideoTracker
+
+    vt = VideoTracker(lambda images, **kw: [], georeference=False, operating_threshold=0.6, fps=20.0)
+    assert (vt.tracker.high_thresh, vt.tracker.max_age, vt.tracker.space) == (0.6, 20, "pixel")
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"operating_threshold": 1.5}, r"operating_threshold: expected a number in \[0, 1\], got 1.5"),
+    ({"low_threshold": -0.1}, r"low_threshold: expected a number in \[0, 1\], got -0.1"),
+    ({"fps": 0}, "fps: expected a positive number of frames per second, got 0"),
+    ({"fps": None}, "fps: expected a positive number of frames per second, got None"),
+    ({"assignment": "greedy"}, r"assignment: expected one of \['cost_limited', 'max_matches'\], got 'greedy'"),
+])
+def test_default_tracker_errors_name_the_argument(kwargs, message):
+    from maritime_sod.video import default_tracker
+
+    with pytest.raises(ValueError, match=message):
+        default_tracker(**kwargs)
