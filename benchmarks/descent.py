@@ -5,7 +5,8 @@ Usage::
     python -m benchmarks.descent                  # the full run (synthetic flights cached in cache/)
     python -m benchmarks.descent --weights CKPT   # another detector (e.g. newly trained weights)
     python -m benchmarks.descent --quick          # tiny flights (320x180, a few frames), for the tests
-    python -m benchmarks.descent --scenario sweep --seed 1   # only the sweep (of another seed): descent_sweep.json
+    python -m benchmarks.descent --scenario sweep --seed 1   # only the sweep, another seed: runs/descent_seed1/
+    python -m benchmarks.descent --scenario descent --camera dji_m210_4k   # 4K frames: runs/descent_dji_m210_4k/
 
 Flights (`maritime-sod synth-video`, `maritime_sod.data.synthetic.flight`), rendered once and cached: `descent`
 (150 m -> 10 m over a swimmer and a boat) and `sweep` (lawn-mower at 60-100 m over six swimmers), 1920x1080 frames
@@ -36,7 +37,8 @@ already halves), and `idf1_ceiling`: 2 A / (GT + A) with A the ground-truth boxe
 tracker can beat with these detections; and `objects` (`object_coverage`): per ground-truth object, its size and the
 frames a detection (at the operating or the low threshold) or a tracked box covers it.
 
-Outputs: a summary on stdout, `benchmarks/results/descent.json` and, with matplotlib, `descent.png`.
+Outputs: a summary on stdout, `benchmarks/results/descent.json` and, with matplotlib, `descent.png` (other flights
+than the shipped ones: `runs/descent_<what differs>/`, see `default_out_dir`; `--out-dir` names another folder).
 """
 from __future__ import annotations
 
@@ -567,6 +569,22 @@ def plot(result: dict, path: Path) -> Optional[Path]:
     return save_figure(fig, path, dpi=100)
 
 
+def default_out_dir(given: Optional[str], quick: bool, camera: str, seed: int,
+                    descent_frames: Optional[int] = None, sweep_frames: Optional[int] = None) -> Path:
+    """Where `main` writes: `given` when the user named a folder; else `benchmarks/results/` for the shipped flights
+    (camera `CAMERA`, seed 0, the default frame counts, not quick); else `runs/descent_<tag>` under the current
+    directory, the tag naming what differs (`quick`, the camera, `seed<S>`, `descent<N>`, `sweep<N>`), so a run of
+    other flights never replaces the shipped results."""
+    if given is not None:
+        return Path(given)
+    tag = ["quick"] if quick else []
+    tag += [camera] if camera != CAMERA else []
+    tag += [f"seed{seed}"] if seed != 0 else []
+    tag += [f"descent{descent_frames}"] if descent_frames not in (None, FULL["descent"]) else []
+    tag += [f"sweep{sweep_frames}"] if sweep_frames not in (None, FULL["sweep"]) else []
+    return RESULTS if not tag else Path("runs") / ("descent_" + "_".join(tag))
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     from benchmarks.fps_vs_map import add_verify_args, check_verify_args, verifier_from_args
 
@@ -583,7 +601,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--descent-frames", type=int, default=None, help="frames of the descent (default 70)")
     p.add_argument("--sweep-frames", type=int, default=None, help="frames of the sweep (default 200)")
     p.add_argument("--cache-dir", default=str(CACHE), help="where rendered flights are kept")
-    p.add_argument("--out-dir", default=str(RESULTS), help="where descent.json and descent.png go")
+    p.add_argument("--out-dir", default=None,
+                   help="where descent.json and descent.png go (default: benchmarks/results/ for the shipped flights "
+                        "(default camera, seed and frames, not --quick), else runs/descent_<what differs>/, so such "
+                        "a run never replaces the shipped results)")
     p.add_argument("--track-threshold", type=float, default=None, metavar="S",
                    help="sweep: the score a detection needs to start or re-find a track, in (0.1, 1] (default: the "
                         "checkpoint's operating threshold, as maritime-sod track --track-threshold)")
@@ -601,11 +622,15 @@ def main(argv: Optional[List[str]] = None) -> int:
                 f"{args.track_threshold:g}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device: CUDA was asked for but torch.cuda.is_available() is False")
+    from maritime_sod.registry import names
+    from maritime_sod.tiling.camera import get_camera
+
+    if args.camera not in names("camera"):
+        p.error(f"--camera: expected one of {names('camera')}, got {args.camera!r}")
     torch.set_num_threads(args.threads)
     from maritime_sod.models import load_detector
     from maritime_sod.models.checkpoint import default_weights_path, load_checkpoint
     from maritime_sod.models.pipeline import FALLBACK_THRESHOLD, stored_operating_threshold
-    from maritime_sod.tiling.camera import get_camera
 
     spec = QUICK if args.quick else FULL
     n_descent = args.descent_frames or spec["descent"]
@@ -648,9 +673,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         "wall_s": {"total": t_end - t_start, "render_flights": t_rendered - t_start,
                    "descent": t_descent - t_rendered, "sweep": t_end - t_descent},
     }
-    out_dir = Path(args.out_dir)
+    out_dir = default_out_dir(args.out_dir, args.quick, args.camera, args.seed, args.descent_frames,
+                              args.sweep_frames)
     name = "descent.json" if args.scenario == "both" else f"descent_{args.scenario}.json"
     atomic_write_json(out_dir / name, result, indent=1)
+    print(f"results: {out_dir / name}")
     print(summary_text(result))
     print(f"total {result['wall_s']['total']:.0f} s (rendering {result['wall_s']['render_flights']:.0f} s, descent "
           f"{result['wall_s']['descent']:.0f} s, sweep {result['wall_s']['sweep']:.0f} s); load average "

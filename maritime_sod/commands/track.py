@@ -56,6 +56,8 @@ __all__ = ["register", "run", "TrackVideoWriter", "draw_tracks", "check_options"
 
 
 def register(subparsers) -> argparse.ArgumentParser:
+    from ..registry import names
+
     p = subparsers.add_parser("track", help="track and georeference objects in a drone video (+ DJI SRT)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input", metavar="VIDEO_OR_FRAME_DIR", nargs="+",
@@ -64,7 +66,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="DJI subtitle telemetry of the video (.SRT), one input only (default: the SRT beside each "
                         "input, NAME.SRT or NAME.srt, if there is one)")
     p.add_argument("--camera", metavar="PRESET", help="camera preset of the frames (default: guessed from their size)")
-    p.add_argument("--policy", default="dss_v2", choices=["dss_v2", "dss_v1", "formula", "none"],
+    p.add_argument("--policy", default="dss_v2", choices=names("scale policy"),
                    help="rescaling policy before slicing, from each frame's altitude (default dss_v2)")
     p.add_argument("--every", type=positive_int, default=1, metavar="N", help="process every N-th frame (default 1)")
     p.add_argument("--no-verify", action="store_true",

@@ -146,3 +146,29 @@ def test_zoom_magnify_and_take_box_are_checked(tmp_path, capsys):
                           str(tmp_path / "out"), *extra])
         assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_default_out_dir_keeps_other_flights_out_of_the_shipped_results():
+    from pathlib import Path
+
+    shipped = descent.RESULTS
+    assert descent.default_out_dir(None, False, "dji_m210_1080p", 0) == shipped
+    assert descent.default_out_dir(None, False, "dji_m210_1080p", 0, 70, 200) == shipped
+    assert descent.default_out_dir("x/y", True, "dji_m210_4k", 3) == Path("x/y")
+    assert descent.default_out_dir(None, True, "dji_m210_1080p", 0) == Path("runs/descent_quick")
+    assert descent.default_out_dir(None, False, "dji_m210_4k", 0) == Path("runs/descent_dji_m210_4k")
+    assert descent.default_out_dir(None, False, "dji_m210_1080p", 1) == Path("runs/descent_seed1")
+    assert (descent.default_out_dir(None, False, "dji_mavic_4k", 2, 35, 200)
+            == Path("runs/descent_dji_mavic_4k_seed2_descent35"))
+    assert descent.default_out_dir(None, False, "dji_m210_1080p", 0, None, 50) == Path("runs/descent_sweep50")
+
+
+def test_unknown_camera_is_refused_before_any_work(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        descent.main(["--quick", "--camera", "gopro", "--cache-dir", str(tmp_path / "cache"), "--out-dir",
+                      str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert "--camera: expected one of [" in err and "'dji_m210_4k'" in err and "got 'gopro'" in err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()

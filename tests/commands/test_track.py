@@ -260,3 +260,20 @@ def test_track_passes_the_zoom_verification_setting_to_its_detector(flight, monk
                           "--out", tmp_path / out, *extra], capsys)
         assert rc == 0, err
     assert seen == ["default", None]
+
+
+def test_track_accepts_every_registered_scale_policy_and_passes_it_on(flight, monkeypatch, tmp_path, capsys):
+    seen = []
+
+    def build(*args, **kwargs):
+        seen.append(kwargs.get("policy"))
+        return FixedDetector(), 0.5
+
+    monkeypatch.setattr(video, "build_video_detector", build)
+    rc, _, err = run([flight / "flight.mp4", "--srt", flight / "flight.srt", "--camera", "dji_m210_1080p",
+                      "--policy", "longest_side", "--out", tmp_path / "ls"], capsys)
+    assert rc == 0, err
+    assert seen == ["longest_side"]
+    rc, _, err = run([flight / "flight.mp4", "--policy", "dss_v3", "--out", tmp_path / "bad"], capsys)
+    assert rc == 2 and not (tmp_path / "bad").exists()
+    assert "--policy" in err and "'dss_v3'" in err and "dss_v2" in err and "longest_side" in err
