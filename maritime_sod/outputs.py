@@ -247,12 +247,21 @@ def check_output_file(path: PathLike, option: str = "--out", inputs: Iterable[Pa
     return p
 
 
+def _choose_another(overwrite_option: Optional[str], what: str = "") -> str:
+    """The hint ending an `OutputError` about inputs: the flag that allows it only where the command has one."""
+    if not overwrite_option:
+        return "(choose another folder)"
+    return f"(choose another folder, or pass {overwrite_option}{' ' + what if what else ''})"
+
+
 def check_output_dir(path: PathLike, option: str = "--out", input_dirs: Iterable[PathLike] = (),
-                     allow_inputs: bool = False, create: bool = True) -> Path:
+                     allow_inputs: bool = False, create: bool = True,
+                     overwrite_option: Optional[str] = "--overwrite") -> Path:
     """Check (and create) an output folder.
 
     Refused (`OutputError` naming `option`): an existing file; one of `input_dirs` (folders holding
-    the run's inputs) unless `allow_inputs`; a place that cannot be created or written.
+    the run's inputs) unless `allow_inputs`; a place that cannot be created or written. `overwrite_option`: the
+    command's flag that sets `allow_inputs`, named in the message (None: the command has none).
     """
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -262,7 +271,7 @@ def check_output_dir(path: PathLike, option: str = "--out", input_dirs: Iterable
             if d is not None and p.is_dir() and Path(d).is_dir() and same_file(p, Path(d)):
                 raise OutputError(
                     f"{option} {str(p)!r}: is a folder holding this run's inputs; outputs there could replace them "
-                    "(choose another folder, or pass --overwrite to allow it)")
+                    + _choose_another(overwrite_option, "to allow it"))
     if create:
         base = _existing_parent(p)
         if not base.is_dir():
@@ -439,15 +448,19 @@ class OutputDir:
         allow_inputs: the `--overwrite` flag.
         option: the option naming the folder, for messages.
         lock: take a `RunLock` (released by `close` / the context manager).
+        overwrite_option: the command's flag that sets `allow_inputs`, named in the messages (None: the command
+            has none, and the messages only say to choose another folder).
     """
 
     def __init__(self, path: PathLike, inputs: Iterable[PathLike] = (), input_dirs: Optional[Iterable[PathLike]] = None,
-                 allow_inputs: bool = False, option: str = "--out", lock: bool = True) -> None:
+                 allow_inputs: bool = False, option: str = "--out", lock: bool = True,
+                 overwrite_option: Optional[str] = "--overwrite") -> None:
         self.inputs = [Path(p) for p in inputs if p is not None]
         dirs = [p.parent for p in self.inputs] if input_dirs is None else [Path(d) for d in input_dirs if d is not None]
         self.allow_inputs = bool(allow_inputs)
         self.option = option
-        self.path = check_output_dir(path, option, dirs, allow_inputs)
+        self.overwrite_option = overwrite_option
+        self.path = check_output_dir(path, option, dirs, allow_inputs, overwrite_option=overwrite_option)
         self._lock = RunLock(self.path, option=option) if lock else None
         if self._lock is not None:
             self._lock.acquire()
@@ -466,7 +479,7 @@ class OutputDir:
             st = p.stat()
             if (st.st_dev, st.st_ino) in self._input_ids:
                 raise OutputError(f"{self.option}: refusing to overwrite the input file {str(p)!r} "
-                                  "(choose another folder, or pass --overwrite)")
+                                  + _choose_another(self.overwrite_option))
         return p
 
     def write_bytes(self, name: Union[str, PathLike], data: bytes) -> Path:

@@ -382,7 +382,7 @@ def run(args: argparse.Namespace) -> int:
     batch = BatchRun("track", strict=args.strict)
     entries: List[Dict[str, Any]] = []
     total_tracks, modes = 0, {}
-    with OutputDir(args.out, inputs=protected, input_dirs=frame_dirs) as out:
+    with OutputDir(args.out, inputs=protected, input_dirs=frame_dirs, overwrite_option=None) as out:
         _check_layout(out.path, folders, frame_dirs)
         out.target(INDEX_NAME).unlink(missing_ok=True)  # a failed run must not leave a previous run's index
         try:
@@ -424,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
                     raise ValueError(f"--min-score: expected at most the track threshold {operating:g}, got "
                                      f"{args.min_score:g}")
                 vout = out if folder == "." else OutputDir(out.path / folder, inputs=protected,
-                                                           input_dirs=frame_dirs, lock=False)
+                                                           input_dirs=frame_dirs, lock=False, overwrite_option=None)
                 writer = None
                 if not args.no_video:
                     writer = TrackVideoWriter(vout.target("tracks.mp4"), frames.fps / frames.every, args.trail)
@@ -502,7 +502,7 @@ def _prepare_sharded(args: argparse.Namespace) -> Tuple[List[Path], Any]:
     inputs = list_inputs(args)
     folders = input_folders(inputs)
     protected, frame_dirs = _protected(inputs, args)
-    out = OutputDir(args.out, inputs=protected, input_dirs=frame_dirs)
+    out = OutputDir(args.out, inputs=protected, input_dirs=frame_dirs, overwrite_option=None)
     try:
         _check_layout(out.path, folders, frame_dirs)
     except BaseException:

@@ -277,3 +277,15 @@ def test_track_accepts_every_registered_scale_policy_and_passes_it_on(flight, mo
     rc, _, err = run([flight / "flight.mp4", "--policy", "dss_v3", "--out", tmp_path / "bad"], capsys)
     assert rc == 2 and not (tmp_path / "bad").exists()
     assert "--policy" in err and "'dss_v3'" in err and "dss_v2" in err and "longest_side" in err
+
+
+def test_track_never_writes_over_its_input_and_names_no_flag_it_lacks(flight, stand_in, tmp_path, capsys):
+    folder = tmp_path / "v"
+    folder.mkdir()
+    video_path = folder / "tracks.mp4"  # the name of track's own annotated video
+    video_path.write_bytes((flight / "flight.mp4").read_bytes())
+    before = video_path.read_bytes()
+    rc, _, err = run([video_path, "--camera", "dji_m210_1080p", "--out", folder], capsys)
+    assert rc == 2 and "refusing to overwrite the input file" in err and "tracks.mp4" in err
+    assert "--overwrite" not in err and err.rstrip().endswith("(choose another folder)")
+    assert video_path.read_bytes() == before

@@ -149,6 +149,26 @@ def test_output_dir_refuses_an_input_folder_and_input_files(tmp_path):
     assert (src / "a.jpg").read_bytes() == b"original"
 
 
+def test_the_messages_name_an_overwrite_flag_only_where_the_command_has_one(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    (src / "a.jpg").write_bytes(b"original")
+    with pytest.raises(OutputError) as err:
+        OutputDir(src, inputs=[src / "a.jpg"], overwrite_option="--force")
+    assert str(err.value).endswith("(choose another folder, or pass --force to allow it)")
+    with pytest.raises(OutputError) as err:
+        OutputDir(src, inputs=[src / "a.jpg"], overwrite_option=None)
+    assert str(err.value).endswith("outputs there could replace them (choose another folder)")
+    for flag, ending in (("--overwrite", "(choose another folder, or pass --overwrite)"),
+                         (None, "(choose another folder)")):
+        with OutputDir(tmp_path / f"out{flag}", inputs=[src / "a.jpg"], input_dirs=[], overwrite_option=flag) as out:
+            os.link(src / "a.jpg", out.path / "a.jpg")
+            with pytest.raises(OutputError) as err:
+                out.write_bytes("a.jpg", b"drawing")
+            assert str(err.value) == f"--out: refusing to overwrite the input file {str(out.path / 'a.jpg')!r} {ending}"
+    assert (src / "a.jpg").read_bytes() == b"original"
+
+
 def test_check_output_file_and_dir(tmp_path):
     (tmp_path / "f").write_text("x")
     with pytest.raises(OutputError, match=r"--out '.*': expected a file name, got an existing folder"):
