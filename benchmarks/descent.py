@@ -7,6 +7,8 @@ Usage::
     python -m benchmarks.descent --quick          # tiny flights (320x180, a few frames), for the tests
     python -m benchmarks.descent --scenario sweep --seed 1   # only the sweep, another seed: runs/descent_seed1/
     python -m benchmarks.descent --scenario descent --camera dji_m210_4k   # 4K frames: runs/descent_dji_m210_4k/
+    python -m benchmarks.descent --scenario sweep --seed 1 --replay-thresholds 0.45 0.5 0.55   # one detector pass,
+                                                  # the tracker again at each track threshold (sweep.threshold_replay)
 
 Flights (`maritime-sod synth-video`, `maritime_sod.data.synthetic.flight`), rendered once and cached: `descent`
 (150 m -> 10 m over a swimmer and a boat) and `sweep` (lawn-mower at 60-100 m over six swimmers), 1920x1080 frames
@@ -50,7 +52,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -391,9 +393,61 @@ def object_coverage(gt: np.ndarray, detections: Dict[int, Tuple[np.ndarray, np.n
             for oid, r in sorted(per.items())}
 
 
+class RecordingDetector:
+    """Wraps a video detector and keeps each call's outputs, in call order (`outputs`), for `ReplayDetector`."""
+
+    def __init__(self, detector: Callable) -> None:
+        self.detector = detector
+        self.outputs: List[list] = []
+
+    def __call__(self, images, *args, **kwargs):
+        out = self.detector(images, *args, **kwargs)
+        self.outputs.append([{k: v.clone() for k, v in o.items()} for o in out])
+        return out
+
+
+class ReplayDetector:
+    """Gives back a `RecordingDetector`'s outputs, one call after the other: the same flight tracked again at no
+    detector cost. A call beyond the recording raises RuntimeError (the flight must be read the same way)."""
+
+    def __init__(self, outputs: Sequence[list]) -> None:
+        self.outputs, self.calls = list(outputs), 0
+
+    def __call__(self, images, *args, **kwargs):
+        if self.calls >= len(self.outputs):
+            raise RuntimeError(f"ReplayDetector: call {self.calls + 1} beyond the {len(self.outputs)} recorded")
+        out = self.outputs[self.calls]
+        self.calls += 1
+        return [{k: v.clone() for k, v in o.items()} for o in out]
+
+
+def replay_thresholds(folder: Path, outputs: Sequence[list], camera, thresholds: Sequence[float], fps: float,
+                      gt, assignment: Optional[str] = None) -> Dict[str, dict]:
+    """The sweep tracked again on recorded detections (`RecordingDetector.outputs`) at each track threshold:
+    `{"%.3f" % S: {"IDF1", "MOTA", "num_switches", "recall", "precision", "tracks"}}` (IoU >= `IOU`)."""
+    from maritime_sod.eval.mot import evaluate_mot
+    from maritime_sod.video import default_tracker, mot_rows, track_video
+
+    options = {} if assignment is None else {"assignment": assignment}
+    out: Dict[str, dict] = {}
+    for s in thresholds:
+        replay = ReplayDetector(outputs)
+        result = track_video(folder / "flight.mp4", replay, srt=folder / "flight.srt", camera=camera,
+                             operating_threshold=float(s), tracker=default_tracker(float(s), fps=fps, **options))
+        if replay.calls != len(outputs):
+            raise RuntimeError(f"replay_thresholds: {replay.calls} detector calls, {len(outputs)} recorded")
+        m = evaluate_mot(gt, mot_rows(result), iou_threshold=IOU)
+        out[f"{float(s):.3f}"] = {"IDF1": m["IDF1"], "MOTA": m["MOTA"], "num_switches": m["num_switches"],
+                                  "recall": m["recall"], "precision": m["precision"], "tracks": len(result.tracks)}
+    return out
+
+
 def run_sweep(folder: Path, weights, device, camera, verify: object = True,
-              track_threshold: Optional[float] = None, assignment: Optional[str] = None) -> dict:
-    """The sweep flight through `track`'s pipeline; `assignment`: the tracker's rule (None: `Tracker`'s default)."""
+              track_threshold: Optional[float] = None, assignment: Optional[str] = None,
+              replay: Sequence[float] = ()) -> dict:
+    """The sweep flight through `track`'s pipeline; `assignment`: the tracker's rule (None: `Tracker`'s default);
+    `replay`: track thresholds at which the same detections are tracked again (`replay_thresholds`, in
+    `"threshold_replay"`; the detector runs once)."""
     from maritime_sod.eval.mot import evaluate_mot
     from benchmarks.fps_vs_map import row_verifier
     from maritime_sod.video import DEFAULT_LOW_THRESHOLD, build_video_detector, default_tracker, mot_rows, track_video
@@ -412,9 +466,13 @@ def run_sweep(folder: Path, weights, device, camera, verify: object = True,
     options = {} if assignment is None else {"assignment": assignment}
     fps = float(json.loads((folder / "flight.json").read_text())["fps"])
     tracker = default_tracker(operating, fps=fps, georeference=True, **options)  # track's, as VideoTracker's
-    result = track_video(folder / "flight.mp4", detector, srt=folder / "flight.srt", camera=camera,
+    recorder = RecordingDetector(detector) if replay else None
+    result = track_video(folder / "flight.mp4", recorder or detector, srt=folder / "flight.srt", camera=camera,
                          operating_threshold=operating, tracker=tracker, on_frame=keep_raw)
     wall = time.perf_counter() - t0
+    replayed = None
+    if recorder is not None:
+        replayed = replay_thresholds(folder, recorder.outputs, camera, replay, fps, gt, assignment)
     hyp = mot_rows(result)
     metrics = evaluate_mot(gt, hyp, iou_threshold=IOU)
     centre = evaluate_mot(gt, hyp, center_threshold_px=CENTER_PX)
@@ -440,6 +498,7 @@ def run_sweep(folder: Path, weights, device, camera, verify: object = True,
         "georef_error_m": _stats(errors), "georef_error_rel_altitude": _stats(relative),
         "georef_error_histogram": _histogram(errors),
         "wall_s": wall, "messages": result.messages,
+        **({"threshold_replay": replayed} if replayed is not None else {}),
     }
 
 
@@ -533,6 +592,9 @@ def _sweep_text(s: dict) -> List[str]:
     if e.get("n"):
         lines.append(f"georeferencing error of track positions: median {e['median']:.2f} m, mean {e['mean']:.2f} m, "
                      f"p95 {e['p95']:.2f} m, max {e['max']:.2f} m over {e['n']} matched boxes")
+    for t, r in (s.get("threshold_replay") or {}).items():
+        lines.append(f"replayed at track threshold {t}: IDF1 {r['IDF1']:.3f}, MOTA {r['MOTA']:.3f}, ID switches "
+                     f"{r['num_switches']}, {r['tracks']} tracks")
     return lines
 
 
@@ -608,6 +670,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--track-threshold", type=float, default=None, metavar="S",
                    help="sweep: the score a detection needs to start or re-find a track, in (0.1, 1] (default: the "
                         "checkpoint's operating threshold, as maritime-sod track --track-threshold)")
+    p.add_argument("--replay-thresholds", type=float, nargs="+", default=(), metavar="S",
+                   help="sweep: track the same detections again at each of these thresholds, in (0.1, 1] (the "
+                        "detector runs once; MOT figures per threshold in the JSON's sweep.threshold_replay)")
     from maritime_sod.tracking import ASSIGNMENTS
 
     p.add_argument("--assignment", choices=ASSIGNMENTS, default=ASSIGNMENTS[0],
@@ -620,6 +685,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.track_threshold is not None and not 0.1 < args.track_threshold <= 1.0:
         p.error(f"--track-threshold: expected a number in (0.1, 1] (above the tracker's low threshold 0.1), got "
                 f"{args.track_threshold:g}")
+    for s in args.replay_thresholds:
+        if not 0.1 < s <= 1.0:
+            p.error(f"--replay-thresholds: expected numbers in (0.1, 1] (above the tracker's low threshold 0.1), "
+                    f"got {s:g}")
+    if args.replay_thresholds and args.scenario == "descent":
+        p.error("--replay-thresholds: applies to the sweep, which --scenario descent does not run")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         p.error("--device: CUDA was asked for but torch.cuda.is_available() is False")
     from maritime_sod.registry import names
@@ -655,7 +726,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     t_descent = time.perf_counter()
     if run_s:
         sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
-                          track_threshold=args.track_threshold, assignment=args.assignment)
+                          track_threshold=args.track_threshold, assignment=args.assignment,
+                          replay=args.replay_thresholds)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),

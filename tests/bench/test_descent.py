@@ -172,3 +172,58 @@ def test_unknown_camera_is_refused_before_any_work(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--camera: expected one of [" in err and "'dji_m210_4k'" in err and "got 'gopro'" in err
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+def test_replayed_tracking_equals_a_direct_run_and_follows_the_threshold(tmp_path):
+    """A stand-in detector boxes every ground-truth object exactly, at score 0.45: tracked at threshold 0.4 the
+    replay gives what tracking the detector directly gives; at 0.5 no track can start (0.45 < 0.5)."""
+    import pytest
+    import torch
+
+    from maritime_sod.data.synthetic.flight import plan_flight, write_flight
+    from maritime_sod.eval.mot import evaluate_mot
+    from maritime_sod.video import default_tracker, mot_rows, track_video
+
+    write_flight(plan_flight("hover", frames=6, seed=1, size=(320, 180)), tmp_path)
+    gt, _, _ = descent._ground_truth(tmp_path)
+    objects = len(set(gt[:, 1].astype(int).tolist()))
+    assert objects >= 1
+
+    class Perfect:
+        calls = 0
+
+        def __call__(self, images, altitudes=None, metas=None):
+            self.calls += 1
+            rows = gt[gt[:, 0] == self.calls]
+            n = len(rows)
+            return [{"boxes": torch.tensor(rows[:, 2:6], dtype=torch.float32).reshape(n, 4),
+                     "scores": torch.full((n,), 0.45), "labels": torch.ones(n, dtype=torch.int64)}]
+
+    fps = json.loads((tmp_path / "flight.json").read_text())["fps"]
+    recorder = descent.RecordingDetector(Perfect())
+    direct = track_video(tmp_path / "flight.mp4", recorder, srt=tmp_path / "flight.srt", camera="dji_m210_1080p",
+                         operating_threshold=0.4, tracker=default_tracker(0.4, fps=fps))
+    assert len(recorder.outputs) == 6
+    expected = evaluate_mot(gt, mot_rows(direct), iou_threshold=descent.IOU)
+    assert expected["IDF1"] > 0.5 and len(direct.tracks) == objects
+    got = descent.replay_thresholds(tmp_path, recorder.outputs, "dji_m210_1080p", [0.4, 0.5], fps, gt)
+    assert set(got) == {"0.400", "0.500"}
+    assert got["0.400"]["IDF1"] == expected["IDF1"] and got["0.400"]["MOTA"] == expected["MOTA"]
+    assert got["0.400"]["tracks"] == objects
+    assert got["0.500"]["tracks"] == 0 and got["0.500"]["IDF1"] == 0.0
+    replay = descent.ReplayDetector(recorder.outputs[:1])
+    replay([None])
+    with pytest.raises(RuntimeError, match="call 2 beyond the 1 recorded"):
+        replay([None])
+
+
+def test_replay_thresholds_are_checked(tmp_path, capsys):
+    import pytest
+
+    for extra, message in ((["--replay-thresholds", "0.05"], "--replay-thresholds: expected numbers in (0.1, 1]"),
+                           (["--replay-thresholds", "0.5", "--scenario", "descent"], "applies to the sweep")):
+        with pytest.raises(SystemExit):
+            descent.main(["--quick", "--cache-dir", str(tmp_path / "cache"), "--out-dir", str(tmp_path / "out"),
+                          *extra])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
