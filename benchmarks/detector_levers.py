@@ -38,6 +38,7 @@ swimmer recall at <= 1 false alarm per image. JSON: benchmarks/results/detector_
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -199,7 +200,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--zoom-take-box", choices=TAKE_BOX_CHOICES, default=ZoomVerifier.take_box,
                    help="the zoom verification row's box rule (ZoomVerifier(take_box=...); default "
                         f"{ZoomVerifier.take_box}, the pipelines')")
+    p.add_argument("--zoom-magnify", type=float, default=ZoomVerifier.magnify, metavar="M",
+                   help="the zoom verification row's magnification (ZoomVerifier(magnify=...), >= 1; default "
+                        f"{ZoomVerifier.magnify:g}, the pipelines')")
     args = p.parse_args(argv)
+    if not (math.isfinite(args.zoom_magnify) and args.zoom_magnify >= 1.0):
+        p.error(f"--zoom-magnify: expected a finite number >= 1, got {args.zoom_magnify:g}")
     if args.threads:
         torch.set_num_threads(args.threads)
     from maritime_sod.models.checkpoint import default_weights_path
@@ -210,8 +216,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         ann = ensure_set(seed)
         for wpath in weights:
             print(f"{wpath} on seed {seed} ...", file=sys.stderr, flush=True)
-            runs.append(run_levers(wpath, ann, args.limit, ZoomVerifier(take_box=args.zoom_take_box)))
-    result = {"machine": machine_info(), "zoom_take_box": args.zoom_take_box, "runs": runs}
+            runs.append(run_levers(wpath, ann, args.limit, ZoomVerifier(take_box=args.zoom_take_box,
+                                                                        magnify=args.zoom_magnify)))
+    result = {"machine": machine_info(), "zoom_take_box": args.zoom_take_box, "zoom_magnify": args.zoom_magnify,
+              "runs": runs}
     atomic_write_json(args.out, result, indent=1)
     print(markdown(result))
     print(f"wrote {args.out}")
