@@ -35,12 +35,13 @@ import torch
 
 from benchmarks._common import machine_info, markdown_table
 from maritime_sod.outputs import atomic_write_json
+from maritime_sod.tiling.camera import get_camera
 from maritime_sod.tracking import ASSIGNMENTS
 from maritime_sod.video import default_tracker
 
 RESULTS = Path(__file__).parent / "results" / "bench_tracker.json"
-#: Pixels per metre of the simulated frames (a 1920 px frame at 57.12 deg horizontal FOV from 80 m).
-PX_PER_M = 1920 / (2 * 80 * np.tan(np.radians(57.12 / 2)))
+#: Pixels per metre of the simulated frames: the nadir GSD of the `dji_m210_1080p` preset (1920 px, 57.12 deg) at 80 m.
+PX_PER_M = 1.0 / get_camera("dji_m210_1080p").gsd(80.0)
 FPS = 10.0
 #: The track-starting score: the shipped checkpoint's operating threshold, rounded.
 OPERATING = 0.5

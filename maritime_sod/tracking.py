@@ -104,8 +104,9 @@ One host copy of the inputs per frame, then numpy on arrays of the active tracks
 matched tracks for their bookkeeping. `python -m benchmarks.bench_tracker` measures `update` on simulated scenes
 (`benchmarks/results/bench_tracker.json`, README "Tracker cost"): on one core of the project's CPU, during a slow
 spell of that machine (its 4K float resize took 280 ms against its usual 75 ms), the median per frame was 1.4-1.6 ms
-with 10 objects, 1.8-2.0 ms with 50 spread over 1 km x 1 km, 5-7 ms with 50 crowded into 40 m x 40 m with 10 clutter
-detections a frame (large assignment components) and 5.4-5.9 ms with 200 spread out.
+with 10 objects spread over 1 km x 1 km (2.0-2.3 ms crowded), 1.8-2.0 ms with 50 spread out, 5-7 ms with 50 crowded
+into 40 m x 40 m with 10 clutter detections a frame (large assignment components) and 5.4-5.9 ms with 200 spread
+out.
 """
 from __future__ import annotations
 

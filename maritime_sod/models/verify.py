@@ -44,7 +44,7 @@ from torch import Tensor
 from ..data.image import to_float_image
 from ..tiling.scaling import resize_image
 from ..validation import check_choice, check_fraction, check_int, check_number
-from .core import Detections, run_model
+from .core import Detections, run_model, size_scale
 
 __all__ = ["ZoomVerifier", "zoom_windows", "fuse_zoom", "resolve_verifier", "first_look_scales",
            "TAKE_BOX_CHOICES"]
@@ -280,8 +280,9 @@ class ZoomVerifier:
 
 def first_look_scales(sizes: Sequence[Tuple[int, int]], targets: Sequence[Tuple[int, int]]) -> List[float]:
     """`ZoomVerifier(...)(..., first_scales=)` of a pipeline that rescaled frame i from `sizes[i]` to
-    `targets[i]` (both (h, w)) before its first look: min(new_h / h, new_w / w) per frame (1: native)."""
-    return [min(t[0] / s[0], t[1] / s[1]) for s, t in zip(sizes, targets)]
+    `targets[i]` (both (h, w)) before its first look: the smaller of `size_scale`'s two factors per frame (1:
+    native)."""
+    return [float(size_scale(s, t).min()) for s, t in zip(sizes, targets)]
 
 
 def resolve_verifier(verifier: object) -> Optional[ZoomVerifier]:

@@ -1,4 +1,6 @@
 """benchmarks.detector_levers: its options are checked before any set is generated or weights are loaded."""
+import json
+
 import pytest
 
 from benchmarks import detector_levers
@@ -26,6 +28,4 @@ def test_zoom_magnify_reaches_the_verification_row_and_the_json(tmp_path, monkey
     out = tmp_path / "levers.json"
     assert detector_levers.main(["--seeds", "7", "--zoom-magnify", "1.25", "--out", str(out)]) == 0
     assert seen == [("7.json", 1.25, "higher")]
-    import json
-
     assert json.loads(out.read_text())["zoom_magnify"] == 1.25
