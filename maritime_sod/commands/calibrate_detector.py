@@ -9,6 +9,10 @@ Runs the pipeline of `maritime-sod detect` with its defaults (DSS v2, sliced, si
 without a threshold on the full validation frames, picks the F1-best score threshold of class-agnostic matches
 (IoU 0.5, maritime_sod.eval.operating) and writes the checkpoint with it in `meta["operating_threshold"]`
 (threshold, precision, recall, F1, boxes per object, the curve). `maritime-sod detect` then uses it by default.
+
+`--centerness-weight W` first sets how the detector scores a location (`DetectorConfig.centerness_weight`:
+`sigmoid(cls) ** (1 - W) * sigmoid(ctr) ** W`; 0.5 is torchvision's FCOS) and stores it in the written checkpoint's
+model options; the threshold is chosen with it, since every score changes with it.
 """
 from __future__ import annotations
 
@@ -26,6 +30,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--images", metavar="DIR", help="image folder of --val (default: next to the JSON)")
     p.add_argument("--max-images", type=int, default=None, metavar="N", help="use the first N frames only")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint to write (may be --weights itself)")
+    p.add_argument("--centerness-weight", type=float, default=None, metavar="W",
+                   help="set the checkpoint's centerness weight in [0, 1] before calibrating (default: keep the "
+                        "checkpoint's; 0.5 when it has none, torchvision's score)")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N (default cpu)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -34,7 +41,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from ..checkpoint_io import read_checkpoint, write_checkpoint
-    from ..models.checkpoint import CHECKPOINT_FORMAT
+    from ..models.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
+    from ..models.factory import check_centerness_weight
     from ..models.pipeline import calibrate_operating_threshold
     from ._common import resolve_device
 
@@ -43,14 +51,23 @@ def run(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"{name}: no such file {path!r}")
     if args.max_images is not None and args.max_images < 1:
         raise ValueError(f"--max-images: expected an int >= 1, got {args.max_images}")
+    if args.centerness_weight is not None:
+        check_centerness_weight(args.centerness_weight, "--centerness-weight")
     device = None if args.device is None else resolve_device(args.device)
     ckpt = read_checkpoint(Path(args.weights), CHECKPOINT_FORMAT)
-    result = calibrate_operating_threshold(args.weights, args.val, image_dir=args.images,
+    weights = args.weights
+    if args.centerness_weight is not None:
+        model, _ = load_checkpoint(args.weights, device=device)
+        model.centerness_weight = float(args.centerness_weight)
+        ckpt.setdefault("model", {}).setdefault("overrides", {})["centerness_weight"] = float(args.centerness_weight)
+        weights = model
+    result = calibrate_operating_threshold(weights, args.val, image_dir=args.images,
                                            max_images=args.max_images, progress=not args.no_progress,
                                            device=device)
     ckpt.setdefault("meta", {})["operating_threshold"] = result
     write_checkpoint(Path(args.out), ckpt)
-    print(f"operating threshold {result['threshold']:.3f}: precision {result['precision']:.3f}, recall "
+    weight = ckpt.get("model", {}).get("overrides", {}).get("centerness_weight", 0.5)
+    print(f"centerness weight {weight:g}; operating threshold {result['threshold']:.3f}: precision {result['precision']:.3f}, recall "
           f"{result['recall']:.3f}, F1 {result['f1']:.3f}, {result['boxes_per_object']:.2f} boxes per object on "
           f"{result['num_images']} frames ({result['num_gt']} objects); wrote {args.out}")
     return 0

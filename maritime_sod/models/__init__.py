@@ -5,8 +5,8 @@ mode returns `list[dict(boxes, scores, labels)]`) plugs into `SlicedDetector`, `
 `TwoStageDetector`, thin compositions of the inference core `maritime_sod.models.core`; both altitude-aware
 pipelines end with the zoom verification (`ZoomVerifier`, `maritime_sod.models.verify`).
 """
-from .factory import (DEFAULT_PRESET, DETECTOR_PRESETS, DetectorConfig, NativeScaleTransform, build_detector,
-                      get_detector_config, quality_focal_loss)
+from .factory import (DEFAULT_PRESET, DETECTOR_PRESETS, DetectorConfig, NativeScaleTransform, SmallObjectFCOS,
+                      build_detector, fcos_scores, get_detector_config, quality_focal_loss)
 from .sliced import AltitudeAwareDetector, SlicedDetector, prepare_images
 from .checkpoint import average_checkpoints, default_weights_path, load_checkpoint, load_detector, save_checkpoint
 from .augment import AugmentConfig
@@ -22,4 +22,5 @@ __all__ = [
     "load_detector", "save_checkpoint", "load_checkpoint", "default_weights_path", "average_checkpoints",
     "AugmentConfig", "TrainConfig", "train", "evaluate_detector", "TwoStageDetector",
     "SizePrior", "ZoomVerifier", "FieldDetector", "build_field_detector", "calibrate_operating_threshold", "quality_focal_loss",
+    "SmallObjectFCOS", "fcos_scores",
 ]

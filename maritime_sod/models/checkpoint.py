@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from ..classes import CLASS_NAMES, NUM_CLASSES
-from .factory import DEFAULT_PRESET, build_detector
+from .factory import DEFAULT_PRESET, build_detector, check_centerness_weight
 
 __all__ = ["save_checkpoint", "load_checkpoint", "load_detector", "default_weights_path", "average_checkpoints",
            "CHECKPOINT_FORMAT"]
@@ -133,13 +133,15 @@ def load_detector(path: Optional[PathLike] = None, device: Optional[Union[str, t
         path: checkpoint file; ``None`` for the shipped weights.
         device: ``"cpu"``, ``"cuda"``... (default CPU).
         **overrides: post-processing attributes to set on the model (``score_thresh``, ``nms_thresh``,
-            ``detections_per_img``, ``topk_candidates``).
+            ``detections_per_img``, ``topk_candidates``, ``centerness_weight``: see `DetectorConfig`).
     """
     model, _ = load_checkpoint(default_weights_path() if path is None else path, device=device)
-    allowed = ("score_thresh", "nms_thresh", "detections_per_img", "topk_candidates")
+    allowed = ("score_thresh", "nms_thresh", "detections_per_img", "topk_candidates", "centerness_weight")
     for k, v in overrides.items():
         if k not in allowed:
             raise ValueError(f"overrides: expected some of {list(allowed)}, got {k!r}")
+        if k == "centerness_weight":
+            v = check_centerness_weight(v)
         setattr(model, k, v)
     return model
 

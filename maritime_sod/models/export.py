@@ -41,6 +41,7 @@ import torch
 from torch import Tensor, nn
 
 from ..validation import check_int
+from .factory import fcos_scores
 
 __all__ = [
     "ExportableTileDetector",
@@ -118,7 +119,7 @@ class ExportableTileDetector(nn.Module):
     `(boxes Tensor[B, K, 4], scores Tensor[B, K], labels LongTensor[B, K])`, K = `detections_per_img`; see the
     module docstring. Equals the model's own output for each tile (up to float rounding and the order of equal
     scores), the model's post-processing settings (`score_thresh`, `nms_thresh`, `topk_candidates`,
-    `detections_per_img`) being fixed at construction.
+    `detections_per_img`, `centerness_weight`: see `fcos_scores`) being fixed at construction.
     """
 
     def __init__(self, model: nn.Module, tile_size: int = 640) -> None:
@@ -139,6 +140,7 @@ class ExportableTileDetector(nn.Module):
         self.head = model.head
         self.tile_size = tile_size
         self.score_thresh = float(model.score_thresh)
+        self.centerness_weight = float(getattr(model, "centerness_weight", 0.5))
         self.nms_thresh = float(model.nms_thresh)
         self.detections_per_img = int(model.detections_per_img)
         self.topk_candidates = int(model.topk_candidates)
@@ -174,7 +176,7 @@ class ExportableTileDetector(nn.Module):
             "format": _FORMAT, "version": _VERSION, "tile_size": self.tile_size,
             "image_mean": self.image_mean, "image_std": self.image_std, "num_classes": self.num_classes,
             "score_thresh": self.score_thresh, "nms_thresh": self.nms_thresh,
-            "detections_per_img": self.detections_per_img, "topk_candidates": self.topk_candidates,
+            "centerness_weight": self.centerness_weight, "detections_per_img": self.detections_per_img, "topk_candidates": self.topk_candidates,
             "class_names": {str(k): v for k, v in CLASS_NAMES.items()} if self.num_classes == len(CLASS_NAMES)
             else {},
             "inputs": {"images": "float32[B, 3, T, T] in [0, 1]", "image_sizes": "float32[B, 2] valid (h, w)"},
@@ -198,7 +200,7 @@ class ExportableTileDetector(nn.Module):
         feats = list(self.backbone(x).values())
         out = self.head(feats)
         logits, regression, ctrness = out["cls_logits"], out["bbox_regression"], out["bbox_ctrness"]
-        scores_all = torch.sqrt(torch.sigmoid(logits) * torch.sigmoid(ctrness))  # [B, A, C]
+        scores_all = fcos_scores(logits, ctrness, self.centerness_weight)  # [B, A, C]
         c = self.num_classes
         cand_scores, cand_anchor, cand_label = [], [], []
         start = 0

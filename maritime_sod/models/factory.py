@@ -1,6 +1,7 @@
 """Detector factory: small-object FCOS detectors built from scratch, with a preset registry.
 
-Every model returned here is a plain :class:`torchvision.models.detection.FCOS` (the torchvision detection
+Every model returned here is a :class:`SmallObjectFCOS`, a :class:`torchvision.models.detection.FCOS` whose
+only change is how a location's score combines its class and centerness outputs (the torchvision detection
 interface: ``model(list of Tensor[3, h, w] in [0, 1])`` in eval mode returns a list of dicts with ``boxes``
 (Tensor[K, 4] x1, y1, x2, y2 in absolute pixels of the input), ``scores`` (Tensor[K]) and ``labels``
 (LongTensor[K])), set up for tiny objects:
@@ -41,6 +42,8 @@ __all__ = [
     "DEFAULT_PRESET",
     "CLS_LOSSES",
     "quality_focal_loss",
+    "fcos_scores",
+    "SmallObjectFCOS",
 ]
 
 #: Preset used when none is named (the CPU-fast one).
@@ -75,6 +78,12 @@ class DetectorConfig:
             one-hot targets) or ``"quality_focal"`` (the target of a positive location is the IoU of its decoded
             box with its ground-truth box, `quality_focal_loss`, so a better-placed box learns a higher score).
             Inference is the same either way.
+        centerness_weight: ``w`` in a location's score ``sigmoid(cls) ** (1 - w) * sigmoid(ctr) ** w``
+            (`fcos_scores`), in [0, 1]; inference only. 0.5 is torchvision's ``sqrt(cls * ctr)``; 0 ranks by the
+            class output alone. The centerness target of a box a few pixels wide cannot come near 1 at stride 4
+            (no location lies near its centre), so the default product scores such boxes lower than larger ones
+            the model is as sure of; 0 was measured and not kept (``maritime_sod/weights/README.md``, "Scoring
+            without centerness").
     """
 
     backbone: str = "tiny"
@@ -93,6 +102,7 @@ class DetectorConfig:
     image_std: Tuple[float, float, float] = (0.229, 0.224, 0.225)
     channels_last: bool = True
     cls_loss: str = "focal"
+    centerness_weight: float = 0.5
 
     def to_dict(self) -> Dict[str, Any]:
         """Plain dict (tuples as lists) for checkpoints / JSON."""
@@ -131,7 +141,70 @@ def get_detector_config(name: str, **overrides: Any) -> DetectorConfig:
         raise ValueError(f"strides: expected a subset of [4, 8, 16, 32], got {list(cfg.strides)}")
     if cfg.cls_loss not in CLS_LOSSES:
         raise ValueError(f"cls_loss: expected one of {list(CLS_LOSSES)}, got {cfg.cls_loss!r}")
+    check_centerness_weight(cfg.centerness_weight)
     return cfg
+
+
+def check_centerness_weight(value: Any, name: str = "centerness_weight") -> float:
+    """``value`` as a float if it is a number in [0, 1]; otherwise a ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) <= 1.0:
+        raise ValueError(f"{name}: expected a number in [0, 1], got {value!r}")
+    return float(value)
+
+
+def fcos_scores(cls_logits: Tensor, ctr_logits: Tensor, centerness_weight: float = 0.5) -> Tensor:
+    """Scores of FCOS locations: ``sigmoid(cls) ** (1 - w) * sigmoid(ctr) ** w`` with ``w = centerness_weight``.
+
+    Args:
+        cls_logits (Tensor[..., C]): class logits per location.
+        ctr_logits (Tensor[..., 1]): centerness logit per location (broadcast over the classes).
+        centerness_weight: ``w`` in [0, 1]; 0.5 gives torchvision's ``sqrt(sigmoid(cls) * sigmoid(ctr))``
+            (computed that way, so the result is torchvision's to the bit), 0 the class probability alone.
+
+    Returns:
+        Tensor[..., C] in [0, 1].
+    """
+    w = float(centerness_weight)
+    if w == 0.5:
+        return torch.sqrt(torch.sigmoid(cls_logits) * torch.sigmoid(ctr_logits))
+    if w == 0.0:
+        return torch.sigmoid(cls_logits).expand(torch.broadcast_shapes(cls_logits.shape, ctr_logits.shape))
+    log_score = (1.0 - w) * nn.functional.logsigmoid(cls_logits) + w * nn.functional.logsigmoid(ctr_logits)
+    return log_score.exp()
+
+
+class SmallObjectFCOS(FCOS):
+    """torchvision's :class:`FCOS` with the location score of `fcos_scores` (``centerness_weight``, default 0.5:
+    torchvision's own). Training and everything else are torchvision's.
+
+    ``centerness_weight`` is a plain attribute: `load_detector(..., centerness_weight=w)` or setting it on a
+    built model changes how the next calls score.
+    """
+
+    def __init__(self, *args: Any, centerness_weight: float = 0.5, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.centerness_weight = check_centerness_weight(centerness_weight)
+
+    def postprocess_detections(self, head_outputs: Dict[str, List[Tensor]], anchors: List[List[Tensor]],
+                               image_shapes: List[Tuple[int, int]]) -> List[Dict[str, Tensor]]:
+        """torchvision's post-processing (score threshold, top-k per level, decoding, NMS) on the scores of
+        `fcos_scores`. torchvision scores ``sqrt(sigmoid(a) * sigmoid(b))``; the head's outputs are handed to it
+        as ``a, b = logit(p ** (2 - 2w)), logit(q ** 2w)`` with ``p, q`` the class and centerness probabilities,
+        which makes its score ``p ** (1 - w) * q ** w``; ``w = 0.5`` hands them over unchanged."""
+        w = check_centerness_weight(self.centerness_weight)
+        if w != 0.5:
+            def powered(logits: List[Tensor], exponent: float) -> List[Tensor]:
+                # logit(sigmoid(x) ** e) from log-probabilities; e = 0 gives +inf, i.e. probability 1
+                out = []
+                for x in logits:
+                    log_p = exponent * nn.functional.logsigmoid(x)
+                    out.append(log_p - torch.log(-torch.expm1(log_p)))
+                return out
+
+            head_outputs = dict(head_outputs)
+            head_outputs["cls_logits"] = powered(head_outputs["cls_logits"], 2.0 - 2.0 * w)
+            head_outputs["bbox_ctrness"] = powered(head_outputs["bbox_ctrness"], 2.0 * w)
+        return super().postprocess_detections(head_outputs, anchors, image_shapes)
 
 
 class NativeScaleTransform(GeneralizedRCNNTransform):
@@ -315,7 +388,8 @@ def build_detector(name: str = DEFAULT_PRESET, num_classes: int = NUM_CLASSES, *
         **overrides: fields of :class:`DetectorConfig` to change (e.g. ``score_thresh=0.3``).
 
     Returns:
-        A :class:`torchvision.models.detection.FCOS` with a :class:`NativeScaleTransform`; its
+        A :class:`SmallObjectFCOS` (a :class:`torchvision.models.detection.FCOS`) with a
+        :class:`NativeScaleTransform`; its
         ``maritime_sod_config`` attribute holds ``{"preset", "num_classes", "overrides"}`` for checkpoints.
     """
     if not isinstance(num_classes, int) or num_classes < 2:
@@ -335,7 +409,7 @@ def build_detector(name: str = DEFAULT_PRESET, num_classes: int = NUM_CLASSES, *
     backbone = _BackboneWithFPN(trunk, strides, cfg.fpn_channels)
     anchor_gen = AnchorGenerator(tuple((s,) for s in strides), ((1.0,),) * len(strides))
     head = LeanFCOSHead(cfg.fpn_channels, num_classes, cfg.head_convs, cfg.head_norm_groups, cfg.cls_loss)
-    model = FCOS(
+    model = SmallObjectFCOS(
         backbone,
         num_classes,
         anchor_generator=anchor_gen,
@@ -345,6 +419,7 @@ def build_detector(name: str = DEFAULT_PRESET, num_classes: int = NUM_CLASSES, *
         nms_thresh=cfg.nms_thresh,
         detections_per_img=cfg.detections_per_img,
         topk_candidates=cfg.topk_candidates,
+        centerness_weight=cfg.centerness_weight,
     )
     model.transform = NativeScaleTransform(list(cfg.image_mean), list(cfg.image_std), size_divisible=max(strides))
     if cfg.channels_last:

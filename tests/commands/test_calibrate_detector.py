@@ -37,6 +37,25 @@ def test_calibrate_detector_errors(tmp_path, capsys):
     assert "--weights: no such file" in capsys.readouterr().err
 
 
+def test_calibrate_detector_sets_the_centerness_weight(tmp_path, quick_set, capsys):
+    from maritime_sod.models import load_checkpoint
+    from maritime_sod.models.checkpoint import default_weights_path
+
+    src, _ = load_checkpoint(default_weights_path())
+    out = tmp_path / "w0.pt"
+    assert main(["calibrate-detector", "--weights", str(default_weights_path()), "--val", str(quick_set),
+                 "--out", str(out), "--centerness-weight", "0", "--no-progress"]) == 0
+    assert "centerness weight 0;" in capsys.readouterr().out
+    model, ckpt = load_checkpoint(out)
+    assert model.centerness_weight == 0.0 and ckpt["model"]["overrides"]["centerness_weight"] == 0.0
+    assert ckpt["meta"]["operating_threshold"]["num_images"] == 2
+    for a, b in zip(model.state_dict().values(), src.state_dict().values()):  # the weights are unchanged
+        assert torch.equal(a, b)
+    assert main(["calibrate-detector", "--weights", str(default_weights_path()), "--val", str(quick_set),
+                 "--out", str(out), "--centerness-weight", "1.5"]) == 2
+    assert "--centerness-weight: expected a number in [0, 1], got 1.5" in capsys.readouterr().err
+
+
 def test_calibrate_detector_device(tmp_path, quick_set, capsys, monkeypatch):
     import maritime_sod.models.pipeline as pipeline
 

@@ -30,6 +30,17 @@ def test_round_trip_rebuilds_the_model_from_the_file_alone(tmp_path):
     assert load_detector(path, score_thresh=0.5).score_thresh == 0.5
 
 
+def test_the_centerness_weight_travels_with_the_checkpoint_and_can_be_overridden(tmp_path):
+    model = build_detector("fcos_tiny", centerness_weight=0.0, **_SMALL).eval()
+    path = save_checkpoint(tmp_path / "m.pt", model)
+    loaded, ckpt = load_checkpoint(path)
+    assert ckpt["model"]["overrides"]["centerness_weight"] == 0.0 and loaded.centerness_weight == 0.0
+    assert load_detector(path, centerness_weight=0.25).centerness_weight == 0.25
+    with pytest.raises(ValueError, match=r"centerness_weight: expected a number in \[0, 1\], got -1"):
+        load_detector(path, centerness_weight=-1)
+    assert load_detector().centerness_weight == 0.5  # the shipped checkpoint has no override: torchvision's score
+
+
 def test_corrupt_file_error_names_the_file(tmp_path):
     bad = tmp_path / "broken.pt"
     bad.write_bytes(b"this is not a checkpoint")

@@ -89,6 +89,20 @@ def test_wrapper_equals_the_torchvision_model(setup):
         assert bool((scores[i][:-1] >= scores[i][1:]).all())  # sorted
 
 
+@pytest.mark.parametrize("weight", [0.0, 0.25, 0.5])
+def test_wrapper_scores_with_the_models_centerness_weight(setup, weight):
+    model = load_detector(centerness_weight=weight)
+    wrapper = ExportableTileDetector(model).eval()
+    tiles = setup["tiles"][:2]
+    with torch.inference_mode():
+        boxes, scores, labels = wrapper(torch.stack(tiles), torch.full((2, 2), 640.0))
+        ref = model(tiles)
+    for i in range(2):
+        keep = labels[i] >= 0
+        assert_same_detections({"boxes": boxes[i][keep], "scores": scores[i][keep], "labels": labels[i][keep]},
+                               ref[i], atol=1e-5)
+
+
 def test_unused_slots_are_padding():
     # an untrained model with a score threshold no score reaches: every slot is padding
     model = build_detector("fcos_tiny", score_thresh=0.999).eval()

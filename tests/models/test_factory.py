@@ -111,3 +111,71 @@ def test_quality_focal_head_trains_and_keeps_its_setting_in_the_config():
     assert model.maritime_sod_config["overrides"] == {"cls_loss": "quality_focal"}
     with pytest.raises(ValueError, match=r"cls_loss: expected one of \['focal', 'quality_focal'\], got 'iou'"):
         build_detector("fcos_tiny", cls_loss="iou")
+
+
+def test_fcos_scores_by_hand():
+    from maritime_sod.models import fcos_scores
+
+    # class probability 0.8 (logit ln 4), centerness 0.25 (logit -ln 3)
+    cls = torch.tensor([[float(torch.log(torch.tensor(4.0))), 0.0]])
+    ctr = torch.tensor([[-float(torch.log(torch.tensor(3.0)))]])
+    assert fcos_scores(cls, ctr).tolist()[0] == pytest.approx([(0.8 * 0.25) ** 0.5, (0.5 * 0.25) ** 0.5], rel=1e-6)
+    assert fcos_scores(cls, ctr, 0.0).tolist()[0] == pytest.approx([0.8, 0.5], rel=1e-6)
+    assert fcos_scores(cls, ctr, 1.0).tolist()[0] == pytest.approx([0.25, 0.25], rel=1e-6)
+    # w = 1/4: 0.8^0.75 * 0.25^0.25
+    assert float(fcos_scores(cls, ctr, 0.25)[0, 0]) == pytest.approx(0.8 ** 0.75 * 0.25 ** 0.25, rel=1e-6)
+    assert fcos_scores(torch.zeros(0, 6), torch.zeros(0, 1), 0.0).shape == (0, 6)
+
+
+def _one_location_outputs(cls_prob: float, ctr_prob: float):
+    """Head outputs of one image, one level and two locations: location 0 has class 1 at `cls_prob` and centerness
+    `ctr_prob`; everything else is at probability 1e-4."""
+    def logit(p):
+        return float(torch.logit(torch.tensor(p, dtype=torch.float64)))
+
+    cls = torch.full((1, 2, NUM_CLASSES), logit(1e-4))
+    cls[0, 0, 1] = logit(cls_prob)
+    ctr = torch.full((1, 2, 1), logit(1e-4))
+    ctr[0, 0, 0] = logit(ctr_prob)
+    reg = torch.full((1, 2, 4), 0.5)  # distances to the four sides: half the anchor size each
+    anchors = [[torch.tensor([[0.0, 0.0, 4.0, 4.0], [4.0, 0.0, 8.0, 4.0]])]]
+    return {"cls_logits": [cls], "bbox_regression": [reg], "bbox_ctrness": [ctr]}, anchors
+
+
+@pytest.mark.parametrize("weight, expected", [(0.5, (0.9 * 0.36) ** 0.5), (0.0, 0.9),
+                                              (0.25, 0.9 ** 0.75 * 0.36 ** 0.25)])
+def test_the_model_scores_with_its_centerness_weight(weight, expected):
+    from maritime_sod.models import SmallObjectFCOS
+
+    model = build_detector("fcos_tiny", centerness_weight=weight).eval()
+    assert isinstance(model, SmallObjectFCOS) and isinstance(model, FCOS) and model.centerness_weight == weight
+    outputs, anchors = _one_location_outputs(0.9, 0.36)
+    det = model.postprocess_detections(outputs, anchors, [(8, 8)])[0]
+    assert det["labels"].tolist() == [1]  # the other locations' scores stay under score_thresh 0.05
+    assert float(det["scores"][0]) == pytest.approx(expected, rel=1e-5)
+    # the box is the location's anchor (zero regression, normalised by the anchor size)
+    assert det["boxes"][0].tolist() == pytest.approx([0.0, 0.0, 4.0, 4.0], abs=1e-5)
+    # a plain attribute: set it on the built model
+    model.centerness_weight = 0.0
+    assert float(model.postprocess_detections(outputs, anchors, [(8, 8)])[0]["scores"][0]) == pytest.approx(0.9)
+
+
+def test_centerness_weight_1_ignores_the_class():
+    model = build_detector("fcos_tiny", centerness_weight=1.0).eval()
+    outputs, anchors = _one_location_outputs(0.9, 0.36)
+    det = model.postprocess_detections(outputs, anchors, [(8, 8)])[0]
+    # every class of location 0 scores its centerness 0.36 (location 1: 1e-4, under score_thresh)
+    assert sorted(det["labels"].tolist()) == list(range(NUM_CLASSES))
+    assert det["scores"].tolist() == pytest.approx([0.36] * NUM_CLASSES, rel=1e-5)
+
+
+def test_centerness_weight_checks():
+    for bad in (-0.1, 1.5, float("nan"), "0.3", True):
+        with pytest.raises(ValueError, match=r"centerness_weight: expected a number in \[0, 1\], got"):
+            build_detector("fcos_tiny", centerness_weight=bad)
+    model = build_detector("fcos_tiny").eval()
+    assert model.centerness_weight == 0.5  # torchvision's score by default
+    model.centerness_weight = 2.0
+    outputs, anchors = _one_location_outputs(0.9, 0.36)
+    with pytest.raises(ValueError, match=r"centerness_weight: expected a number in \[0, 1\], got 2.0"):
+        model.postprocess_detections(outputs, anchors, [(8, 8)])
