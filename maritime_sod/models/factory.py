@@ -193,18 +193,16 @@ class SmallObjectFCOS(FCOS):
         which makes its score ``p ** (1 - w) * q ** w``; ``w = 0.5`` hands them over unchanged."""
         w = check_centerness_weight(self.centerness_weight)
         if w != 0.5:
-            def powered(logits: List[Tensor], exponent: float) -> List[Tensor]:
-                # logit(sigmoid(x) ** e) from log-probabilities; e = 0 gives +inf, i.e. probability 1
-                out = []
-                for x in logits:
-                    log_p = exponent * nn.functional.logsigmoid(x)
-                    out.append(log_p - torch.log(-torch.expm1(log_p)))
-                return out
-
             head_outputs = dict(head_outputs)
-            head_outputs["cls_logits"] = powered(head_outputs["cls_logits"], 2.0 - 2.0 * w)
-            head_outputs["bbox_ctrness"] = powered(head_outputs["bbox_ctrness"], 2.0 * w)
+            head_outputs["cls_logits"] = [_logit_of_power(x, 2.0 - 2.0 * w) for x in head_outputs["cls_logits"]]
+            head_outputs["bbox_ctrness"] = [_logit_of_power(x, 2.0 * w) for x in head_outputs["bbox_ctrness"]]
         return super().postprocess_detections(head_outputs, anchors, image_shapes)
+
+
+def _logit_of_power(logits: Tensor, exponent: float) -> Tensor:
+    """``logit(sigmoid(logits) ** exponent)``, from log-probabilities (exponent 0: +inf, i.e. probability 1)."""
+    log_p = exponent * nn.functional.logsigmoid(logits)
+    return log_p - torch.log(-torch.expm1(log_p))
 
 
 class NativeScaleTransform(GeneralizedRCNNTransform):

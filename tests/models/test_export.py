@@ -103,6 +103,18 @@ def test_wrapper_scores_with_the_models_centerness_weight(setup, weight):
                                ref[i], atol=1e-5)
 
 
+def test_onnx_scores_with_the_models_centerness_weight(setup, onnx_path):
+    # onnx_path: the shipped model (w = 0.5) exported, which also skips without onnx / onnxruntime
+    model = load_detector(centerness_weight=0.25)
+    path = export_onnx(model, setup["folder"] / "tile_w025.onnx")
+    assert OnnxTileModel(path).meta["centerness_weight"] == 0.25
+    tiles = setup["tiles"][:2]
+    with torch.inference_mode():
+        ref = model(tiles)
+    for got, want in zip(_run(OnnxTileModel(path), tiles), ref):
+        assert_same_detections(got, want, atol=ATOL)
+
+
 def test_unused_slots_are_padding():
     # an untrained model with a score threshold no score reaches: every slot is padding
     model = build_detector("fcos_tiny", score_thresh=0.999).eval()
