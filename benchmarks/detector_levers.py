@@ -38,7 +38,6 @@ swimmer recall at <= 1 false alarm per image. JSON: benchmarks/results/detector_
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
@@ -47,6 +46,7 @@ from typing import Any, Dict, List, Optional
 import torch
 
 from benchmarks._common import machine_info
+from benchmarks.fps_vs_map import add_zoom_args, check_zoom_magnify
 from maritime_sod.data.coco import CocoDetection, load_coco, predictions_to_coco_results
 from maritime_sod.eval import evaluate_coco
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_checkpoint
@@ -54,7 +54,7 @@ from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, p
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD,
                                           FieldDetector, stored_operating_threshold)
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
-from maritime_sod.models.verify import TAKE_BOX_CHOICES, ZoomVerifier, first_look_scales
+from maritime_sod.models.verify import ZoomVerifier, first_look_scales
 from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling.fragments import FragmentFilter
 
@@ -197,15 +197,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--limit", type=int, default=None, help="first N frames of each set")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", type=Path, default=RESULTS / "detector_levers.json")
-    p.add_argument("--zoom-take-box", choices=TAKE_BOX_CHOICES, default=ZoomVerifier.take_box,
-                   help="the zoom verification row's box rule (ZoomVerifier(take_box=...); default "
-                        f"{ZoomVerifier.take_box}, the pipelines')")
-    p.add_argument("--zoom-magnify", type=float, default=ZoomVerifier.magnify, metavar="M",
-                   help="the zoom verification row's magnification (ZoomVerifier(magnify=...), >= 1; default "
-                        f"{ZoomVerifier.magnify:g}, the pipelines')")
+    add_zoom_args(p)  # the settings of the `+ zoom verification` row and of `detect defaults`
     args = p.parse_args(argv)
-    if not (math.isfinite(args.zoom_magnify) and args.zoom_magnify >= 1.0):
-        p.error(f"--zoom-magnify: expected a finite number >= 1, got {args.zoom_magnify:g}")
+    check_zoom_magnify(p, args)
     if args.threads:
         torch.set_num_threads(args.threads)
     from maritime_sod.models.checkpoint import default_weights_path

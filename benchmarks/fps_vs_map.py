@@ -272,13 +272,12 @@ def verifier_from_args(args: argparse.Namespace) -> object:
     return ZoomVerifier(magnify=magnify, take_box=take_box)
 
 
-def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
-    """`--no-verify`, `--zoom-magnify M` and `--zoom-take-box`, shared by this benchmark and `benchmarks.descent`."""
+def add_zoom_args(p: argparse.ArgumentParser) -> None:
+    """`--zoom-magnify M` and `--zoom-take-box`: the zoom verification's settings (this benchmark, `benchmarks.descent`
+    and `benchmarks.detector_levers`; check with `check_zoom_magnify`)."""
     from maritime_sod.models.verify import TAKE_BOX_CHOICES, ZoomVerifier
 
-    p.add_argument("--no-verify", action="store_true",
-                   help=f"no zoom verification in {rows} (default: on, as maritime-sod detect and track)")
-    p.add_argument("--zoom-magnify", type=float, default=1.0, metavar="M",
+    p.add_argument("--zoom-magnify", type=float, default=ZoomVerifier.magnify, metavar="M",
                    help="the zoom verification's magnification of small boxes (ZoomVerifier(magnify=M), >= 1; "
                         "default 1, the pipelines' default: windows of 128 original pixels)")
     p.add_argument("--zoom-take-box", choices=TAKE_BOX_CHOICES, default=ZoomVerifier.take_box,
@@ -288,9 +287,21 @@ def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
                         f"{ZoomVerifier.take_box}, the pipelines' default)")
 
 
-def check_verify_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+def check_zoom_magnify(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """`--zoom-magnify` a finite number >= 1, else `p.error` (exit 2) before any work."""
     if not (math.isfinite(args.zoom_magnify) and args.zoom_magnify >= 1.0):
         p.error(f"--zoom-magnify: expected a finite number >= 1, got {args.zoom_magnify:g}")
+
+
+def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
+    """`--no-verify` and `add_zoom_args`'s options, shared by this benchmark and `benchmarks.descent`."""
+    p.add_argument("--no-verify", action="store_true",
+                   help=f"no zoom verification in {rows} (default: on, as maritime-sod detect and track)")
+    add_zoom_args(p)
+
+
+def check_verify_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    check_zoom_magnify(p, args)
     if args.no_verify and args.zoom_magnify != 1.0:
         p.error(f"--zoom-magnify: applies to the zoom verification, which --no-verify turns off (got "
                 f"--zoom-magnify {args.zoom_magnify:g} with --no-verify)")

@@ -41,9 +41,9 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from ..checkpoint_io import read_checkpoint, write_checkpoint
-    from ..models.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
-    from ..models.factory import check_centerness_weight
+    from ..models.checkpoint import CHECKPOINT_FORMAT, load_detector
     from ..models.pipeline import calibrate_operating_threshold
+    from ..validation import check_fraction
     from ._common import resolve_device
 
     for name, path in (("--weights", args.weights), ("--val", args.val)):
@@ -52,22 +52,20 @@ def run(args: argparse.Namespace) -> int:
     if args.max_images is not None and args.max_images < 1:
         raise ValueError(f"--max-images: expected an int >= 1, got {args.max_images}")
     if args.centerness_weight is not None:
-        check_centerness_weight(args.centerness_weight, "--centerness-weight")
+        check_fraction("--centerness-weight", args.centerness_weight, what="a number in [0, 1]")
     device = None if args.device is None else resolve_device(args.device)
     ckpt = read_checkpoint(Path(args.weights), CHECKPOINT_FORMAT)
     weights = args.weights
-    if args.centerness_weight is not None:
-        model, _ = load_checkpoint(args.weights, device=device)
-        model.centerness_weight = float(args.centerness_weight)
+    if args.centerness_weight is not None:  # the pipeline scores with it; the written checkpoint keeps it
+        weights = load_detector(args.weights, device=device, centerness_weight=args.centerness_weight)
         ckpt.setdefault("model", {}).setdefault("overrides", {})["centerness_weight"] = float(args.centerness_weight)
-        weights = model
     result = calibrate_operating_threshold(weights, args.val, image_dir=args.images,
                                            max_images=args.max_images, progress=not args.no_progress,
                                            device=device)
     ckpt.setdefault("meta", {})["operating_threshold"] = result
     write_checkpoint(Path(args.out), ckpt)
     weight = ckpt.get("model", {}).get("overrides", {}).get("centerness_weight", 0.5)
-    print(f"centerness weight {weight:g}; operating threshold {result['threshold']:.3f}: precision {result['precision']:.3f}, recall "
-          f"{result['recall']:.3f}, F1 {result['f1']:.3f}, {result['boxes_per_object']:.2f} boxes per object on "
+    print(f"centerness weight {weight:g}; operating threshold {result['threshold']:.3f}: precision "
+          f"{result['precision']:.3f}, recall {result['recall']:.3f}, F1 {result['f1']:.3f}, {result['boxes_per_object']:.2f} boxes per object on "
           f"{result['num_images']} frames ({result['num_gt']} objects); wrote {args.out}")
     return 0

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from ..classes import CLASS_NAMES, NUM_CLASSES
-from .factory import DEFAULT_PRESET, build_detector, check_centerness_weight
+from .factory import DEFAULT_PRESET, build_detector
 
 __all__ = ["save_checkpoint", "load_checkpoint", "load_detector", "default_weights_path", "average_checkpoints",
            "CHECKPOINT_FORMAT"]
@@ -140,9 +140,7 @@ def load_detector(path: Optional[PathLike] = None, device: Optional[Union[str, t
     for k, v in overrides.items():
         if k not in allowed:
             raise ValueError(f"overrides: expected some of {list(allowed)}, got {k!r}")
-        if k == "centerness_weight":
-            v = check_centerness_weight(v)
-        setattr(model, k, v)
+        setattr(model, k, v)  # centerness_weight: checked by SmallObjectFCOS
     return model
 
 

@@ -176,7 +176,8 @@ class ExportableTileDetector(nn.Module):
             "format": _FORMAT, "version": _VERSION, "tile_size": self.tile_size,
             "image_mean": self.image_mean, "image_std": self.image_std, "num_classes": self.num_classes,
             "score_thresh": self.score_thresh, "nms_thresh": self.nms_thresh,
-            "centerness_weight": self.centerness_weight, "detections_per_img": self.detections_per_img, "topk_candidates": self.topk_candidates,
+            "centerness_weight": self.centerness_weight, "detections_per_img": self.detections_per_img,
+            "topk_candidates": self.topk_candidates,
             "class_names": {str(k): v for k, v in CLASS_NAMES.items()} if self.num_classes == len(CLASS_NAMES)
             else {},
             "inputs": {"images": "float32[B, 3, T, T] in [0, 1]", "image_sizes": "float32[B, 2] valid (h, w)"},

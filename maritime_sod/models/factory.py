@@ -31,6 +31,7 @@ from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork
 
 from ..classes import NUM_CLASSES
 from ..registry import Registry
+from ..validation import check_fraction
 
 __all__ = [
     "DetectorConfig",
@@ -141,15 +142,12 @@ def get_detector_config(name: str, **overrides: Any) -> DetectorConfig:
         raise ValueError(f"strides: expected a subset of [4, 8, 16, 32], got {list(cfg.strides)}")
     if cfg.cls_loss not in CLS_LOSSES:
         raise ValueError(f"cls_loss: expected one of {list(CLS_LOSSES)}, got {cfg.cls_loss!r}")
-    check_centerness_weight(cfg.centerness_weight)
+    _check_centerness_weight(cfg.centerness_weight)
     return cfg
 
 
-def check_centerness_weight(value: Any, name: str = "centerness_weight") -> float:
-    """``value`` as a float if it is a number in [0, 1]; otherwise a ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) <= 1.0:
-        raise ValueError(f"{name}: expected a number in [0, 1], got {value!r}")
-    return float(value)
+def _check_centerness_weight(value: Any) -> float:
+    return check_fraction("centerness_weight", value, what="a number in [0, 1]")
 
 
 def fcos_scores(cls_logits: Tensor, ctr_logits: Tensor, centerness_weight: float = 0.5) -> Tensor:
@@ -167,42 +165,42 @@ def fcos_scores(cls_logits: Tensor, ctr_logits: Tensor, centerness_weight: float
     w = float(centerness_weight)
     if w == 0.5:
         return torch.sqrt(torch.sigmoid(cls_logits) * torch.sigmoid(ctr_logits))
-    if w == 0.0:
-        return torch.sigmoid(cls_logits).expand(torch.broadcast_shapes(cls_logits.shape, ctr_logits.shape))
-    log_score = (1.0 - w) * nn.functional.logsigmoid(cls_logits) + w * nn.functional.logsigmoid(ctr_logits)
-    return log_score.exp()
+    return ((1.0 - w) * nn.functional.logsigmoid(cls_logits) + w * nn.functional.logsigmoid(ctr_logits)).exp()
 
 
 class SmallObjectFCOS(FCOS):
     """torchvision's :class:`FCOS` with the location score of `fcos_scores` (``centerness_weight``, default 0.5:
     torchvision's own). Training and everything else are torchvision's.
 
-    ``centerness_weight`` is a plain attribute: `load_detector(..., centerness_weight=w)` or setting it on a
-    built model changes how the next calls score.
+    ``centerness_weight`` is a checked attribute (a ValueError unless a number in [0, 1]):
+    `load_detector(..., centerness_weight=w)` or setting it on a built model changes how the next calls score.
     """
 
     def __init__(self, *args: Any, centerness_weight: float = 0.5, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.centerness_weight = check_centerness_weight(centerness_weight)
+        self.centerness_weight = centerness_weight
+
+    @property
+    def centerness_weight(self) -> float:
+        return self._centerness_weight
+
+    @centerness_weight.setter
+    def centerness_weight(self, value: float) -> None:
+        self._centerness_weight = _check_centerness_weight(value)
 
     def postprocess_detections(self, head_outputs: Dict[str, List[Tensor]], anchors: List[List[Tensor]],
                                image_shapes: List[Tuple[int, int]]) -> List[Dict[str, Tensor]]:
         """torchvision's post-processing (score threshold, top-k per level, decoding, NMS) on the scores of
-        `fcos_scores`. torchvision scores ``sqrt(sigmoid(a) * sigmoid(b))``; the head's outputs are handed to it
-        as ``a, b = logit(p ** (2 - 2w)), logit(q ** 2w)`` with ``p, q`` the class and centerness probabilities,
-        which makes its score ``p ** (1 - w) * q ** w``; ``w = 0.5`` hands them over unchanged."""
-        w = check_centerness_weight(self.centerness_weight)
+        `fcos_scores`. torchvision scores ``sqrt(sigmoid(a) * sigmoid(b))``: with ``w != 0.5`` it is handed
+        ``a = logit(score ** 2)`` and ``b = +inf`` (probability 1), so its score is `fcos_scores`'s; ``w = 0.5``
+        hands the head's outputs over unchanged."""
+        w = self.centerness_weight
         if w != 0.5:
+            scores = [fcos_scores(c, t, w) for c, t in zip(head_outputs["cls_logits"], head_outputs["bbox_ctrness"])]
             head_outputs = dict(head_outputs)
-            head_outputs["cls_logits"] = [_logit_of_power(x, 2.0 - 2.0 * w) for x in head_outputs["cls_logits"]]
-            head_outputs["bbox_ctrness"] = [_logit_of_power(x, 2.0 * w) for x in head_outputs["bbox_ctrness"]]
+            head_outputs["cls_logits"] = [torch.logit(s.square()) for s in scores]
+            head_outputs["bbox_ctrness"] = [torch.full_like(t, float("inf")) for t in head_outputs["bbox_ctrness"]]
         return super().postprocess_detections(head_outputs, anchors, image_shapes)
-
-
-def _logit_of_power(logits: Tensor, exponent: float) -> Tensor:
-    """``logit(sigmoid(logits) ** exponent)``, from log-probabilities (exponent 0: +inf, i.e. probability 1)."""
-    log_p = exponent * nn.functional.logsigmoid(logits)
-    return log_p - torch.log(-torch.expm1(log_p))
 
 
 class NativeScaleTransform(GeneralizedRCNNTransform):

@@ -175,7 +175,8 @@ def test_centerness_weight_checks():
             build_detector("fcos_tiny", centerness_weight=bad)
     model = build_detector("fcos_tiny").eval()
     assert model.centerness_weight == 0.5  # torchvision's score by default
-    model.centerness_weight = 2.0
-    outputs, anchors = _one_location_outputs(0.9, 0.36)
     with pytest.raises(ValueError, match=r"centerness_weight: expected a number in \[0, 1\], got 2.0"):
-        model.postprocess_detections(outputs, anchors, [(8, 8)])
+        model.centerness_weight = 2.0  # checked when set, so a bad value never reaches a forward pass
+    assert model.centerness_weight == 0.5
+    with pytest.raises(ValueError, match=r"centerness_weight: expected a number in \[0, 1\], got 1.5"):
+        get_detector_config("fcos_tiny", centerness_weight=1.5)
