@@ -49,6 +49,12 @@ def register(subparsers) -> argparse.ArgumentParser:
                            "native and DSS-scaled tiles; default none)")
     data.add_argument("--synthetic-workers", type=positive_int, default=2, metavar="N",
                       help="with --synthetic: processes that render the frames (default 2)")
+    data.add_argument("--synthetic-flights", type=int, default=0, metavar="N",
+                      help="with --synthetic: also train on the frames of N synthetic flights (sweeps, descents and "
+                           "a hover in the M210 cameras, MP4-compressed; maritime_sod.data.synthetic.flight_frames; "
+                           "training split only; default 0)")
+    data.add_argument("--synthetic-flight-every", type=positive_int, default=1, metavar="K",
+                      help="with --synthetic-flights: every K-th frame of each flight (default 1: all)")
     data.add_argument("--empty-share", type=float, default=None, metavar="F",
                       help="with --synthetic: empty tiles up to this share of the set, hard negatives first "
                            "(default: 15 %% of the empty tiles)")
@@ -110,6 +116,10 @@ def run(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"{name}: no such file {path!r}")
     if not args.train and not args.synthetic:
         raise ValueError("--train: expected a COCO annotation file (or --synthetic DIR), got none")
+    if args.synthetic_flights < 0:
+        raise ValueError(f"--synthetic-flights: expected an int >= 0, got {args.synthetic_flights}")
+    if args.synthetic_flights and not args.synthetic:
+        raise ValueError(f"--synthetic-flights {args.synthetic_flights}: expected --synthetic DIR as well, got none")
     if args.device is not None:
         resolve_device(args.device)
     if args.resume and args.init:
@@ -150,7 +160,8 @@ def _run(args: argparse.Namespace, started: float, command: str) -> int:
         with rank0_first("train-detector: synthetic data"):  # torchrun: rank 0 generates, the others reuse
             sets = prepare_synthetic_data(args.synthetic, seed=args.seed, show_progress=not args.no_progress,
                                           num_train=args.synthetic_images, scales=args.synthetic_scales,
-                                          empty_share=args.empty_share, workers=args.synthetic_workers)
+                                          empty_share=args.empty_share, workers=args.synthetic_workers,
+                                          flights=args.synthetic_flights, flight_every=args.synthetic_flight_every)
         train_json, val_json = str(sets["train"]), str(sets["val"])
         test_json = test_json or str(sets["test"])
     if not train_json:

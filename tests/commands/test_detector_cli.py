@@ -123,6 +123,9 @@ def test_train_detector_cls_loss_is_stored_and_kept_on_resume(toy_coco, tmp_path
 @pytest.mark.parametrize("flag, value, message", [
     ("--workers", "-1", "--workers: expected an int >= 0, got -1"),
     ("--synthetic-workers", "0", "argument --synthetic-workers: expected a positive integer, got '0'"),
+    ("--synthetic-flights", "-2", "--synthetic-flights: expected an int >= 0, got -2"),
+    ("--synthetic-flights", "3", "--synthetic-flights 3: expected --synthetic DIR as well, got none"),
+    ("--synthetic-flight-every", "0", "argument --synthetic-flight-every: expected a positive integer, got '0'"),
 ])
 def test_train_detector_worker_counts_are_checked(toy_coco, tmp_path, capsys, flag, value, message):
     rc = main(["train-detector", "--train", str(toy_coco), "--out", str(tmp_path / "w.pt"), flag, value])

@@ -1,0 +1,209 @@
+"""Frames of synthetic flights as a COCO detection set: training data in the video domain.
+
+The still renderer (`generate_dataset`) draws each frame alone and JPEG-compresses it. What the tracker and the
+descent benchmark see instead are frames of a *flight* (`maritime_sod.data.synthetic.flight`): one sea moving
+under the camera, objects seen over many frames at slowly changing sizes, and the MP4 encoding as the compression.
+`flight_frames_coco` turns a written flight into COCO images and annotations that `tile_coco_dataset` and the
+trainer read like any other set:
+
+* every `every`-th frame of `flight.mp4` decoded with OpenCV (what `maritime-sod track` reads) and written as a
+  JPEG (quality `FLIGHT_JPEG_QUALITY`, so the MP4's artefacts dominate);
+* the boxes of `truth.csv` (the tight box of each visible object's drawn mask, `visible == 1`), with each object's
+  `kind` as in the still sets;
+* the frame's meta from `flight.srt` in the raw SeaDronesSee keys of the still sets:
+  `height_above_takeoff(meter)` (the SRT's relative altitude) and `gimbal_pitch(degrees)` (90 = nadir, the
+  SeaDronesSee sign, i.e. minus DJI's pitch), and `source` the flight's camera, so scale policies such as
+  `dss_v2` size the frame as the altitude-aware inference does.
+
+`training_flights(n, seed)` is the schedule `prepare_synthetic_data(..., flights=n)` renders (scenario, camera,
+seed per flight); its seeds start at `TRAINING_FLIGHT_SEED_BASE`, away from the benchmark flights' seeds
+(`python -m benchmarks.descent`: test flight seed 0, validation flights seeds 1-4).
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Dict, List, NamedTuple, Optional, Sequence, Union
+
+import cv2
+
+from ...classes import coco_categories
+from ...outputs import atomic_write_bytes
+from ...validation import check_int, check_positive_int
+
+__all__ = ["FLIGHT_JPEG_QUALITY", "TRAINING_FLIGHT_SEED_BASE", "TRAINING_FLIGHT_SCHEDULE", "TRAINING_FLIGHT_FRAMES",
+           "TrainingFlight", "training_flights", "flight_frames_coco", "merge_coco"]
+
+PathLike = Union[str, Path]
+
+#: JPEG quality of the written flight frames (high: the MP4 encoding is the frames' compression).
+FLIGHT_JPEG_QUALITY = 95
+#: First seed of the training flights: `TRAINING_FLIGHT_SEED_BASE + 100 * seed + k` for flight k of data seed
+#: `seed` (the benchmark flights use seeds 0-4).
+TRAINING_FLIGHT_SEED_BASE = 1000
+#: (scenario, camera) of training flight k: entry k modulo its length. Sweeps and descents in both M210 cameras
+#: (the tracking and descent benchmarks' flights), then a hover (boat, life ring, buoy beside two swimmers).
+TRAINING_FLIGHT_SCHEDULE = (("sweep", "dji_m210_1080p"), ("descent", "dji_m210_4k"), ("sweep", "dji_m210_4k"),
+                            ("descent", "dji_m210_1080p"), ("hover", "dji_m210_1080p"))
+#: Frames rendered per training flight, by scenario (the path is the flight's whatever the number: fewer frames
+#: are larger steps along it).
+TRAINING_FLIGHT_FRAMES: Dict[str, int] = {"sweep": 60, "descent": 30, "hover": 20}
+
+
+class TrainingFlight(NamedTuple):
+    """One flight of `training_flights`: `plan_flight(scenario, frames=frames, seed=seed, camera=camera)`."""
+
+    index: int
+    scenario: str
+    camera: str
+    seed: int
+    frames: int
+
+    @property
+    def name(self) -> str:
+        """Folder / file-name stem: ``flight03_sweep_dji_m210_4k_s2403``."""
+        return f"flight{self.index:02d}_{self.scenario}_{self.camera}_s{self.seed}"
+
+
+def training_flights(count: int, seed: int = 0) -> List[TrainingFlight]:
+    """The first `count` training flights of data seed `seed` (scenario and camera from
+    `TRAINING_FLIGHT_SCHEDULE`, frames from `TRAINING_FLIGHT_FRAMES`, seed `TRAINING_FLIGHT_SEED_BASE + 100 * seed +
+    k`). `count` 0 gives none."""
+    count = check_int("flights", count, minimum=0, what="a non-negative int")
+    seed = check_int("seed", seed, minimum=0, what="a non-negative int")
+    out = []
+    for k in range(count):
+        scenario, camera = TRAINING_FLIGHT_SCHEDULE[k % len(TRAINING_FLIGHT_SCHEDULE)]
+        out.append(TrainingFlight(k, scenario, camera, TRAINING_FLIGHT_SEED_BASE + 100 * seed + k,
+                                  TRAINING_FLIGHT_FRAMES[scenario]))
+    return out
+
+
+def _read_truth(path: Path) -> Dict[int, List[dict]]:
+    """truth.csv -> {frame: [{category_id, kind, box (x1, y1, x2, y2)}]} for the visible objects."""
+    per_frame: Dict[int, List[dict]] = {}
+    with open(path, newline="") as fh:
+        for line, row in enumerate(csv.DictReader(fh), start=2):
+            try:
+                frame = int(row["frame"])
+                if int(row["visible"]) != 1:
+                    continue
+                box = [float(row[k]) for k in ("x1", "y1", "x2", "y2")]
+                per_frame.setdefault(frame, []).append(
+                    {"category_id": int(row["category_id"]), "kind": row["kind"], "box": box,
+                     "area": float(row["area"])})
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"{path}, line {line}: not a flight truth row ({exc})") from None
+    return per_frame
+
+
+def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1, first_image_id: int = 1,
+                       first_annotation_id: int = 1, prefix: Optional[str] = None) -> dict:
+    """Write every `every`-th frame of a written flight as a JPEG and return the frames as a COCO dict.
+
+    Args:
+        flight_dir: a folder written by `maritime_sod.data.synthetic.flight.write_flight` (`flight.json`,
+            `flight.mp4`, `flight.srt`, `truth.csv`).
+        image_dir: where the JPEGs go (created), named `<prefix>_<frame:05d>.jpg`; an existing file of that name
+            is replaced (atomically).
+        every: keep frames 1, 1 + every, 1 + 2 * every, ... (1: all).
+        first_image_id, first_annotation_id: ids of the first image / annotation (to append to another set).
+        prefix: file-name stem (default the flight folder's name).
+
+    Returns:
+        {"images", "annotations", "categories"}: images with `file_name`, `width`, `height`, `source` (the
+        flight's camera), `meta` (raw SeaDronesSee keys, see the module docstring), `flight` and `frame`;
+        annotations with `bbox` (x, y, w, h pixels), `category_id`, `kind`, `area` (mask pixels), `iscrowd` 0.
+
+    Raises:
+        FileNotFoundError: a flight file is missing; ValueError: a bad argument, or the video, SRT and truth
+        disagree (frame counts, frame size), naming the file.
+    """
+    import json
+
+    from ...telemetry import read_srt
+
+    flight_dir = Path(flight_dir)
+    every = check_positive_int("every", every)
+    first_image_id = check_positive_int("first_image_id", first_image_id)
+    first_annotation_id = check_positive_int("first_annotation_id", first_annotation_id)
+    files = {name: flight_dir / name for name in ("flight.json", "flight.mp4", "flight.srt", "truth.csv")}
+    for path in files.values():
+        if not path.is_file():
+            raise FileNotFoundError(f"flight_dir: {str(path)!r} is missing (not a folder written by write_flight)")
+    meta = json.loads(files["flight.json"].read_text())
+    width, height, camera = int(meta["width"]), int(meta["height"]), str(meta["camera"])
+    records = read_srt(files["flight.srt"])
+    truth = _read_truth(files["truth.csv"])
+    prefix = flight_dir.name if prefix is None else str(prefix)
+    image_dir = Path(image_dir)
+    image_dir.mkdir(parents=True, exist_ok=True)
+
+    images: List[dict] = []
+    annotations: List[dict] = []
+    cap = cv2.VideoCapture(str(files["flight.mp4"]))
+    if not cap.isOpened():
+        raise ValueError(f"flight_dir: OpenCV cannot open {str(files['flight.mp4'])!r}")
+    try:
+        frame = 0
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            frame += 1
+            if (frame - 1) % every:
+                continue
+            if bgr.shape[:2] != (height, width):
+                raise ValueError(f"{files['flight.mp4']}: frame {frame} is {bgr.shape[1]}x{bgr.shape[0]}, "
+                                 f"flight.json says {width}x{height}")
+            if frame > len(records):
+                raise ValueError(f"{files['flight.srt']}: {len(records)} records, the video has frame {frame}")
+            rec = records[frame - 1]
+            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, FLIGHT_JPEG_QUALITY])
+            if not ok:
+                raise RuntimeError(f"JPEG encoding failed for frame {frame} of {files['flight.mp4']}")
+            name = f"{prefix}_{frame:05d}.jpg"
+            atomic_write_bytes(image_dir / name, buf.tobytes())
+            image_id = first_image_id + len(images)
+            pitch = None if rec.gimbal_pitch_deg is None else -float(rec.gimbal_pitch_deg)
+            images.append({"id": image_id, "file_name": name, "width": width, "height": height, "source": camera,
+                           "sea_condition": meta.get("sea_condition"), "flight": prefix, "frame": frame,
+                           "meta": {"height_above_takeoff(meter)": rec.rel_altitude_m,
+                                    "gimbal_pitch(degrees)": pitch,
+                                    "sea_condition": meta.get("sea_condition")}})
+            for obj in truth.get(frame, []):
+                x1, y1, x2, y2 = obj["box"]
+                annotations.append({"id": first_annotation_id + len(annotations), "image_id": image_id,
+                                    "category_id": obj["category_id"], "bbox": [x1, y1, x2 - x1, y2 - y1],
+                                    "area": obj["area"], "iscrowd": 0, "kind": obj["kind"]})
+    finally:
+        cap.release()
+    if frame == 0:
+        raise ValueError(f"{files['flight.mp4']}: no frame could be decoded")
+    if frame != len(records):
+        raise ValueError(f"{files['flight.srt']}: {len(records)} records for {frame} video frames")
+    return {"images": images, "annotations": annotations, "categories": coco_categories()}
+
+
+def merge_coco(base: dict, extra: Sequence[dict]) -> dict:
+    """`base` (a COCO dict) with the images and annotations of each of `extra` appended, their ids renumbered
+    after the largest of `base`'s (image references follow). `base` is not changed."""
+    out = dict(base)
+    images = list(base.get("images", []))
+    annotations = list(base.get("annotations", []))
+    next_image = max((im["id"] for im in images), default=0) + 1
+    next_ann = max((a["id"] for a in annotations), default=0) + 1
+    for part in extra:
+        ids = {}
+        for im in part.get("images", []):
+            ids[im["id"]] = next_image
+            images.append(dict(im, id=next_image))
+            next_image += 1
+        for a in part.get("annotations", []):
+            if a["image_id"] not in ids:
+                raise ValueError(f"extra: annotation {a.get('id')!r} refers to image {a['image_id']!r}, which its "
+                                 "set does not have")
+            annotations.append(dict(a, id=next_ann, image_id=ids[a["image_id"]]))
+            next_ann += 1
+    out["images"], out["annotations"] = images, annotations
+    return out

@@ -1,0 +1,146 @@
+"""maritime_sod.data.synthetic.flight_frames: flight frames as a COCO set (boxes, meta, decoded MP4 frames), the
+training flight schedule, merging sets, and prepare_synthetic_data(flights=...)."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from maritime_sod.data.synthetic import flight as flight_mod
+from maritime_sod.data.synthetic import flight_frames as ff
+from maritime_sod.data.synthetic.flight import plan_flight, write_flight
+
+SIZE = (320, 180)
+
+
+@pytest.fixture(scope="module")
+def hover(tmp_path_factory):
+    """A 5-frame hover (50 m, nadir) and the truth each frame was rendered with."""
+    folder = tmp_path_factory.mktemp("flight") / "hover"
+    seen = {}
+
+    def keep(frame):
+        seen[frame.pose.frame] = (frame.image.copy(), [(t.category_id, t.kind, t.box, t.area) for t in frame.truth])
+
+    write_flight(plan_flight("hover", frames=5, seed=3, size=SIZE), folder, on_frame=keep)
+    return folder, seen
+
+
+def test_every_other_frame_with_its_boxes_and_meta(hover, tmp_path):
+    folder, seen = hover
+    coco = ff.flight_frames_coco(folder, tmp_path / "img", every=2, first_image_id=7, first_annotation_id=3)
+    assert [im["frame"] for im in coco["images"]] == [1, 3, 5]
+    assert [im["id"] for im in coco["images"]] == [7, 8, 9]
+    im = coco["images"][1]
+    assert im["file_name"] == "hover_00003.jpg" and (im["width"], im["height"]) == SIZE
+    assert im["source"] == "dji_m210_1080p"
+    # hover: 50 m, DJI pitch -90 -> SeaDronesSee's 90 (nadir)
+    assert im["meta"]["height_above_takeoff(meter)"] == 50.0 and im["meta"]["gimbal_pitch(degrees)"] == 90.0
+    expected = []
+    for frame, image_id in ((1, 7), (3, 8), (5, 9)):
+        for cat, kind, box, area in seen[frame][1]:
+            if box is not None:  # visible objects only, x1 y1 x2 y2 -> x y w h
+                expected.append((image_id, cat, kind, [box[0], box[1], box[2] - box[0], box[3] - box[1]],
+                                 float(area)))
+    got = [(a["image_id"], a["category_id"], a["kind"], a["bbox"], a["area"]) for a in coco["annotations"]]
+    assert got == expected and len(got) > 0
+    assert [a["id"] for a in coco["annotations"]] == list(range(3, 3 + len(got)))
+    assert {c["name"] for c in coco["categories"]} >= {"swimmer", "boat", "buoy"}
+
+
+def test_frames_are_the_decoded_video_not_the_raw_render(hover, tmp_path):
+    folder, seen = hover
+    coco = ff.flight_frames_coco(folder, tmp_path, every=1, prefix="p")
+    assert [im["file_name"] for im in coco["images"]] == [f"p_{k:05d}.jpg" for k in range(1, 6)]
+    jpg = cv2.cvtColor(cv2.imread(str(tmp_path / "p_00004.jpg")), cv2.COLOR_BGR2RGB).astype(np.float64)
+    raw = seen[4][0].astype(np.float64)
+    cap = cv2.VideoCapture(str(folder / "flight.mp4"))
+    for _ in range(4):
+        ok, bgr = cap.read()
+    cap.release()
+    mp4 = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float64)
+    assert np.abs(jpg - mp4).mean() < np.abs(jpg - raw).mean()  # the MP4's frame, re-encoded at quality 95
+    assert np.abs(jpg - raw).mean() < 10.0  # and still the same picture
+
+
+def test_errors_name_the_argument_and_file(hover, tmp_path):
+    folder, _ = hover
+    with pytest.raises(ValueError, match="every: expected a positive int, got 0"):
+        ff.flight_frames_coco(folder, tmp_path, every=0)
+    with pytest.raises(FileNotFoundError, match="flight.srt' is missing"):
+        broken = tmp_path / "broken"
+        broken.mkdir()
+        for name in ("flight.json", "flight.mp4", "truth.csv"):
+            (broken / name).write_bytes((folder / name).read_bytes())
+        ff.flight_frames_coco(broken, tmp_path / "img")
+    short = tmp_path / "short"
+    short.mkdir()
+    for name in ("flight.json", "flight.mp4", "truth.csv"):
+        (short / name).write_bytes((folder / name).read_bytes())
+    text = (folder / "flight.srt").read_text().strip().split("\n\n")
+    (short / "flight.srt").write_text("\n\n".join(text[:3]) + "\n")
+    with pytest.raises(ValueError, match="flight.srt: 3 records, the video has frame 4"):
+        ff.flight_frames_coco(short, tmp_path / "img")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for name in ("flight.json", "flight.mp4", "flight.srt"):
+        (bad / name).write_bytes((folder / name).read_bytes())
+    lines = (folder / "truth.csv").read_text().splitlines()
+    (bad / "truth.csv").write_text("\n".join(lines[:2] + ["1,0.0,x"]) + "\n")
+    with pytest.raises(ValueError, match="truth.csv, line 3: not a flight truth row"):
+        ff.flight_frames_coco(bad, tmp_path / "img")
+
+
+def test_training_flight_schedule():
+    fl = ff.training_flights(7, seed=14)
+    assert [f.seed for f in fl] == [2400, 2401, 2402, 2403, 2404, 2405, 2406]  # 1000 + 100 * 14 + k
+    assert [(f.scenario, f.camera) for f in fl[:5]] == list(ff.TRAINING_FLIGHT_SCHEDULE)
+    assert (fl[5].scenario, fl[5].camera, fl[5].frames) == ("sweep", "dji_m210_1080p", 60)
+    assert fl[1].frames == 30 and fl[4].frames == 20
+    assert fl[2].name == "flight02_sweep_dji_m210_4k_s2402"
+    assert ff.training_flights(0) == []
+    assert min(f.seed for f in ff.training_flights(20, seed=0)) == 1000  # never a benchmark flight's seed 0-4
+    with pytest.raises(ValueError, match="flights: expected a non-negative int, got -1"):
+        ff.training_flights(-1)
+
+
+def test_merge_coco_renumbers_after_the_base():
+    base = {"info": {"a": 1}, "images": [{"id": 4, "file_name": "a.jpg"}],
+            "annotations": [{"id": 10, "image_id": 4}]}
+    extra = {"images": [{"id": 1, "file_name": "f1.jpg"}, {"id": 2, "file_name": "f2.jpg"}],
+             "annotations": [{"id": 1, "image_id": 2}, {"id": 2, "image_id": 2}, {"id": 3, "image_id": 1}]}
+    out = ff.merge_coco(base, [extra])
+    assert [(im["id"], im["file_name"]) for im in out["images"]] == [(4, "a.jpg"), (5, "f1.jpg"), (6, "f2.jpg")]
+    assert [(a["id"], a["image_id"]) for a in out["annotations"]] == [(10, 4), (11, 6), (12, 6), (13, 5)]
+    assert out["info"] == {"a": 1} and len(base["images"]) == 1 and extra["images"][0]["id"] == 1
+    with pytest.raises(ValueError, match="annotation 7 refers to image 9"):
+        ff.merge_coco(base, [{"images": [], "annotations": [{"id": 7, "image_id": 9}]}])
+
+
+def test_prepare_adds_flight_frames_to_the_training_split_only(tmp_path, monkeypatch):
+    from maritime_sod.data.synthetic import generate_dataset
+    from maritime_sod.data.synthetic.prepare import prepare_synthetic_data
+
+    root = tmp_path / "synth"
+    generate_dataset(root / "train_full", recipe="quick", seed=1, num_images=3)
+    (root / "test").mkdir()
+    (root / "test" / "annotations.json").write_text("{}")  # present: not generated here
+    monkeypatch.setattr(ff, "training_flights",
+                        lambda n, seed: [ff.TrainingFlight(0, "hover", "dji_m210_1080p", 1000 + 100 * seed, 3)][:n])
+    small = plan_flight
+    monkeypatch.setattr(flight_mod, "plan_flight", lambda *a, **k: small(*a, size=SIZE, **k))
+    sets = prepare_synthetic_data(root, seed=1, val_fraction=0.34, flights=1, show_progress=False)
+    assert sets["train"].parent.name == "tiles_train_flights1_every1"
+    merged = json.loads((root / "splits" / "train_flights1_every1.json").read_text())
+    plain = json.loads((root / "splits" / "train.json").read_text())
+    names = [im["file_name"] for im in merged["images"]]
+    assert names[:len(plain["images"])] == [im["file_name"] for im in plain["images"]]
+    assert names[len(plain["images"]):] == [f"flight00_hover_dji_m210_1080p_s1100_{k:05d}.jpg" for k in (1, 2, 3)]
+    assert all((root / "train_full" / "images" / n).is_file() for n in names)
+    assert (root / "flights" / "flight00_hover_dji_m210_1080p_s1100" / "flight.mp4").is_file()
+    tiles = json.loads(sets["train"].read_text())
+    assert any(im["file_name"].startswith("flight00_") for im in tiles["images"])
+    val = json.loads(sets["val"].read_text())
+    assert not any(im["file_name"].startswith("flight") for im in val["images"])  # validation stays stills
+    with pytest.raises(ValueError, match="flight_every: expected a positive int, got 0"):
+        prepare_synthetic_data(root, flights=1, flight_every=0)
