@@ -45,7 +45,6 @@ than the shipped ones: `runs/descent_<what differs>/`, see `default_out_dir`; `-
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -100,14 +99,13 @@ def ensure_flight(scenario: str, frames: int, seed: int, camera: str, size, cach
 
 def _ground_truth(folder: Path) -> Tuple[np.ndarray, Dict[int, int], Dict[Tuple[int, int], Tuple[float, float]]]:
     """gt rows (frame, id, x1, y1, x2, y2, conf), object id -> class, (frame, id) -> (lat, lon)."""
+    from maritime_sod.data.synthetic.flight import read_truth
     from maritime_sod.eval.mot import read_mot
 
     meta = json.loads((folder / "flight.json").read_text())
     classes = {o["object_id"]: o["category_id"] for o in meta["objects"]}
-    truth = {}
-    with open(folder / "truth.csv", newline="") as fh:
-        for row in csv.DictReader(fh):
-            truth[(int(row["frame"]), int(row["object_id"]))] = (float(row["lat"]), float(row["lon"]))
+    truth = {(frame, t.object_id): (t.lat, t.lon) for frame, ts in read_truth(folder / "truth.csv").items()
+             for t in ts}
     return read_mot(folder / "gt.txt"), classes, truth
 
 

@@ -44,6 +44,7 @@ __all__ = [
     "predictions_to_coco_results",
     "write_coco_results",
     "write_coco",
+    "merge_coco",
 ]
 
 PathLike = Union[str, os.PathLike]
@@ -539,3 +540,27 @@ def write_coco(
     }
     validate_coco(data, source=str(path))
     return _write_json(path, data)
+
+
+def merge_coco(base: dict, extra: Sequence[dict]) -> dict:
+    """`base` (a COCO dict) with the images and annotations of each of `extra` appended, their ids renumbered
+    after the largest of `base`'s (image references follow). `base` is not changed."""
+    out = dict(base)
+    images = list(base.get("images", []))
+    annotations = list(base.get("annotations", []))
+    next_image = max((im["id"] for im in images), default=0) + 1
+    next_ann = max((a["id"] for a in annotations), default=0) + 1
+    for part in extra:
+        ids = {}
+        for im in part.get("images", []):
+            ids[im["id"]] = next_image
+            images.append(dict(im, id=next_image))
+            next_image += 1
+        for a in part.get("annotations", []):
+            if a["image_id"] not in ids:
+                raise ValueError(f"extra: annotation {a.get('id')!r} refers to image {a['image_id']!r}, which its "
+                                 "set does not have")
+            annotations.append(dict(a, id=next_ann, image_id=ids[a["image_id"]]))
+            next_ann += 1
+    out["images"], out["annotations"] = images, annotations
+    return out

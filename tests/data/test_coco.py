@@ -12,6 +12,7 @@ from maritime_sod.data.coco import (
     CocoDetection,
     collate_fn,
     load_coco,
+    merge_coco,
     predictions_to_coco_results,
     read_altitude,
     read_gimbal_pitch,
@@ -292,3 +293,16 @@ def test_write_coco_fills_defaults_and_round_trips(tmp_path):
     assert read_altitude(data["images"][0]) == 80
     with pytest.raises(ValueError, match="unknown image id"):
         write_coco(tmp_path / "bad.json", images, [{"image_id": 8, "category_id": 1, "bbox": [0, 0, 1, 1]}])
+
+
+def test_merge_coco_renumbers_after_the_base():
+    base = {"info": {"a": 1}, "images": [{"id": 4, "file_name": "a.jpg"}],
+            "annotations": [{"id": 10, "image_id": 4}]}
+    extra = {"images": [{"id": 1, "file_name": "f1.jpg"}, {"id": 2, "file_name": "f2.jpg"}],
+             "annotations": [{"id": 1, "image_id": 2}, {"id": 2, "image_id": 2}, {"id": 3, "image_id": 1}]}
+    out = merge_coco(base, [extra])
+    assert [(im["id"], im["file_name"]) for im in out["images"]] == [(4, "a.jpg"), (5, "f1.jpg"), (6, "f2.jpg")]
+    assert [(a["id"], a["image_id"]) for a in out["annotations"]] == [(10, 4), (11, 6), (12, 6), (13, 5)]
+    assert out["info"] == {"a": 1} and len(base["images"]) == 1 and extra["images"][0]["id"] == 1
+    with pytest.raises(ValueError, match="annotation 7 refers to image 9"):
+        merge_coco(base, [{"images": [], "annotations": [{"id": 7, "image_id": 9}]}])

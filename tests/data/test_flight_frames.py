@@ -20,7 +20,8 @@ def hover(tmp_path_factory):
     seen = {}
 
     def keep(frame):
-        seen[frame.pose.frame] = (frame.image.copy(), [(t.category_id, t.kind, t.box, t.area) for t in frame.truth])
+        seen[frame.pose.frame] = (frame.image.copy(), [(t.category_id, t.kind, t.box, t.area) for t in frame.truth],
+                                  list(frame.truth))
 
     write_flight(plan_flight("hover", frames=5, seed=3, size=SIZE), folder, on_frame=keep)
     return folder, seen
@@ -28,24 +29,42 @@ def hover(tmp_path_factory):
 
 def test_every_other_frame_with_its_boxes_and_meta(hover, tmp_path):
     folder, seen = hover
-    coco = ff.flight_frames_coco(folder, tmp_path / "img", every=2, first_image_id=7, first_annotation_id=3)
+    coco = ff.flight_frames_coco(folder, tmp_path / "img", every=2)
     assert [im["frame"] for im in coco["images"]] == [1, 3, 5]
-    assert [im["id"] for im in coco["images"]] == [7, 8, 9]
+    assert [im["id"] for im in coco["images"]] == [1, 2, 3]
     im = coco["images"][1]
     assert im["file_name"] == "hover_00003.jpg" and (im["width"], im["height"]) == SIZE
     assert im["source"] == "dji_m210_1080p"
     # hover: 50 m, DJI pitch -90 -> SeaDronesSee's 90 (nadir)
     assert im["meta"]["height_above_takeoff(meter)"] == 50.0 and im["meta"]["gimbal_pitch(degrees)"] == 90.0
     expected = []
-    for frame, image_id in ((1, 7), (3, 8), (5, 9)):
+    for frame, image_id in ((1, 1), (3, 2), (5, 3)):
         for cat, kind, box, area in seen[frame][1]:
             if box is not None:  # visible objects only, x1 y1 x2 y2 -> x y w h
                 expected.append((image_id, cat, kind, [box[0], box[1], box[2] - box[0], box[3] - box[1]],
                                  float(area)))
     got = [(a["image_id"], a["category_id"], a["kind"], a["bbox"], a["area"]) for a in coco["annotations"]]
     assert got == expected and len(got) > 0
-    assert [a["id"] for a in coco["annotations"]] == list(range(3, 3 + len(got)))
+    assert [a["id"] for a in coco["annotations"]] == list(range(1, 1 + len(got)))
     assert {c["name"] for c in coco["categories"]} >= {"swimmer", "boat", "buoy"}
+
+
+def test_read_truth_gives_back_what_write_flight_wrote(hover, tmp_path):
+    folder, seen = hover
+    back = flight_mod.read_truth(folder / "truth.csv")
+    assert sorted(back) == [1, 2, 3, 4, 5]
+    for frame, (_, _, truths) in seen.items():
+        got = back[frame]
+        assert [(t.object_id, t.category_id, t.kind, t.box, t.area) for t in got] == \
+            [(t.object_id, t.category_id, t.kind, t.box, t.area) for t in truths]
+        # written with 8 decimals (lat/lon) and 3 (metres)
+        for a, b in zip(got, truths):
+            assert (a.lat, a.lon) == pytest.approx((b.lat, b.lon), abs=1e-8)
+            assert (a.east_m, a.north_m) == pytest.approx((b.east_m, b.north_m), abs=1e-3)
+    bad = tmp_path / "truth.csv"
+    bad.write_text((folder / "truth.csv").read_text().splitlines()[0] + "\n1,0.0,2,1,swimmer\n")
+    with pytest.raises(ValueError, match=r"truth.csv, line 2: not a flight truth row"):
+        flight_mod.read_truth(bad)
 
 
 def test_frames_are_the_decoded_video_not_the_raw_render(hover, tmp_path):
@@ -102,19 +121,6 @@ def test_training_flight_schedule():
     assert min(f.seed for f in ff.training_flights(20, seed=0)) == 1000  # never a benchmark flight's seed 0-4
     with pytest.raises(ValueError, match="flights: expected a non-negative int, got -1"):
         ff.training_flights(-1)
-
-
-def test_merge_coco_renumbers_after_the_base():
-    base = {"info": {"a": 1}, "images": [{"id": 4, "file_name": "a.jpg"}],
-            "annotations": [{"id": 10, "image_id": 4}]}
-    extra = {"images": [{"id": 1, "file_name": "f1.jpg"}, {"id": 2, "file_name": "f2.jpg"}],
-             "annotations": [{"id": 1, "image_id": 2}, {"id": 2, "image_id": 2}, {"id": 3, "image_id": 1}]}
-    out = ff.merge_coco(base, [extra])
-    assert [(im["id"], im["file_name"]) for im in out["images"]] == [(4, "a.jpg"), (5, "f1.jpg"), (6, "f2.jpg")]
-    assert [(a["id"], a["image_id"]) for a in out["annotations"]] == [(10, 4), (11, 6), (12, 6), (13, 5)]
-    assert out["info"] == {"a": 1} and len(base["images"]) == 1 and extra["images"][0]["id"] == 1
-    with pytest.raises(ValueError, match="annotation 7 refers to image 9"):
-        ff.merge_coco(base, [{"images": [], "annotations": [{"id": 7, "image_id": 9}]}])
 
 
 def test_prepare_adds_flight_frames_to_the_training_split_only(tmp_path, monkeypatch):

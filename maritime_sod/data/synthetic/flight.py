@@ -86,6 +86,7 @@ __all__ = [
     "plan_flight",
     "render_flight",
     "write_flight",
+    "read_truth",
 ]
 
 #: Scenario names of `plan_flight`.
@@ -703,6 +704,30 @@ def _truth_lines(frame: FlightFrame) -> List[str]:
                      f"{CLASS_NAMES.get(t.category_id, t.category_id)},{t.kind},{t.lat:.8f},{t.lon:.8f},"
                      f"{t.east_m:.3f},{t.north_m:.3f},{int(t.box is not None)},{box},{t.area}\n")
     return lines
+
+
+def read_truth(path: Union[str, os.PathLike]) -> Dict[int, List[ObjectTruth]]:
+    """Read a flight's `truth.csv` (written by `write_flight`) back: {frame: [ObjectTruth of every object]}, frames
+    1-based, `box` None where the object was not visible.
+
+    Raises:
+        ValueError: a row that is not a truth row, naming the file and line.
+    """
+    import csv
+
+    out: Dict[int, List[ObjectTruth]] = {}
+    with open(path, newline="") as fh:
+        for line, row in enumerate(csv.DictReader(fh), start=2):
+            try:
+                box = (tuple(float(row[k]) for k in ("x1", "y1", "x2", "y2")) if int(row["visible"]) == 1
+                       else None)
+                truth = ObjectTruth(int(row["object_id"]), int(row["category_id"]), row["kind"], float(row["lat"]),
+                                    float(row["lon"]), float(row["east_m"]), float(row["north_m"]), box,
+                                    int(row["area"]))
+                out.setdefault(int(row["frame"]), []).append(truth)
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"{path}, line {line}: not a flight truth row ({exc})") from None
+    return out
 
 
 def write_flight(plan: FlightPlan, out_dir: Union[str, os.PathLike], progress: bool = False,

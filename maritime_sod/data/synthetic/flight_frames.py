@@ -21,18 +21,19 @@ seed per flight); its seeds start at `TRAINING_FLIGHT_SEED_BASE`, away from the 
 """
 from __future__ import annotations
 
-import csv
+import json
 from pathlib import Path
-from typing import Dict, List, NamedTuple, Optional, Sequence, Union
+from typing import Dict, List, NamedTuple, Optional, Union
 
 import cv2
 
 from ...classes import coco_categories
+from ...meta import GIMBAL_PITCH_KEYS, RAW_ALTITUDE_KEYS
 from ...outputs import atomic_write_bytes
 from ...validation import check_int, check_positive_int
 
 __all__ = ["FLIGHT_JPEG_QUALITY", "TRAINING_FLIGHT_SEED_BASE", "TRAINING_FLIGHT_SCHEDULE", "TRAINING_FLIGHT_FRAMES",
-           "TrainingFlight", "training_flights", "flight_frames_coco", "merge_coco"]
+           "TrainingFlight", "training_flights", "flight_frames_coco"]
 
 PathLike = Union[str, Path]
 
@@ -79,26 +80,8 @@ def training_flights(count: int, seed: int = 0) -> List[TrainingFlight]:
     return out
 
 
-def _read_truth(path: Path) -> Dict[int, List[dict]]:
-    """truth.csv -> {frame: [{category_id, kind, box (x1, y1, x2, y2)}]} for the visible objects."""
-    per_frame: Dict[int, List[dict]] = {}
-    with open(path, newline="") as fh:
-        for line, row in enumerate(csv.DictReader(fh), start=2):
-            try:
-                frame = int(row["frame"])
-                if int(row["visible"]) != 1:
-                    continue
-                box = [float(row[k]) for k in ("x1", "y1", "x2", "y2")]
-                per_frame.setdefault(frame, []).append(
-                    {"category_id": int(row["category_id"]), "kind": row["kind"], "box": box,
-                     "area": float(row["area"])})
-            except (KeyError, TypeError, ValueError) as exc:
-                raise ValueError(f"{path}, line {line}: not a flight truth row ({exc})") from None
-    return per_frame
-
-
-def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1, first_image_id: int = 1,
-                       first_annotation_id: int = 1, prefix: Optional[str] = None) -> dict:
+def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1,
+                       prefix: Optional[str] = None) -> dict:
     """Write every `every`-th frame of a written flight as a JPEG and return the frames as a COCO dict.
 
     Args:
@@ -106,12 +89,12 @@ def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1
             `flight.mp4`, `flight.srt`, `truth.csv`).
         image_dir: where the JPEGs go (created), named `<prefix>_<frame:05d>.jpg`; an existing file of that name
             is replaced (atomically).
-        every: keep frames 1, 1 + every, 1 + 2 * every, ... (1: all).
-        first_image_id, first_annotation_id: ids of the first image / annotation (to append to another set).
+        every: keep frames 1, 1 + every, 1 + 2 * every, ... (1: all); the others are skipped undecoded.
         prefix: file-name stem (default the flight folder's name).
 
     Returns:
-        {"images", "annotations", "categories"}: images with `file_name`, `width`, `height`, `source` (the
+        {"images", "annotations", "categories"}, ids from 1 (`maritime_sod.data.coco.merge_coco` appends it to
+        another set): images with `file_name`, `width`, `height`, `source` (the
         flight's camera), `meta` (raw SeaDronesSee keys, see the module docstring), `flight` and `frame`;
         annotations with `bbox` (x, y, w, h pixels), `category_id`, `kind`, `area` (mask pixels), `iscrowd` 0.
 
@@ -119,91 +102,65 @@ def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1
         FileNotFoundError: a flight file is missing; ValueError: a bad argument, or the video, SRT and truth
         disagree (frame counts, frame size), naming the file.
     """
-    import json
-
     from ...telemetry import read_srt
+    from .flight import FLIGHT_FILES, read_truth
 
     flight_dir = Path(flight_dir)
     every = check_positive_int("every", every)
-    first_image_id = check_positive_int("first_image_id", first_image_id)
-    first_annotation_id = check_positive_int("first_annotation_id", first_annotation_id)
-    files = {name: flight_dir / name for name in ("flight.json", "flight.mp4", "flight.srt", "truth.csv")}
+    files = {role: flight_dir / FLIGHT_FILES[role] for role in ("meta", "video", "srt", "truth")}
     for path in files.values():
         if not path.is_file():
             raise FileNotFoundError(f"flight_dir: {str(path)!r} is missing (not a folder written by write_flight)")
-    meta = json.loads(files["flight.json"].read_text())
+    meta = json.loads(files["meta"].read_text())
     width, height, camera = int(meta["width"]), int(meta["height"]), str(meta["camera"])
-    records = read_srt(files["flight.srt"])
-    truth = _read_truth(files["truth.csv"])
+    records = read_srt(files["srt"])
+    truth = read_truth(files["truth"])
     prefix = flight_dir.name if prefix is None else str(prefix)
     image_dir = Path(image_dir)
     image_dir.mkdir(parents=True, exist_ok=True)
 
     images: List[dict] = []
     annotations: List[dict] = []
-    cap = cv2.VideoCapture(str(files["flight.mp4"]))
+    cap = cv2.VideoCapture(str(files["video"]))
     if not cap.isOpened():
-        raise ValueError(f"flight_dir: OpenCV cannot open {str(files['flight.mp4'])!r}")
+        raise ValueError(f"flight_dir: OpenCV cannot open {str(files['video'])!r}")
     try:
         frame = 0
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                break
+        while cap.grab():  # every frame is read in order; only the kept ones are decoded
             frame += 1
+            if frame > len(records):
+                raise ValueError(f"{files['srt']}: {len(records)} records, the video has frame {frame}")
             if (frame - 1) % every:
                 continue
+            ok, bgr = cap.retrieve()
+            if not ok:
+                raise ValueError(f"{files['video']}: frame {frame} cannot be decoded")
             if bgr.shape[:2] != (height, width):
-                raise ValueError(f"{files['flight.mp4']}: frame {frame} is {bgr.shape[1]}x{bgr.shape[0]}, "
-                                 f"flight.json says {width}x{height}")
-            if frame > len(records):
-                raise ValueError(f"{files['flight.srt']}: {len(records)} records, the video has frame {frame}")
-            rec = records[frame - 1]
+                raise ValueError(f"{files['video']}: frame {frame} is {bgr.shape[1]}x{bgr.shape[0]}, "
+                                 f"{files['meta'].name} says {width}x{height}")
             ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, FLIGHT_JPEG_QUALITY])
             if not ok:
-                raise RuntimeError(f"JPEG encoding failed for frame {frame} of {files['flight.mp4']}")
+                raise RuntimeError(f"JPEG encoding failed for frame {frame} of {files['video']}")
             name = f"{prefix}_{frame:05d}.jpg"
             atomic_write_bytes(image_dir / name, buf.tobytes())
-            image_id = first_image_id + len(images)
+            image_id = len(images) + 1
+            rec = records[frame - 1]
             pitch = None if rec.gimbal_pitch_deg is None else -float(rec.gimbal_pitch_deg)
             images.append({"id": image_id, "file_name": name, "width": width, "height": height, "source": camera,
                            "sea_condition": meta.get("sea_condition"), "flight": prefix, "frame": frame,
-                           "meta": {"height_above_takeoff(meter)": rec.rel_altitude_m,
-                                    "gimbal_pitch(degrees)": pitch,
+                           "meta": {RAW_ALTITUDE_KEYS[0]: rec.rel_altitude_m, GIMBAL_PITCH_KEYS[0]: pitch,
                                     "sea_condition": meta.get("sea_condition")}})
-            for obj in truth.get(frame, []):
-                x1, y1, x2, y2 = obj["box"]
-                annotations.append({"id": first_annotation_id + len(annotations), "image_id": image_id,
-                                    "category_id": obj["category_id"], "bbox": [x1, y1, x2 - x1, y2 - y1],
-                                    "area": obj["area"], "iscrowd": 0, "kind": obj["kind"]})
+            for t in truth.get(frame, []):
+                if t.box is None:
+                    continue
+                x1, y1, x2, y2 = t.box
+                annotations.append({"id": len(annotations) + 1, "image_id": image_id,
+                                    "category_id": t.category_id, "bbox": [x1, y1, x2 - x1, y2 - y1],
+                                    "area": float(t.area), "iscrowd": 0, "kind": t.kind})
     finally:
         cap.release()
     if frame == 0:
-        raise ValueError(f"{files['flight.mp4']}: no frame could be decoded")
+        raise ValueError(f"{files['video']}: no frame could be decoded")
     if frame != len(records):
-        raise ValueError(f"{files['flight.srt']}: {len(records)} records for {frame} video frames")
+        raise ValueError(f"{files['srt']}: {len(records)} records for {frame} video frames")
     return {"images": images, "annotations": annotations, "categories": coco_categories()}
-
-
-def merge_coco(base: dict, extra: Sequence[dict]) -> dict:
-    """`base` (a COCO dict) with the images and annotations of each of `extra` appended, their ids renumbered
-    after the largest of `base`'s (image references follow). `base` is not changed."""
-    out = dict(base)
-    images = list(base.get("images", []))
-    annotations = list(base.get("annotations", []))
-    next_image = max((im["id"] for im in images), default=0) + 1
-    next_ann = max((a["id"] for a in annotations), default=0) + 1
-    for part in extra:
-        ids = {}
-        for im in part.get("images", []):
-            ids[im["id"]] = next_image
-            images.append(dict(im, id=next_image))
-            next_image += 1
-        for a in part.get("annotations", []):
-            if a["image_id"] not in ids:
-                raise ValueError(f"extra: annotation {a.get('id')!r} refers to image {a['image_id']!r}, which its "
-                                 "set does not have")
-            annotations.append(dict(a, id=next_ann, image_id=ids[a["image_id"]]))
-            next_ann += 1
-    out["images"], out["annotations"] = images, annotations
-    return out

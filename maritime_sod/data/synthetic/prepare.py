@@ -45,7 +45,8 @@ def prepare_synthetic_data(root: PathLike, seed: int = 0, num_train: Optional[in
       stills): the first `flights` of `flight_frames.training_flights(flights, seed)` are written under
       `root/flights/<name>/` (`write_flight`), every `flight_every`-th frame of each decoded into
       `root/train_full/images/<name>_<frame>.jpg` (`flight_frames.flight_frames_coco`), the training split plus
-      these frames written as `root/splits/train_flights<flights>_every<flight_every>.json` and tiled into
+      these frames (`data.coco.merge_coco`) written as
+      `root/splits/train_flights<flights>_every<flight_every>.json` and tiled into
       `root/tiles_train_flights<flights>_every<flight_every>` (so a set prepared without flights is never reused
       for one with them, nor the reverse).
 
@@ -94,11 +95,9 @@ def prepare_synthetic_data(root: PathLike, seed: int = 0, num_train: Optional[in
 def _with_flights(root: Path, train_split: Path, image_dir: Path, flights: int, every: int, seed: int,
                   out_json: Path, show_progress: bool) -> Path:
     """The training split plus the frames of `flights` training flights (see `prepare_synthetic_data`)."""
-    import json
-
-    from ...outputs import atomic_write_json
+    from ..coco import load_coco, merge_coco, write_coco
     from .flight import plan_flight, write_flight
-    from .flight_frames import flight_frames_coco, merge_coco, training_flights
+    from .flight_frames import flight_frames_coco, training_flights
 
     if out_json.is_file():
         return out_json
@@ -111,8 +110,8 @@ def _with_flights(root: Path, train_split: Path, image_dir: Path, flights: int, 
             write_flight(plan_flight(fl.scenario, frames=fl.frames, seed=fl.seed, camera=fl.camera), folder,
                          progress=show_progress)
         parts.append(flight_frames_coco(folder, image_dir, every=every, prefix=fl.name))
-    merged = merge_coco(json.loads(train_split.read_text()), parts)
+    merged = merge_coco(load_coco(train_split), parts)
     n_frames = sum(len(p["images"]) for p in parts)
     _log(f"training split: {len(merged['images']) - n_frames} stills + {n_frames} flight frames -> {out_json}")
-    atomic_write_json(out_json, merged)
-    return out_json
+    return write_coco(out_json, merged["images"], merged["annotations"], merged.get("categories"),
+                      merged.get("info"))
