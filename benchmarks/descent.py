@@ -190,7 +190,7 @@ def _bin_of(altitude: float, lo: float) -> str:
 
 
 def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True,
-                verify: object = True) -> dict:
+                verify: object = True, max_tile_side: Optional[int] = None) -> dict:
     from benchmarks.fps_vs_map import build_setups
     from maritime_sod.telemetry import read_srt, telemetry_at
     from maritime_sod.video import FrameSource
@@ -198,7 +198,8 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
     gt, classes, _ = _ground_truth(folder)
     records = read_srt(folder / "flight.srt")
     frames = FrameSource(folder / "flight.mp4")
-    setups = build_setups(detector, list(ROWS), device, camera_override=camera, verify=verify)
+    setups = build_setups(detector, list(ROWS), device, camera_override=camera, verify=verify,
+                          max_tile_side=max_tile_side)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     alts = [r.rel_altitude_m for r in records]
     lo = math.floor(min(alts) / 10.0) * 10.0
@@ -442,7 +443,7 @@ def replay_thresholds(folder: Path, outputs: Sequence[list], camera, thresholds:
 
 def run_sweep(folder: Path, weights, device, camera, verify: object = True,
               track_threshold: Optional[float] = None, assignment: Optional[str] = None,
-              replay: Sequence[float] = ()) -> dict:
+              replay: Sequence[float] = (), max_tile_side: Optional[int] = None) -> dict:
     """The sweep flight through `track`'s pipeline; `assignment`: the tracker's rule (None: `Tracker`'s default);
     `replay`: track thresholds at which the same detections are tracked again (`replay_thresholds`, in
     `"threshold_replay"`; the detector runs once)."""
@@ -452,7 +453,7 @@ def run_sweep(folder: Path, weights, device, camera, verify: object = True,
 
     gt, _, truth = _ground_truth(folder)
     detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device,
-                                               verifier=row_verifier(verify))
+                                               verifier=row_verifier(verify), max_tile_side=max_tile_side)
     if track_threshold is not None:  # the score a detection needs to start or re-find a track (track's option)
         operating = float(track_threshold)
     raw: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
@@ -676,7 +677,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--assignment", choices=ASSIGNMENTS, default=ASSIGNMENTS[0],
                    help=f"sweep: the tracker's assignment rule, Tracker(assignment=...) (default {ASSIGNMENTS[0]})")
     add_verify_args(p, "the dss_v2 rows and the sweep's tracker (the operating threshold stays the checkpoint's)")
+    p.add_argument("--max-tile-side", type=int, default=None, metavar="N",
+                   help="the dss_v2 rows and the sweep cut their frames into the fewest tiles of at most N px a side "
+                        "(maritime-sod track --max-tile-side N); default: 640 px tiles fitted as track fits them")
     args = p.parse_args(argv)
+    if args.max_tile_side is not None and args.max_tile_side < 640:
+        p.error(f"--max-tile-side: expected an int >= the tile side 640, got {args.max_tile_side}")
     check_verify_args(p, args)
     if args.threads < 1:
         p.error(f"--threads: expected an int >= 1, got {args.threads}")
@@ -720,12 +726,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         stored = stored_operating_threshold(ckpt)
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
         detector = load_detector(args.weights, device=device).eval()
-        descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args))
+        descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args),
+                              max_tile_side=args.max_tile_side)
     t_descent = time.perf_counter()
     if run_s:
         sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
                           track_threshold=args.track_threshold, assignment=args.assignment,
-                          replay=args.replay_thresholds)
+                          replay=args.replay_thresholds, max_tile_side=args.max_tile_side)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -735,6 +742,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "zoom_verification": not args.no_verify,
         "zoom_magnify": args.zoom_magnify,
         "zoom_take_box": None if args.no_verify else args.zoom_take_box,
+        "max_tile_side": args.max_tile_side,
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),

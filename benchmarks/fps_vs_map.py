@@ -22,7 +22,8 @@ Rows (``--rows`` picks a subset):
 * ``dss_v1``, ``dss_v2``, ``dss_formula``: each altitude-aware scale policy, then 640 px tiles at 20 % overlap
   fitted to the scaled frame as `maritime-sod detect` cuts it (`STRETCH`: up to 25 % larger where that saves a row
   or column; `maritime_sod.tiling.grid.fit_tile_size`; ``--max-stretch S`` sets another stretch for these rows and
-  the two-stage ones, 0 the fixed grid).
+  the two-stage ones, 0 the fixed grid; ``--max-tile-side N`` cuts them into the fewest tiles of at most N px
+  instead, `maritime_sod.tiling.grid.cover_tile_size`).
 * ``two_stage_vae``, ``two_stage_otsu``: ROI proposals, then the detector on crops (when
   :class:`maritime_sod.models.TwoStageDetector` is available).
 
@@ -67,7 +68,7 @@ from benchmarks._common import default_output, machine_summary, pyplot, save_fig
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap, recall_at_fppi_interval
-from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU
+from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, resolve_tiling, tiling_options
 from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
 
@@ -187,20 +188,20 @@ def ensure_test_set(full: bool = False) -> tuple[Path, Path]:
 
 
 def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.device, camera_override=None,
-                 merge: Optional[Dict[str, object]] = None, max_stretch: float = STRETCH,
-                 verify: object = True) -> List[Setup]:
-    """The benchmark rows, all sharing one detector. `max_stretch`: the tile fitting of the DSS and two-stage
-    rows (`SlicedDetector(max_stretch=...)`; default `STRETCH`, what `maritime-sod detect` cuts). `verify`: the
+                 merge: Optional[Dict[str, object]] = None, max_stretch: Optional[float] = None,
+                 verify: object = True, max_tile_side: Optional[int] = None) -> List[Setup]:
+    """The benchmark rows, all sharing one detector. `max_stretch`, `max_tile_side`: the tile fitting of the DSS
+    and two-stage rows (`SlicedDetector(max_stretch=..., max_tile_side=...)`, resolved as `maritime-sod detect`
+    resolves them, `maritime_sod.models.pipeline.resolve_tiling`: by default `STRETCH`). `verify`: the
     zoom verification of the DSS and two-stage rows (True: the pipelines' default, False: none, or a
     `ZoomVerifier`; `row_verifier`)."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
     from maritime_sod.models.sliced import prepare_images
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
-    # the DSS and two-stage rows cut their scaled frames as `maritime-sod detect` does: tiles fitted to the frame
-    # (DEFAULT_MAX_STRETCH), since DSS sizes are on the tile ladder in width but not in height
-    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, max_stretch=max_stretch,
-                            **merge)
+    # the DSS and two-stage rows cut their scaled frames as `maritime-sod detect` does (resolve_tiling)
+    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8,
+                            **tiling_options(max_stretch, max_tile_side), **merge)
     # the SAHI row: the common tools' fixed grid + the full-frame pass (on by default in the tools the thesis
     # measured); the DSS rows' frames are mostly a few tiles, where the extra pass costs more than it finds
     sahi = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, full_image_pass=True,
@@ -223,7 +224,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
         def tiles(h, w, meta):
             nh, nw = det.target_sizes([torch.empty(0, h, w)], metas=[meta])[0]
-            return count_tiles(nh, nw, TILE, OVERLAP, max_stretch if policy_name != "longest_side" else 0.0)
+            return (whole if resize_only else sliced).count_tiles(nh, nw)
 
         return run, tiles
 
@@ -375,8 +376,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     detector = load_detector(args.weights, device=device).eval()
     merge = {"merge": args.merge, "match_metric": args.match_metric, "match_threshold": args.match_threshold}
     setups = build_setups(detector, args.rows, device, camera_override, merge,
-                          max_stretch=getattr(args, "max_stretch", STRETCH),
-                          verify=verifier_from_args(args))
+                          max_stretch=getattr(args, "max_stretch", None), verify=verifier_from_args(args),
+                          max_tile_side=getattr(args, "max_tile_side", None))
 
     preds: Dict[str, list] = {s.name: [] for s in setups}
     times: Dict[str, List[float]] = {s.name: [] for s in setups}
@@ -472,7 +473,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "annotations": str(ann) if args.coco else f"synthetic {'full' if args.full else 'default'} test set",
         "device": str(device),
         "merge": merge_desc(args),
-        "max_stretch": getattr(args, "max_stretch", STRETCH),
+        **dict(zip(("max_stretch", "max_tile_side"),
+                   resolve_tiling(getattr(args, "max_stretch", None), getattr(args, "max_tile_side", None)))),
         "zoom_verification": not getattr(args, "no_verify", False),
         "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
         "zoom_take_box": None if getattr(args, "no_verify", False) else getattr(args, "zoom_take_box", "higher"),
@@ -649,10 +651,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--merge", default=DEFAULT_MERGE["merge"], help="greedy_nmm | nmm | nms | none (default nms)")
     p.add_argument("--match-metric", default=DEFAULT_MERGE["match_metric"], help="iou | ios (default iou)")
     p.add_argument("--match-threshold", type=float, default=DEFAULT_MERGE["match_threshold"])
-    p.add_argument("--max-stretch", type=float, default=STRETCH, metavar="S",
+    p.add_argument("--max-stretch", type=float, default=None, metavar="S",
                    help=f"tile stretch of the DSS and two-stage rows (SlicedDetector(max_stretch=S), default "
                         f"{STRETCH:g} as maritime-sod detect; 0: the fixed grid; the sliced row always cuts the "
                         "fixed grid)")
+    p.add_argument("--max-tile-side", type=int, default=None, metavar="N",
+                   help="cut the DSS and two-stage rows' frames into the fewest tiles of at most N px a side "
+                        "instead (SlicedDetector(max_tile_side=N), as maritime-sod detect --max-tile-side; "
+                        "excludes --max-stretch)")
     add_verify_args(p, "the DSS and two-stage rows")
     p.add_argument("--out-dir", default=None,
                    help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "
@@ -670,8 +676,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.threads < 1:
             p.error(f"--threads: expected an int >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    if not (args.max_stretch >= 0 and math.isfinite(args.max_stretch)):
+    if args.max_stretch is not None and not (args.max_stretch >= 0 and math.isfinite(args.max_stretch)):
         p.error(f"--max-stretch: expected a finite number >= 0, got {args.max_stretch:g}")
+    if args.max_tile_side is not None:
+        if args.max_stretch:
+            p.error(f"--max-tile-side: cannot be combined with --max-stretch {args.max_stretch:g} (two ways of "
+                    "fitting tiles)")
+        if args.max_tile_side < TILE:
+            p.error(f"--max-tile-side: expected an int >= the tile side {TILE}, got {args.max_tile_side}")
     check_verify_args(p, args)
     if args.bootstrap < 0:
         p.error(f"--bootstrap: expected an int >= 0 (0 disables), got {args.bootstrap}")

@@ -321,11 +321,13 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
                          camera: Union[str, Camera, None] = None, device: Optional[Union[str, torch.device]] = None,
                          low_threshold: float = DEFAULT_LOW_THRESHOLD, tile_size: int = 640, overlap: float = 0.2,
                          batch_size: int = 8, max_stretch: Optional[float] = None,
-                         verifier: Any = "default") -> Tuple[torch.nn.Module, float]:
+                         verifier: Any = "default", max_tile_side: Optional[int] = None
+                         ) -> Tuple[torch.nn.Module, float]:
     """The detector of `maritime-sod track` and its operating threshold.
 
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
-    tiles, 20 % overlap, tiles fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`),
+    tiles, 20 % overlap, fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`), or
+    the fewest tiles of at most `max_tile_side` px when it is given: `maritime_sod.models.pipeline.resolve_tiling`),
     NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`), class-agnostic merging
     (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's
     re-scoring).
@@ -337,7 +339,7 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     """
     from .models import AltitudeAwareDetector, SlicedDetector
     from .models.checkpoint import default_weights_path, load_checkpoint
-    from .models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD, stored_operating_threshold
+    from .models.pipeline import DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD, stored_operating_threshold, tiling_options
 
     if isinstance(low_threshold, bool) or not isinstance(low_threshold, (int, float)) or not 0 <= low_threshold <= 1:
         raise ValueError(f"low_threshold: expected a number in [0, 1], got {low_threshold!r}")
@@ -350,7 +352,7 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     sliced = SlicedDetector(model, tile_size=tile_size, overlap=overlap, batch_size=batch_size, merge="nms",
                             match_metric="iou", match_threshold=DEFAULT_MERGE_IOU, class_agnostic=True,
                             score_threshold=low,
-                            max_stretch=DEFAULT_MAX_STRETCH if max_stretch is None else max_stretch)
+                            **tiling_options(max_stretch, max_tile_side))
     return AltitudeAwareDetector(sliced, policy=policy, camera=camera, verifier=verifier), operating
 
 

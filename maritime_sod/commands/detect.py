@@ -77,6 +77,7 @@ _EXTENSIONS: List[Tuple[Callable[[argparse.ArgumentParser], None], Callable[...,
 FALLBACK_THRESHOLD_TEXT = "0.4"
 #: maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH as the help text writes it (kept equal by the same test file).
 MAX_STRETCH_TEXT = "0.25"
+
 #: maritime_sod.models.pipeline.DEFAULT_MERGE_IOU as the help text writes it (kept equal by the same test file).
 MERGE_IOU_TEXT = "0.3"
 
@@ -138,6 +139,11 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help=f"let tiles grow by up to this share of --tile-size where that saves a row or column of "
                         f"tiles, the overlap in pixels kept (default {MAX_STRETCH_TEXT}; 0: the fixed grid of the "
                         f"common tools)")
+    p.add_argument("--max-tile-side", type=positive_int, default=None, metavar="N",
+                   help="cut each (scaled) frame into the fewest tiles of at most N px a side instead, the overlap "
+                        "in pixels of --tile-size kept: a frame that fits is one detector input and no overlap is "
+                        "computed twice (faster on a CPU, a little less accurate: README, 'Covering tiles'; N >= "
+                        "--tile-size; excludes --max-stretch)")
     p.add_argument("--batch-size", type=positive_int, default=8, help="tiles per forward pass")
     p.add_argument("--merge", default="nms", choices=names("merge method"),
                    help="merging of tile predictions (default nms: best AP with the shipped weights)")
@@ -204,6 +210,13 @@ def check_options(args: argparse.Namespace) -> None:
     stretch = getattr(args, "max_stretch", None)
     if stretch is not None and not (math.isfinite(stretch) and stretch >= 0):
         raise ValueError(f"--max-stretch: expected a share >= 0 (e.g. 0.25), got {stretch!r}")
+    side = getattr(args, "max_tile_side", None)
+    if side is not None:
+        if side < args.tile_size:
+            raise ValueError(f"--max-tile-side: expected a side >= --tile-size {args.tile_size}, got {side}")
+        if stretch:
+            raise ValueError(f"--max-tile-side: cannot be combined with --max-stretch {stretch:g} (two ways of "
+                             "fitting tiles; give one)")
     if args.merge != "none" and args.match_threshold is not None:
         check_unit_interval(args.match_threshold, "--match-threshold", open_low=args.merge != "nms")
     if args.camera is not None and args.camera not in CAMERAS:
@@ -259,7 +272,7 @@ class DetectPipeline:
         self.policy = args.policy
         self.tile_size = args.tile_size
         self.overlap = args.overlap
-        self.max_stretch = field_detector_stretch(field_detector)
+        self.sliced = field_detector_sliced(field_detector)
         self.full_image_pass = bool(getattr(args, "full_image_pass", False))
         self.two_stage = bool(getattr(args, "two_stage", False))
         # plans with the detector's own rules (maritime_sod.meta keys, camera choice), nothing is run
@@ -284,7 +297,8 @@ class DetectPipeline:
         h, w = int(image.shape[-2]), int(image.shape[-1])
         ((alt, cam, pitch),) = self._planner.frame_geometry([image], [altitude], [meta])
         nh, nw = (int(v) for v in self._planner.policy.target_size(h, w, altitude_m=alt, camera=cam))
-        tiles = count_tiles(nh, nw, self.tile_size, self.overlap, self.max_stretch)
+        tiles = (self.sliced.count_tiles(nh, nw) if self.sliced is not None
+                 else count_tiles(nh, nw, self.tile_size, self.overlap))
         if self.full_image_pass and max(nh, nw) > self.tile_size:
             tiles += 1
         return FramePlan(w, h, alt, cam, pitch, (nw, nh), tiles)
@@ -297,11 +311,12 @@ class DetectPipeline:
         return plan.tiles, "tile"
 
 
-def field_detector_stretch(field_detector: Any) -> float:
-    """The `max_stretch` of the SlicedDetector inside a built pipeline (0.0 when there is none)."""
-    inner = getattr(field_detector, "detector", None)
-    sliced = getattr(inner, "sliced", None)
-    return float(getattr(sliced, "max_stretch", 0.0))
+def field_detector_sliced(field_detector: Any) -> Any:
+    """The SlicedDetector inside a built pipeline (None when there is none): its cut counts the tiles."""
+    from ..models import SlicedDetector
+
+    sliced = getattr(getattr(field_detector, "detector", None), "sliced", None)
+    return sliced if isinstance(sliced, SlicedDetector) else None
 
 
 def operating_threshold(args: argparse.Namespace) -> Tuple[float, str]:
@@ -350,7 +365,8 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
         **({} if args.match_threshold is None else {"match_threshold": args.match_threshold}),
         full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options,
         verifier=None if getattr(args, "no_verify", False) else "default",
-        **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}))
+        **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}),
+        max_tile_side=getattr(args, "max_tile_side", None))
     return DetectPipeline(field_detector, threshold, source, args)
 
 

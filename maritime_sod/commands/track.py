@@ -72,6 +72,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-verify", action="store_true",
                    help="skip the zoom verification of each frame's best boxes at native resolution (default: on, "
                         "as in maritime-sod detect)")
+    p.add_argument("--max-tile-side", type=positive_int, default=None, metavar="N",
+                   help="cut each (scaled) frame into the fewest tiles of at most N px a side instead of 640 px "
+                        "tiles, the overlap in pixels kept, as maritime-sod detect --max-tile-side (faster on a "
+                        "CPU, a little less accurate: README, 'Covering tiles'; N >= 640)")
     p.add_argument("--weights", metavar="CKPT", help="detector checkpoint (default: the shipped weights)")
     p.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N",
@@ -241,6 +245,8 @@ def check_options(args: argparse.Namespace) -> None:
         raise ValueError(f"--fps: expected a positive number of frames per second, got {args.fps:g}")
     if args.trail < 0:
         raise ValueError(f"--trail: expected a number of points >= 0, got {args.trail}")
+    if args.max_tile_side is not None and args.max_tile_side < 640:
+        raise ValueError(f"--max-tile-side: expected a side >= the tile size 640, got {args.max_tile_side}")
     inputs = [Path(p) for p in args.input]
     seen: Dict[str, Path] = {}
     for p in inputs:
@@ -416,7 +422,8 @@ def run(args: argparse.Namespace) -> int:
                 if key not in detectors:  # built once per camera (the detector's DSS and size prior use it)
                     detectors[key] = build_video_detector(args.weights, policy=args.policy, camera=camera,
                                                           device=device, low_threshold=args.min_score,
-                                                          verifier=None if args.no_verify else "default")
+                                                          verifier=None if args.no_verify else "default",
+                                                          max_tile_side=args.max_tile_side)
                 detector, operating = detectors[key]
                 if args.track_threshold is not None:
                     operating = args.track_threshold

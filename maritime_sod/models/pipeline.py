@@ -12,7 +12,7 @@ applies DSS, slicing, merging, the metric size prior and the zoom verification, 
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import torch
 from torch import Tensor, nn
@@ -22,7 +22,7 @@ from ..tiling.grid import DEFAULT_MAX_STRETCH  # the tile stretch of `detect` / 
 from ..tiling.merge import class_consensus
 
 __all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "DEFAULT_MAX_STRETCH", "DEFAULT_MERGE_IOU",
-           "stored_operating_threshold", "predict_frames", "calibrate_operating_threshold"]
+           "stored_operating_threshold", "resolve_tiling", "tiling_options", "predict_frames", "calibrate_operating_threshold"]
 
 #: Score threshold when a checkpoint stores no operating threshold (the thesis's confidence for sliced inference
 #: was 0.4: the setting of its Approach 1 experiments, thesis sections 3.4 and 4.1).
@@ -37,6 +37,21 @@ FALLBACK_THRESHOLD: float = 0.4
 #: smaller box on part of a swimmer (IoU 0.3-0.5 with the whole one), which NMS at 0.5 keeps as a false alarm.
 DEFAULT_MERGE_IOU: float = 0.3
 
+
+
+def resolve_tiling(max_stretch: Optional[float], max_tile_side: Optional[int]) -> Tuple[float, Optional[int]]:
+    """`(max_stretch, max_tile_side)` of a pipeline's SlicedDetector from its arguments: `max_tile_side` as given
+    (None: off); `max_stretch` as given, None -> 0 with `max_tile_side` (the covering tiles replace the fitted
+    ones), else `DEFAULT_MAX_STRETCH`. A side with a stretch > 0 is the SlicedDetector's error."""
+    if max_stretch is not None:
+        return float(max_stretch), max_tile_side
+    return (0.0 if max_tile_side is not None else DEFAULT_MAX_STRETCH), max_tile_side
+
+
+def tiling_options(max_stretch: Optional[float], max_tile_side: Optional[int]) -> Dict[str, Any]:
+    """`resolve_tiling` as SlicedDetector keyword arguments."""
+    stretch, side = resolve_tiling(max_stretch, max_tile_side)
+    return {"max_stretch": stretch, "max_tile_side": side}
 
 
 def stored_operating_threshold(checkpoint: Mapping[str, Any]) -> Optional[float]:
@@ -109,7 +124,8 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
                          match_metric: Optional[str] = None, match_threshold: float = DEFAULT_MERGE_IOU,
                          full_image_pass: bool = False, two_stage: Optional[str] = None,
                          two_stage_options: Optional[Mapping[str, Any]] = None,
-                         max_stretch: float = DEFAULT_MAX_STRETCH, verifier: Any = "default") -> FieldDetector:
+                         max_stretch: Optional[float] = None, verifier: Any = "default",
+                         max_tile_side: Optional[int] = None) -> FieldDetector:
     """The pipeline of `maritime-sod detect` (its defaults are these defaults).
 
     Args:
@@ -120,8 +136,10 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
         score_threshold: "auto" (the checkpoint's calibrated operating threshold, else `FALLBACK_THRESHOLD`), a
             number, or None (keep every box the model returns).
         consensus_iou: as in FieldDetector.
-        tile_size, overlap, batch_size, merge, match_metric, match_threshold, full_image_pass, max_stretch: the
-            SlicedDetector (`max_stretch` default `DEFAULT_MAX_STRETCH`; 0 cuts the fixed grid of the common tools).
+        tile_size, overlap, batch_size, merge, match_metric, match_threshold, full_image_pass, max_stretch,
+            max_tile_side: the SlicedDetector (`resolve_tiling`: by default tiles fitted with
+            `DEFAULT_MAX_STRETCH`; `max_tile_side=N`: the fewest tiles of at most N px instead, faster on a CPU,
+            see the README's "Covering tiles"; `max_stretch=0`: the fixed grid of the common tools).
         two_stage: None, or a proposer name (e.g. "vae", "otsu") for a TwoStageDetector first stage;
             `two_stage_options`: the proposer's keyword arguments.
     """
@@ -146,7 +164,7 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
     metric = match_metric or ("iou" if merge == "nms" else "ios")
     sliced = SlicedDetector(model, tile_size=tile_size, overlap=overlap, batch_size=batch_size, merge=merge,
                             match_metric=metric, match_threshold=match_threshold, full_image_pass=full_image_pass,
-                            max_stretch=max_stretch)
+                            **tiling_options(max_stretch, max_tile_side))
     if two_stage:
         from .two_stage import TwoStageDetector
 

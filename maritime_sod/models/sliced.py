@@ -17,9 +17,9 @@ from torch import Tensor, nn
 from ..data.image import check_validate
 from ..meta import FrameGeometry, frame_geometry
 from ..tiling.fragments import FragmentFilter, resolve_fragments
-from ..tiling.grid import fit_tile_size
+from ..tiling.grid import count_tiles, fit_tile_size, planned_tile_size
 from ..tiling.scaling import target_sizes
-from ..validation import check_int, check_number
+from ..validation import check_int, check_number, is_int
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
                    images_for_resize, merge_per_image, model_device, prepare_images, rescale, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, unscale_results)
@@ -41,6 +41,13 @@ class SlicedDetector(nn.Module):
             column of tiles, the overlap in pixels kept (`maritime_sod.tiling.grid.fit_tile_size`): a
             1152 x 648 frame is then cut into two 648 x 640 tiles instead of 2 x 2 tiles of 640 whose rows
             overlap by 632 px. 0.0 (the default) keeps the fixed grid of the common tools.
+        max_tile_side: cut each image into the fewest tiles of at most this many pixels a side instead (an int >=
+            the tile side; `maritime_sod.tiling.grid.cover_tile_size`): an image that fits is one model input, no
+            pixel of an overlap is computed twice, and a fully convolutional detector sees the same objects away
+            from tile edges (the descent benchmark's native 1080p frames run about 1.8x faster; the overlap's
+            second look at objects near the edges is lost, README "Covering tiles"). The model's per-input box
+            cap grows with the tile's area (`maritime_sod.models.core.detect_tiles`); peak memory grows with the
+            input. None (the default): `max_stretch` decides; the two exclude each other.
         merge: `"greedy_nmm"`, `"nmm"`, `"nms"` or `"none"`
             (`maritime_sod.tiling.merge.merge_predictions`). For COCO AP at low score thresholds use
             `"nms"` with `"iou"`: greedy NMM/IoS unions of low-score boxes swallow the good ones.
@@ -92,6 +99,7 @@ class SlicedDetector(nn.Module):
         validate: Union[bool, str] = True,
         fragments: Union[bool, str, FragmentFilter, None] = "default",
         max_stretch: float = 0.0,
+        max_tile_side: Optional[int] = None,
     ) -> None:
         super().__init__()
         if not isinstance(model, nn.Module):
@@ -110,7 +118,16 @@ class SlicedDetector(nn.Module):
         self.validate = check_validate(validate)  # True, False or "full"
         self.fragments = resolve_fragments(fragments)
         fit_tile_size(1, 1, tile_size, overlap, max_stretch)  # checks the three, naming the bad one
+        if max_tile_side is not None:
+            longest = max(planned_tile_size(1, 1, tile_size, overlap))
+            if not is_int(max_tile_side) or max_tile_side < longest:
+                raise ValueError(f"max_tile_side: expected None or an int >= the tile side {longest}, got "
+                                 f"{max_tile_side!r}")
+            if max_stretch:
+                raise ValueError(f"max_tile_side: expected max_stretch=0 with it (two ways of fitting tiles), got "
+                                 f"max_stretch={max_stretch!r}")
         self.max_stretch = float(max_stretch)
+        self.max_tile_side = None if max_tile_side is None else int(max_tile_side)
 
     # The merge settings live in `merge_spec` (a frozen MergeSpec, checked); these read and replace them.
     merge = property(lambda self: self.merge_spec.merge,
@@ -131,7 +148,16 @@ class SlicedDetector(nn.Module):
         return (f"tile_size={self.tile_size}, overlap={self.overlap}, batch_size={self.batch_size}, "
                 f"merge={self.merge!r}, match_metric={self.match_metric!r}, match_threshold={self.match_threshold}, "
                 f"class_agnostic={self.class_agnostic}, full_image_pass={self.full_image_pass}, "
-                f"score_threshold={self.score_threshold}, fragments={self.fragments}, max_stretch={self.max_stretch}")
+                f"score_threshold={self.score_threshold}, fragments={self.fragments}, max_stretch={self.max_stretch}, "
+                f"max_tile_side={self.max_tile_side}")
+
+    def tile_size_for(self, height: int, width: int) -> Tuple[int, int]:
+        """`(tile_h, tile_w)` an `height` x `width` image is cut with (fixed, fitted or covering tiles)."""
+        return planned_tile_size(height, width, self.tile_size, self.overlap, self.max_stretch, self.max_tile_side)
+
+    def count_tiles(self, height: int, width: int) -> int:
+        """Model inputs of the tiles of an `height` x `width` image (the full-frame pass not counted)."""
+        return count_tiles(height, width, self.tile_size, self.overlap, self.max_stretch, self.max_tile_side)
 
     def train(self, mode: bool = True) -> "SlicedDetector":
         """Inference-only wrapper: the wrapped model always stays in eval mode."""
@@ -153,7 +179,8 @@ class SlicedDetector(nn.Module):
     @torch.inference_mode()
     def detections(self, images: Sequence[Tensor]) -> Detections:
         """The unmerged boxes of every tile (and of the full-frame pass), in image pixels, clipped to their tile."""
-        parts = [detect_tiles(self.model, images, self.tile_size, self.overlap, self.batch_size, self.max_stretch)]
+        parts = [detect_tiles(self.model, images, self.tile_size, self.overlap, self.batch_size, self.max_stretch,
+                              self.max_tile_side)]
         if self.full_image_pass:
             parts.append(detect_resized(self.model, images, self.tile_size, self.batch_size))
         return Detections.cat(parts)

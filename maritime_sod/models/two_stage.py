@@ -35,7 +35,7 @@ from ..meta import frame_geometry
 from ..proposers import PROPOSERS, check_proposals, get_proposer, register_proposer
 from ..tiling.boxes import clip_to_windows
 from ..tiling.crops import crop_and_resize, merge_rois, plan_crops, roi_regions
-from ..tiling.grid import count_tiles, fit_tile_size, gather_windows
+from ..tiling.grid import gather_windows
 from ..tiling.scaling import target_sizes
 from ..validation import check_choice, check_int, check_number, check_positive_int
 from .core import (Detections, ImagesLike, LazyFrames, StageTimer, apply_size_prior, detect_windows, image_sizes,
@@ -163,7 +163,8 @@ class TwoStageDetector(nn.Module):
             match_threshold=pick(match_threshold, "match_threshold", 0.5),
             class_agnostic=pick(None, "class_agnostic", False), full_image_pass=pick(None, "full_image_pass", False),
             score_threshold=pick(None, "score_threshold", None), validate=pick(None, "validate", True),
-            fragments=pick(None, "fragments", "default"), max_stretch=pick(None, "max_stretch", 0.0))
+            fragments=pick(None, "fragments", "default"), max_stretch=pick(None, "max_stretch", 0.0),
+            max_tile_side=pick(None, "max_tile_side", None))
         self.policy = resolve_policy(policy)
         self.camera = resolve_camera_arg(camera)
         self.size_prior = resolve_size_prior(size_prior)
@@ -263,12 +264,12 @@ class TwoStageDetector(nn.Module):
 
     def _tiles(self, size: Tuple[int, int]) -> int:
         """Tiles of the full sliced pass of a scaled frame of `size`."""
-        return count_tiles(size[0], size[1], self.sliced.tile_size, self.sliced.overlap, self.sliced.max_stretch)
+        return self.sliced.count_tiles(size[0], size[1])
 
     def _pass_pixels(self, size: Tuple[int, int]) -> int:
         """Detector-input pixels of the full sliced pass of a scaled frame of `size` (tiles x tile area, the tile
-        fitted to the frame when the SlicedDetector has a `max_stretch`)."""
-        th, tw = fit_tile_size(size[0], size[1], self.sliced.tile_size, self.sliced.overlap, self.sliced.max_stretch)
+        fitted to the frame as the SlicedDetector cuts it)."""
+        th, tw = self.sliced.tile_size_for(size[0], size[1])
         return self._tiles(size) * th * tw
 
     def _crop_cap(self, size: Tuple[int, int]) -> int:

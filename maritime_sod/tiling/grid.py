@@ -8,7 +8,9 @@ Grid semantics are those of the common sliced-inference tools (so results are co
 * tiles are listed row-major (all tiles of the top row from left to right, then the next row).
 
 Every tile has exactly the requested size. `fit_tile_size` picks a larger size (up to `max_stretch`) that saves a
-row or column of that grid; cut with it and the overlap in pixels, the rules above hold for the larger size. On an axis shorter than the tile, the single tile ``[0, tile)``
+row or column of that grid, `cover_tile_size` the size that covers the image with the fewest tiles of at most
+`max_side` px (one tile when the image fits); cut with either and the overlap in pixels, the rules above hold for
+the larger size. On an axis shorter than the tile, the single tile ``[0, tile)``
 extends beyond the image and the extraction pads the missing part (bottom / right) with ``pad_value``: 0.0 by
 default (black, as torchvision's padding transforms; a black band is the least object-like fill for a detector
 on sea images), or ``"mean"`` (the image's per-channel mean). Predictions falling in the padding should be
@@ -50,6 +52,8 @@ __all__ = [
     "TileLimitError",
     "check_tile_count",
     "fit_tile_size",
+    "cover_tile_size",
+    "planned_tile_size",
 ]
 
 #: Most tiles one frame may be cut into (`max_tiles` default): a 4K frame at 640 px / 20 % has 32; 10,000 tiles
@@ -152,14 +156,15 @@ DEFAULT_MAX_STRETCH: float = 0.25
 
 
 def count_tiles(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
-                max_stretch: float = 0.0) -> int:
+                max_stretch: float = 0.0, max_side: Optional[int] = None) -> int:
     """Number of tiles of :func:`tile_grid` (``rows * cols``), computed without allocating anything.
 
     Args: as :func:`tile_grid`; with `max_stretch` > 0 the count of the grid cut with the tile size of
-    :func:`fit_tile_size` (what `SlicedDetector(max_stretch=...)` runs).
+    :func:`fit_tile_size` (what `SlicedDetector(max_stretch=...)` runs), with `max_side` that of
+    :func:`cover_tile_size` (`SlicedDetector(max_tile_side=...)`; the two exclude each other).
     """
-    if max_stretch:
-        size = fit_tile_size(height, width, tile_size, overlap, max_stretch)
+    if max_stretch or max_side is not None:
+        size = planned_tile_size(height, width, tile_size, overlap, max_stretch, max_side)
         tile_size, overlap = size, overlap_pixels(tile_size, overlap)
     rows, cols = grid_shape(height, width, tile_size, overlap)
     return rows * cols
@@ -199,6 +204,15 @@ def check_tile_count(height: int, width: int, tile_size: SizeArg = 640, overlap:
     return n
 
 
+def _checked_frame(height: int, width: int, tile_size: SizeArg, overlap: OverlapArg
+                   ) -> Tuple[int, int, Tuple[int, int], Tuple[int, int]]:
+    """`(height, width, (tile_h, tile_w), (overlap_y, overlap_x))`, checked (the errors name the argument)."""
+    height = check_positive_int("height", height)
+    width = check_positive_int("width", width)
+    th, tw = _tile_hw(tile_size)
+    return height, width, (th, tw), overlap_pixels((th, tw), overlap)
+
+
 def _fit_axis(length: int, tile: int, overlap_px: int, longest: int) -> int:
     """Tile side along one axis for :func:`fit_tile_size` (arguments checked there)."""
     n = _axis_count(length, tile, overlap_px)
@@ -231,15 +245,68 @@ def fit_tile_size(height: int, width: int, tile_size: SizeArg = 640, overlap: Ov
     Returns:
         `(tile_h, tile_w)`.
     """
-    height = check_positive_int("height", height)
-    width = check_positive_int("width", width)
-    th, tw = _tile_hw(tile_size)
-    oy, ox = overlap_pixels((th, tw), overlap)
+    height, width, (th, tw), (oy, ox) = _checked_frame(height, width, tile_size, overlap)
     if isinstance(max_stretch, bool) or not isinstance(max_stretch, numbers.Real) or not max_stretch >= 0 \
             or not math.isfinite(max_stretch):
         raise ValueError(f"max_stretch: expected a finite number >= 0, got {max_stretch!r}")
     return (_fit_axis(height, th, oy, int(math.floor(th * (1.0 + max_stretch)))),
             _fit_axis(width, tw, ox, int(math.floor(tw * (1.0 + max_stretch)))))
+
+
+def _cover_axis(length: int, tile: int, overlap_px: int, longest: int) -> int:
+    """Tile side along one axis for :func:`cover_tile_size` (arguments checked there)."""
+    if length <= tile:
+        return tile
+    if length <= longest:
+        return length
+    # the fewest k tiles of side <= longest overlapping by overlap_px: k * side - (k - 1) * overlap_px >= length
+    k = -(-(length - overlap_px) // (longest - overlap_px))
+    return max(tile, -(-(length + (k - 1) * overlap_px) // k))
+
+
+def cover_tile_size(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
+                    max_side: int = 1920) -> Tuple[int, int]:
+    """The tile size that covers an image with the fewest tiles of at most `max_side` px a side.
+
+    A fully convolutional detector finds the same objects in one large input as in the tiles cut from it (away
+    from the tiles' edges), and every pixel of an overlap is computed twice: on a CPU a native 1080 x 1920 frame
+    in one input is about 1.8x faster than in six fitted 640 px tiles (`python -m benchmarks.descent
+    --max-tile-side 1920`). Tiles then only bound the memory of one model input. Per axis of length `L` (tile side `t`, overlap `o` px of the original tile,
+    :func:`overlap_pixels`): `t` when `L <= t` (one tile, padded as the fixed grid pads); `L` when
+    `t < L <= max_side` (one tile, the whole axis); else the side `ceil((L + (k - 1) * o) / k)` of the fewest
+    `k = ceil((L - o) / (max_side - o))` tiles that overlap by at least `o`, never below `t`. A 1080 x 1920 frame
+    with `max_side=1920` is one 1080 x 1920 tile; a 2160 x 3840 one 2 x 3 tiles of 1144 x 1366 (28 fitted 640 px
+    tiles). Cut the image with the returned size and the overlap in pixels: :func:`tile_grid` then gives at most
+    those `k` tiles per axis.
+
+    Args:
+        height, width: image size in pixels (> 0).
+        tile_size: the tile side, or `(tile_h, tile_w)`: the smallest tile (a shorter axis is padded to it).
+        overlap: as :func:`tile_grid`.
+        max_side: the longest tile side in pixels (an int >= the tile's sides).
+
+    Returns:
+        `(tile_h, tile_w)`.
+    """
+    height, width, (th, tw), (oy, ox) = _checked_frame(height, width, tile_size, overlap)
+    if not is_int(max_side) or max_side < max(th, tw):
+        raise ValueError(f"max_side: expected an int >= the tile side {max(th, tw)}, got {max_side!r}")
+    return _cover_axis(height, th, oy, int(max_side)), _cover_axis(width, tw, ox, int(max_side))
+
+
+def planned_tile_size(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
+                      max_stretch: float = 0.0, max_side: Optional[int] = None) -> Tuple[int, int]:
+    """The tile size a frame is cut with: :func:`cover_tile_size` with `max_side`, :func:`fit_tile_size` with
+    `max_stretch` > 0, else `tile_size` (as `(tile_h, tile_w)`); cut with the overlap in pixels of `tile_size`.
+    `max_side` and `max_stretch` > 0 are two ways of fitting tiles and exclude each other (ValueError)."""
+    if max_side is not None:
+        if max_stretch:
+            raise ValueError(f"max_side: expected max_stretch=0 with it (two ways of fitting tiles), got "
+                             f"max_stretch={max_stretch!r}")
+        return cover_tile_size(height, width, tile_size, overlap, max_side)
+    if max_stretch:
+        return fit_tile_size(height, width, tile_size, overlap, max_stretch)
+    return _checked_frame(height, width, tile_size, overlap)[2]
 
 
 def tile_grid(

@@ -163,6 +163,16 @@ def test_default_out_dir_keeps_other_flights_out_of_the_shipped_results():
     assert descent.default_out_dir(None, False, "dji_m210_1080p", 0, None, 50) == Path("runs/descent_sweep50")
 
 
+def test_a_too_small_max_tile_side_is_refused_before_any_work(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        descent.main(["--quick", "--max-tile-side", "300", "--cache-dir", str(tmp_path / "cache"), "--out-dir",
+                      str(tmp_path / "out")])
+    assert "--max-tile-side: expected an int >= the tile side 640, got 300" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
 def test_unknown_camera_is_refused_before_any_work(tmp_path, capsys):
     import pytest
 

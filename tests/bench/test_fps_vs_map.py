@@ -232,6 +232,33 @@ def test_max_stretch_cuts_the_dss_rows_tiles(stretch, shapes):
     assert dss.tiles(1080, 1920, {}) == len(shapes)
 
 
+def test_max_tile_side_cuts_the_dss_rows_into_the_fewest_covering_tiles():
+    # the same native 1920 x 1080 frame: with tiles of at most 1920 px it is one input; at most 1000 px: columns
+    # ceil((1920 - 128) / (1000 - 128)) = 3 of ceil((1920 + 2 * 128) / 3) = 726, rows 2 of ceil((1080 + 128) / 2)
+    # = 604 -> never below the tile: 640
+    for side, shapes in ((1920, [(1080, 1920)]), (1000, [(640, 726)] * 6)):
+        rec = BrightBoxModel()
+        (dss,) = fps_vs_map.build_setups(rec, ["dss_v2"], torch.device("cpu"), max_tile_side=side)
+        dss.run(torch.zeros(3, 1080, 1920), {})
+        assert [shape[-2:] for call in rec.calls for shape in call] == shapes
+        assert dss.tiles(1080, 1920, {}) == len(shapes)
+
+
+def test_max_tile_side_flag_is_checked_and_recorded(tiny_setup, capsys):
+    ann, images, ckpt, root = tiny_setup
+    base = ["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2", "--bootstrap", "0"]
+    for extra, message in ((["--max-tile-side", "600"], "--max-tile-side: expected an int >= the tile side 640, got 600"),
+                           (["--max-tile-side", "1920", "--max-stretch", "0.25"],
+                            "--max-tile-side: cannot be combined with --max-stretch 0.25")):
+        with pytest.raises(SystemExit):
+            fps_vs_map.main([*base, *extra, "--out-dir", str(root / "r7")])
+        assert message in capsys.readouterr().err
+    out = root / "r8"
+    assert fps_vs_map.main([*base, "--max-tile-side", "1920", "--out-dir", str(out)]) == 0
+    result = json.loads((out / "fps_vs_map.json").read_text())
+    assert (result["max_tile_side"], result["max_stretch"]) == (1920, 0.0)
+
+
 def test_max_stretch_flag_is_checked_and_recorded(tiny_setup, capsys):
     ann, images, ckpt, root = tiny_setup
     with pytest.raises(SystemExit):

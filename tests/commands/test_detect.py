@@ -477,20 +477,25 @@ def test_extensions_wrap_the_field_detector(tmp_path, cli, use_model, monkeypatc
     assert seen == [["boxes", "class_scores", "labels", "scores"]]  # the extension sees the consensus output
 
 
-def test_detect_fits_tiles_to_the_scaled_frame_and_max_stretch_0_keeps_the_fixed_grid(tmp_path, cli, use_model):
-    # 45 m on the Mavic 4K: DSS v2's [30, 60) m bin -> 1152x648 (thesis Table 3.2). The fixed grid of 640 px tiles
-    # at 20 % overlap (step 512) is 2 columns x 2 rows (648 > 640); one row of 648 px tiles covers it (8 px of
-    # stretch, under the default 25 %): 2 tiles.
+def test_detect_fits_tiles_to_the_scaled_frame_or_cuts_the_fixed_grid_or_covering_tiles(tmp_path, cli, use_model):
+    # 45 m on the Mavic 4K: DSS v2's [30, 60) m bin -> 1152x648 (thesis Table 3.2). By default one row of 648 px
+    # tiles covers it (8 px of stretch, under the default 25 %): 2 tiles of 648 x 640. --max-stretch 0: the fixed
+    # grid of 640 px tiles at 20 % overlap (step 512), 2 columns x 2 rows (648 > 640). --max-tile-side 1200: the
+    # frame fits in one tile: one input of 648 x 1152. --max-tile-side 1000: columns 1152 > 1000 need
+    # ceil((1152 - 128) / (1000 - 128)) = 2 tiles of ceil((1152 + 128) / 2) = 640, rows one of 648.
     model = use_model(BrightBoxModel())
     image = square_image(tmp_path / "in" / "a.png", centre=(100, 100), side=32)
-    for extra, out_dir, tiles in (((), "o1", 2), (("--max-stretch", "0"), "o2", 4)):
+    cases = (((), "o1", [(3, 648, 640)] * 2), (("--max-stretch", "0"), "o2", [(3, 640, 640)] * 4),
+             (("--max-tile-side", "1200"), "o3", [(3, 648, 1152)]),
+             (("--max-tile-side", "1000"), "o4", [(3, 648, 640)] * 2))
+    for extra, out_dir, shapes in cases:
         model.calls.clear()
         rc, _, _ = cli("detect", image, "--altitude", "45", "--camera", "dji_mavic_4k", "--out", tmp_path / out_dir,
                        "--no-progress", "--no-draw", "--no-size-prior", "--no-verify", *extra)
         assert rc == 0
         (entry,) = json.loads((tmp_path / out_dir / "images.json").read_text())
-        assert (entry["scaled_size"], entry["tiles"]) == ([1152, 648], tiles)
-        assert sum(len(c) for c in model.calls) == tiles
+        assert (entry["scaled_size"], entry["tiles"]) == ([1152, 648], len(shapes))
+        assert [s for c in model.calls for s in c] == shapes
         assert entry["counts"] == {"swimmer": 1}
 
 

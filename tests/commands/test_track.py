@@ -262,6 +262,24 @@ def test_track_passes_the_zoom_verification_setting_to_its_detector(flight, monk
     assert seen == ["default", None]
 
 
+def test_track_passes_max_tile_side_to_its_detector_and_checks_it(flight, monkeypatch, tmp_path, capsys):
+    seen = []
+
+    def build(*args, **kwargs):
+        seen.append(kwargs.get("max_tile_side", "not given"))
+        return FixedDetector(), 0.5
+
+    monkeypatch.setattr(video, "build_video_detector", build)
+    for extra, out in (((), "default"), (("--max-tile-side", "1000"), "cover")):
+        rc, _, err = run([flight / "flight.mp4", "--srt", flight / "flight.srt", "--camera", "dji_m210_1080p",
+                          "--out", tmp_path / out, *extra], capsys)
+        assert rc == 0, err
+    assert seen == [None, 1000]
+    rc, _, err = run([flight / "flight.mp4", "--out", tmp_path / "bad", "--max-tile-side", "600"], capsys)
+    assert rc == 2 and "--max-tile-side: expected a side >= the tile size 640, got 600" in err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_track_accepts_every_registered_scale_policy_and_passes_it_on(flight, monkeypatch, tmp_path, capsys):
     seen = []
 

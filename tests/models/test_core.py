@@ -137,3 +137,25 @@ def test_merge_per_image_with_fragments_equals_the_two_passes_in_turn(merge):
     keep = suppress_fragments(boxes, scores, windows.float(), 700, 1280)
     ref = merge_predictions(boxes[keep], scores[keep], labels[keep], merge, "ios", 0.5)
     assert 0 < int((~keep).sum()) and all(torch.equal(out[k], r) for k, r in zip(("boxes", "scores", "labels"), ref))
+
+
+def test_scaled_input_caps_grows_detections_per_img_and_restores_it_even_on_error():
+    from maritime_sod.models.core import scaled_input_caps
+
+    class Capped:
+        detections_per_img, topk_candidates = 100, 1000
+
+    m = Capped()
+    with scaled_input_caps(m, 2.5):
+        assert (m.detections_per_img, m.topk_candidates) == (250, 1000)  # ceil(2.5 * 100); topk stays
+    assert m.detections_per_img == 100
+    with pytest.raises(RuntimeError):
+        with scaled_input_caps(m, 3.01):
+            assert m.detections_per_img == 301
+            raise RuntimeError("boom")
+    assert m.detections_per_img == 100
+    with scaled_input_caps(m, 0.5):  # a smaller tile keeps the model's cap
+        assert m.detections_per_img == 100
+    plain = object()  # a model without the attribute is left alone
+    with scaled_input_caps(plain, 4.0):
+        pass

@@ -62,3 +62,26 @@ def test_the_field_and_video_detectors_verify_by_default():
     assert build_field_detector(verifier=ZoomVerifier(window=96)).detector.verifier.window == 96
     assert build_video_detector()[0].verifier == ZoomVerifier()
     assert build_video_detector(verifier=None)[0].verifier is None
+
+
+def test_the_pipelines_fit_tiles_by_default_and_cover_with_max_tile_side():
+    from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, resolve_tiling
+    from maritime_sod.video import build_video_detector
+
+    from .stubs import BrightBoxModel
+
+    assert resolve_tiling(None, None) == (DEFAULT_MAX_STRETCH, None)
+    assert resolve_tiling(None, 1920) == (0.0, 1920)
+    assert resolve_tiling(0.5, None) == (0.5, None)
+    assert resolve_tiling(0.5, 1920) == (0.5, 1920)  # both: the SlicedDetector's error, below
+    sliced = build_field_detector(BrightBoxModel()).detector.sliced
+    assert (sliced.max_stretch, sliced.max_tile_side) == (DEFAULT_MAX_STRETCH, None)
+    sliced = build_field_detector(BrightBoxModel(), max_tile_side=1920).detector.sliced
+    assert (sliced.max_stretch, sliced.max_tile_side) == (0.0, 1920)
+    assert sliced.tile_size_for(1080, 1920) == (1080, 1920)
+    with pytest.raises(ValueError, match="max_tile_side: expected max_stretch=0 with it"):
+        build_field_detector(BrightBoxModel(), max_stretch=0.25, max_tile_side=1920)
+    video, _ = build_video_detector(max_tile_side=1000)
+    assert (video.sliced.max_stretch, video.sliced.max_tile_side) == (0.0, 1000)
+    video, _ = build_video_detector()
+    assert (video.sliced.max_stretch, video.sliced.max_tile_side) == (DEFAULT_MAX_STRETCH, None)

@@ -306,6 +306,56 @@ def test_max_stretch_cuts_fitted_tiles_and_maps_boxes_back_per_image():
     assert sum(len(c) for c in fixed.calls) == 2 * 3 + 2
 
 
+def test_max_tile_side_runs_a_frame_that_fits_as_one_input_and_covers_larger_ones():
+    # 162 x 288 with 128 px tiles at 25 % (overlap 32): fixed 2 x 3 tiles; max_tile_side 300 fits the frame: one
+    # input of 162 x 288. 128 x 400: columns 400 > 300: k = ceil((400 - 32) / (300 - 32)) = 2 tiles of
+    # ceil((400 + 32) / 2) = 216; rows 128 = the tile.
+    a = _image_with_rect(162, 288, 140, 120, 170, 150)
+    b = _image_with_rect(128, 400, 190, 10, 230, 20)  # across the two columns' overlap (184-216)
+    model = BrightBoxModel()
+    det = SlicedDetector(model, tile_size=128, overlap=0.25, batch_size=8, max_tile_side=300)
+    out = det([a, b])
+    shapes = sorted(s for c in model.calls for s in c)
+    assert shapes == sorted([(3, 162, 288)] + [(3, 128, 216)] * 2)
+    torch.testing.assert_close(out[0]["boxes"], torch.tensor([[140.0, 120.0, 170.0, 150.0]]))
+    torch.testing.assert_close(out[1]["boxes"], torch.tensor([[190.0, 10.0, 230.0, 20.0]]))
+    assert det.tile_size_for(162, 288) == (162, 288) and det.count_tiles(162, 288) == 1
+    assert det.count_tiles(128, 400) == 2 and "max_tile_side=300" in repr(det)
+
+
+class _CappedModel(BrightBoxModel):
+    """BrightBoxModel with torchvision's per-input caps; records them at each call."""
+
+    def __init__(self):
+        super().__init__()
+        self.detections_per_img, self.topk_candidates, self.seen = 100, 1000, []
+
+    def forward(self, images):
+        self.seen.append((self.detections_per_img, self.topk_candidates))
+        return super().forward(images)
+
+
+def test_max_tile_side_grows_the_models_box_cap_with_the_tile_area_and_restores_it():
+    # one 162 x 288 input instead of 128 x 128 tiles: area ratio 46656 / 16384 = 2.848 -> 285 boxes kept; the
+    # candidates before the model's NMS stay capped at 1000
+    model = _CappedModel()
+    SlicedDetector(model, tile_size=128, overlap=0.25, max_tile_side=300)([_image_with_rect(162, 288, 5, 5, 9, 9)])
+    assert model.seen == [(285, 1000)]
+    assert (model.detections_per_img, model.topk_candidates) == (100, 1000)
+    model.seen.clear()
+    SlicedDetector(model, tile_size=128, overlap=0.25)([_image_with_rect(162, 288, 5, 5, 9, 9)])
+    assert set(model.seen) == {(100, 1000)}  # the fixed tiles keep the model's caps
+
+
+def test_max_tile_side_bad_values_name_the_argument():
+    with pytest.raises(ValueError, match=r"max_tile_side: expected None or an int >= the tile side 640, got 500"):
+        SlicedDetector(BrightBoxModel(), max_tile_side=500)
+    with pytest.raises(ValueError, match=r"max_tile_side: expected None or an int >= the tile side 640, got 1920.0"):
+        SlicedDetector(BrightBoxModel(), max_tile_side=1920.0)
+    with pytest.raises(ValueError, match=r"max_tile_side: expected max_stretch=0 with it .*got max_stretch=0.25"):
+        SlicedDetector(BrightBoxModel(), max_stretch=0.25, max_tile_side=1920)
+
+
 def test_max_stretch_bad_value_names_the_argument():
     with pytest.raises(ValueError, match="max_stretch"):
         SlicedDetector(BrightBoxModel(), max_stretch=-1)

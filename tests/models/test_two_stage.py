@@ -147,6 +147,18 @@ def test_no_roi_gives_nothing_without_calling_the_detector():
     assert det.last_stats["crops"] == 0 and det.last_stats["detector_pixel_ratio"] == 0.0
 
 
+def test_a_base_slicer_with_max_tile_side_cuts_the_full_pass_into_covering_tiles():
+    # no ROI, the full DSS pass: 45 m on a 4K frame -> 1152 x 648 (thesis Table 3.2), one tile of at most 1920 px
+    img = 0.9 * _rect_image(2160, 3840, (1900, 1000, 2000, 1100))
+    model = BrightBoxModel()
+    base = SlicedDetector(model, tile_size=640, overlap=0.2, max_tile_side=1920)
+    det = TwoStageDetector(FixedProposer([[]]), base, no_roi="sliced", verifier=None)
+    assert det.sliced.max_tile_side == 1920
+    det([img], altitudes=[45.0])
+    assert [s for c in model.calls for s in c] == [(3, 648, 1152)]
+    assert det.last_stats["sliced_tiles"] == 1
+
+
 def test_no_roi_sliced_is_the_full_dss_sliced_pass():
     img = 0.9 * _rect_image(2160, 3840, (1900, 1000, 2000, 1100), (400, 200, 460, 230))
     model = BrightBoxModel()
