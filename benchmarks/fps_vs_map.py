@@ -68,7 +68,7 @@ from benchmarks._common import default_output, machine_summary, pyplot, save_fig
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap, recall_at_fppi_interval
-from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, resolve_tiling, tiling_options
+from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, tiling_options
 from maritime_sod.outputs import atomic_write_json
 from maritime_sod.tiling import count_tiles, dss_policy, get_camera
 
@@ -192,14 +192,14 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
                  verify: object = True, max_tile_side: Optional[int] = None) -> List[Setup]:
     """The benchmark rows, all sharing one detector. `max_stretch`, `max_tile_side`: the tile fitting of the DSS
     and two-stage rows (`SlicedDetector(max_stretch=..., max_tile_side=...)`, resolved as `maritime-sod detect`
-    resolves them, `maritime_sod.models.pipeline.resolve_tiling`: by default `STRETCH`). `verify`: the
+    resolves them, `maritime_sod.models.pipeline.tiling_options`: by default `STRETCH`). `verify`: the
     zoom verification of the DSS and two-stage rows (True: the pipelines' default, False: none, or a
     `ZoomVerifier`; `row_verifier`)."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
     from maritime_sod.models.sliced import prepare_images
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
-    # the DSS and two-stage rows cut their scaled frames as `maritime-sod detect` does (resolve_tiling)
+    # the DSS and two-stage rows cut their scaled frames as `maritime-sod detect` does (tiling_options)
     sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8,
                             **tiling_options(max_stretch, max_tile_side), **merge)
     # the SAHI row: the common tools' fixed grid + the full-frame pass (on by default in the tools the thesis
@@ -473,8 +473,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "annotations": str(ann) if args.coco else f"synthetic {'full' if args.full else 'default'} test set",
         "device": str(device),
         "merge": merge_desc(args),
-        **dict(zip(("max_stretch", "max_tile_side"),
-                   resolve_tiling(getattr(args, "max_stretch", None), getattr(args, "max_tile_side", None)))),
+        **tiling_options(getattr(args, "max_stretch", None), getattr(args, "max_tile_side", None)),
         "zoom_verification": not getattr(args, "no_verify", False),
         "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
         "zoom_take_box": None if getattr(args, "no_verify", False) else getattr(args, "zoom_take_box", "higher"),

@@ -327,7 +327,7 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
 
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
     tiles, 20 % overlap, fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`), or
-    the fewest tiles of at most `max_tile_side` px when it is given: `maritime_sod.models.pipeline.resolve_tiling`),
+    the fewest tiles of at most `max_tile_side` px when it is given: `maritime_sod.models.pipeline.tiling_options`),
     NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`), class-agnostic merging
     (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's
     re-scoring).

@@ -51,7 +51,8 @@ from ..validation import check_fraction, is_int
 __all__ = [
     "ImagesLike", "model_device", "image_list", "prepare_images", "images_for_resize", "image_sizes",
     "Detections", "MergeSpec", "run_model", "flatten_outputs", "to_frames", "detect_windows", "detect_tiles",
-    "detect_resized", "scaled_input_caps", "INPUT_CAPS", "iter_window_batches", "merge_per_image", "rescale", "size_scale", "unscale_results",
+    "detect_resized", "scaled_input_caps", "INPUT_CAPS", "iter_window_batches", "merge_per_image", "rescale",
+    "size_scale", "unscale_results",
     "apply_size_prior", "resolve_policy", "resolve_camera_arg", "resolve_size_prior", "LazyFrames", "StageTimer",
 ]
 
@@ -310,36 +311,32 @@ def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, i
 
 def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
                  overlap: Union[float, int] = 0.2, batch_size: int = 8, max_stretch: float = 0.0,
-                 max_side: Optional[int] = None) -> Detections:
+                 max_tile_side: Optional[int] = None) -> Detections:
     """The model on the tiles of `images` (`maritime_sod.tiling.grid.iter_tile_views`: zero-copy views, batches
     of `batch_size` tiles across images; the model normalises and batches its inputs anyway, so a gather into a
-    tile tensor first would only add a copy of every pixel). With `max_stretch` > 0 each frame is cut with the
-    tile size of `maritime_sod.tiling.grid.fit_tile_size` (tiles up to that share larger where that saves a row
-    or column, the overlap in pixels kept), with `max_side` with that of `cover_tile_size` (the fewest tiles of
-    at most `max_side` px: one input when the frame fits); frames of one fitted size are batched together. A
-    tile larger than `tile_size` keeps as many boxes per tile area as a `tile_size` one: the model's per-input
-    cap (`INPUT_CAPS`: torchvision's `detections_per_img`, where present) grows with its area for that call. Returns `Detections` in frame pixels."""
+    tile tensor first would only add a copy of every pixel). Each frame is cut with the tile size of
+    `maritime_sod.tiling.grid.planned_tile_size`: `tile_size`, or with `max_stretch` > 0 tiles up to that share
+    larger where that saves a row or column (`fit_tile_size`), or with `max_tile_side` the fewest tiles of at most
+    that side (`cover_tile_size`: one input when the frame fits), the overlap in pixels kept; frames of one size
+    are batched together. A tile larger than `tile_size` keeps as many boxes per tile area as a `tile_size` one:
+    the model's per-input cap (`INPUT_CAPS`: torchvision's `detections_per_img`, where present) grows with its
+    area for that call. Returns `Detections` in frame pixels."""
     device = images[0].device
     images = list(images)
-    if not max_stretch and max_side is None:
-        groups = [(tile_size, overlap, list(range(len(images))))]
-    else:
-        pixels = overlap_pixels(tile_size, overlap)
-        fitted: Dict[Tuple[int, int], List[int]] = {}
-        for i, im in enumerate(images):
-            # the tile cap is checked on the fixed grid (the fitted one has fewer tiles), so its error names the
-            # tile size and overlap as given
-            check_tile_count(int(im.shape[-2]), int(im.shape[-1]), tile_size, overlap)
-            size = planned_tile_size(int(im.shape[-2]), int(im.shape[-1]), tile_size, overlap, max_stretch, max_side)
-            fitted.setdefault(size, []).append(i)
-        groups = [(size, pixels, members) for size, members in fitted.items()]
+    pixels = overlap_pixels(tile_size, overlap)
     th0, tw0 = planned_tile_size(1, 1, tile_size, overlap)
+    planned: Dict[Tuple[int, int], List[int]] = {}
+    for i, im in enumerate(images):
+        # the tile cap is checked on the fixed grid (a fitted one has fewer tiles), so its error names the tile
+        # size and overlap as given
+        check_tile_count(int(im.shape[-2]), int(im.shape[-1]), tile_size, overlap)
+        size = planned_tile_size(int(im.shape[-2]), int(im.shape[-1]), tile_size, overlap, max_stretch, max_tile_side)
+        planned.setdefault(size, []).append(i)
     outs, windows, frames = [], [], []  # the model per batch; the boxes of all batches mapped back at once
-    for size, ovl, members in groups:
+    for (th, tw), members in planned.items():
         index = None if len(members) == len(images) else torch.tensor(members, dtype=torch.int64, device=device)
-        th, tw = planned_tile_size(1, 1, size, ovl)
         with scaled_input_caps(model, th * tw / float(th0 * tw0)):
-            for batch in iter_tile_views([images[i] for i in members], tile_size=size, overlap=ovl,
+            for batch in iter_tile_views([images[i] for i in members], tile_size=(th, tw), overlap=pixels,
                                          batch_size=batch_size):
                 outs.extend(model(list(batch.tiles)))
                 windows.append(batch.windows)
@@ -351,7 +348,7 @@ def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int
 
 #: Per-input caps of torchvision's detectors that `scaled_input_caps` grows with a tile's area: the boxes kept per
 #: input after its NMS. The candidates kept per level before the NMS (`topk_candidates`, the best-scoring ones)
-#: are not grown: the NMS costs the square of their number, and a frame's best 1000 per level hold its objects.
+#: are not grown: more of them make the model's NMS slower, and a frame's best 1000 per level hold its objects.
 INPUT_CAPS = ("detections_per_img",)
 
 

@@ -12,7 +12,7 @@ applies DSS, slicing, merging, the metric size prior and the zoom verification, 
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Union
 
 import torch
 from torch import Tensor, nn
@@ -22,7 +22,7 @@ from ..tiling.grid import DEFAULT_MAX_STRETCH  # the tile stretch of `detect` / 
 from ..tiling.merge import class_consensus
 
 __all__ = ["FieldDetector", "build_field_detector", "FALLBACK_THRESHOLD", "DEFAULT_MAX_STRETCH", "DEFAULT_MERGE_IOU",
-           "stored_operating_threshold", "resolve_tiling", "tiling_options", "predict_frames", "calibrate_operating_threshold"]
+           "stored_operating_threshold", "tiling_options", "predict_frames", "calibrate_operating_threshold"]
 
 #: Score threshold when a checkpoint stores no operating threshold (the thesis's confidence for sliced inference
 #: was 0.4: the setting of its Approach 1 experiments, thesis sections 3.4 and 4.1).
@@ -39,19 +39,13 @@ DEFAULT_MERGE_IOU: float = 0.3
 
 
 
-def resolve_tiling(max_stretch: Optional[float], max_tile_side: Optional[int]) -> Tuple[float, Optional[int]]:
-    """`(max_stretch, max_tile_side)` of a pipeline's SlicedDetector from its arguments: `max_tile_side` as given
-    (None: off); `max_stretch` as given, None -> 0 with `max_tile_side` (the covering tiles replace the fitted
-    ones), else `DEFAULT_MAX_STRETCH`. A side with a stretch > 0 is the SlicedDetector's error."""
-    if max_stretch is not None:
-        return float(max_stretch), max_tile_side
-    return (0.0 if max_tile_side is not None else DEFAULT_MAX_STRETCH), max_tile_side
-
-
 def tiling_options(max_stretch: Optional[float], max_tile_side: Optional[int]) -> Dict[str, Any]:
-    """`resolve_tiling` as SlicedDetector keyword arguments."""
-    stretch, side = resolve_tiling(max_stretch, max_tile_side)
-    return {"max_stretch": stretch, "max_tile_side": side}
+    """The tiling keyword arguments of a pipeline's SlicedDetector: `max_tile_side` as given (None: off);
+    `max_stretch` as given, None -> 0 with `max_tile_side` (the covering tiles replace the fitted ones), else
+    `DEFAULT_MAX_STRETCH`. A side with a stretch > 0 is the SlicedDetector's error."""
+    if max_stretch is None:
+        max_stretch = 0.0 if max_tile_side is not None else DEFAULT_MAX_STRETCH
+    return {"max_stretch": float(max_stretch), "max_tile_side": max_tile_side}
 
 
 def stored_operating_threshold(checkpoint: Mapping[str, Any]) -> Optional[float]:
@@ -137,7 +131,7 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
             number, or None (keep every box the model returns).
         consensus_iou: as in FieldDetector.
         tile_size, overlap, batch_size, merge, match_metric, match_threshold, full_image_pass, max_stretch,
-            max_tile_side: the SlicedDetector (`resolve_tiling`: by default tiles fitted with
+            max_tile_side: the SlicedDetector (`tiling_options`: by default tiles fitted with
             `DEFAULT_MAX_STRETCH`; `max_tile_side=N`: the fewest tiles of at most N px instead, faster on a CPU,
             see the README's "Covering tiles"; `max_stretch=0`: the fixed grid of the common tools).
         two_stage: None, or a proposer name (e.g. "vae", "otsu") for a TwoStageDetector first stage;

@@ -19,7 +19,7 @@ from ..meta import FrameGeometry, frame_geometry
 from ..tiling.fragments import FragmentFilter, resolve_fragments
 from ..tiling.grid import count_tiles, fit_tile_size, planned_tile_size
 from ..tiling.scaling import target_sizes
-from ..validation import check_int, check_number, is_int
+from ..validation import check_int, check_number
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
                    images_for_resize, merge_per_image, model_device, prepare_images, rescale, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, unscale_results)
@@ -44,8 +44,8 @@ class SlicedDetector(nn.Module):
         max_tile_side: cut each image into the fewest tiles of at most this many pixels a side instead (an int >=
             the tile side; `maritime_sod.tiling.grid.cover_tile_size`): an image that fits is one model input, no
             pixel of an overlap is computed twice, and a fully convolutional detector sees the same objects away
-            from tile edges (the descent benchmark's native 1080p frames run about 1.8x faster; the overlap's
-            second look at objects near the edges is lost, README "Covering tiles"). The model's per-input box
+            from tile edges (faster on a CPU, `maritime_sod.tiling.grid.cover_tile_size`; the overlap's second look
+            at objects near the edges is lost, README "Covering tiles"). The model's per-input box
             cap grows with the tile's area (`maritime_sod.models.core.detect_tiles`); peak memory grows with the
             input. None (the default): `max_stretch` decides; the two exclude each other.
         merge: `"greedy_nmm"`, `"nmm"`, `"nms"` or `"none"`
@@ -118,14 +118,7 @@ class SlicedDetector(nn.Module):
         self.validate = check_validate(validate)  # True, False or "full"
         self.fragments = resolve_fragments(fragments)
         fit_tile_size(1, 1, tile_size, overlap, max_stretch)  # checks the three, naming the bad one
-        if max_tile_side is not None:
-            longest = max(planned_tile_size(1, 1, tile_size, overlap))
-            if not is_int(max_tile_side) or max_tile_side < longest:
-                raise ValueError(f"max_tile_side: expected None or an int >= the tile side {longest}, got "
-                                 f"{max_tile_side!r}")
-            if max_stretch:
-                raise ValueError(f"max_tile_side: expected max_stretch=0 with it (two ways of fitting tiles), got "
-                                 f"max_stretch={max_stretch!r}")
+        planned_tile_size(1, 1, tile_size, overlap, max_stretch, max_tile_side)  # and max_tile_side
         self.max_stretch = float(max_stretch)
         self.max_tile_side = None if max_tile_side is None else int(max_tile_side)
 

@@ -9,7 +9,7 @@ Grid semantics are those of the common sliced-inference tools (so results are co
 
 Every tile has exactly the requested size. `fit_tile_size` picks a larger size (up to `max_stretch`) that saves a
 row or column of that grid, `cover_tile_size` the size that covers the image with the fewest tiles of at most
-`max_side` px (one tile when the image fits); cut with either and the overlap in pixels, the rules above hold for
+`max_tile_side` px (one tile when the image fits); cut with either and the overlap in pixels, the rules above hold for
 the larger size. On an axis shorter than the tile, the single tile ``[0, tile)``
 extends beyond the image and the extraction pads the missing part (bottom / right) with ``pad_value``: 0.0 by
 default (black, as torchvision's padding transforms; a black band is the least object-like fill for a detector
@@ -156,15 +156,15 @@ DEFAULT_MAX_STRETCH: float = 0.25
 
 
 def count_tiles(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
-                max_stretch: float = 0.0, max_side: Optional[int] = None) -> int:
+                max_stretch: float = 0.0, max_tile_side: Optional[int] = None) -> int:
     """Number of tiles of :func:`tile_grid` (``rows * cols``), computed without allocating anything.
 
     Args: as :func:`tile_grid`; with `max_stretch` > 0 the count of the grid cut with the tile size of
-    :func:`fit_tile_size` (what `SlicedDetector(max_stretch=...)` runs), with `max_side` that of
+    :func:`fit_tile_size` (what `SlicedDetector(max_stretch=...)` runs), with `max_tile_side` that of
     :func:`cover_tile_size` (`SlicedDetector(max_tile_side=...)`; the two exclude each other).
     """
-    if max_stretch or max_side is not None:
-        size = planned_tile_size(height, width, tile_size, overlap, max_stretch, max_side)
+    if max_stretch or max_tile_side is not None:
+        size = planned_tile_size(height, width, tile_size, overlap, max_stretch, max_tile_side)
         tile_size, overlap = size, overlap_pixels(tile_size, overlap)
     rows, cols = grid_shape(height, width, tile_size, overlap)
     return rows * cols
@@ -265,17 +265,18 @@ def _cover_axis(length: int, tile: int, overlap_px: int, longest: int) -> int:
 
 
 def cover_tile_size(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
-                    max_side: int = 1920) -> Tuple[int, int]:
-    """The tile size that covers an image with the fewest tiles of at most `max_side` px a side.
+                    max_tile_side: int = 1920) -> Tuple[int, int]:
+    """The tile size that covers an image with the fewest tiles of at most `max_tile_side` px a side.
 
     A fully convolutional detector finds the same objects in one large input as in the tiles cut from it (away
-    from the tiles' edges), and every pixel of an overlap is computed twice: on a CPU a native 1080 x 1920 frame
-    in one input is about 1.8x faster than in six fitted 640 px tiles (`python -m benchmarks.descent
-    --max-tile-side 1920`). Tiles then only bound the memory of one model input. Per axis of length `L` (tile side `t`, overlap `o` px of the original tile,
-    :func:`overlap_pixels`): `t` when `L <= t` (one tile, padded as the fixed grid pads); `L` when
-    `t < L <= max_side` (one tile, the whole axis); else the side `ceil((L + (k - 1) * o) / k)` of the fewest
-    `k = ceil((L - o) / (max_side - o))` tiles that overlap by at least `o`, never below `t`. A 1080 x 1920 frame
-    with `max_side=1920` is one 1080 x 1920 tile; a 2160 x 3840 one 2 x 3 tiles of 1144 x 1366 (28 fitted 640 px
+    from the tiles' edges), and every pixel of an overlap is computed twice: on this project's CPU the descent
+    benchmark's native 1080 x 1920 frames take 629-697 ms in one input against 1,166-1,339 ms in six fitted 640 px
+    tiles (`benchmarks/results/descent_max_tile_side_1920.json` against `descent_only_fitted_tiles.json`, the
+    dss_v2 rows above 70 m). Tiles then only bound the memory of one model input. Per axis of length `L` (tile
+    side `t`, overlap `o` px of the original tile, :func:`overlap_pixels`): `t` when `L <= t` (one tile, padded as the fixed grid pads); `L` when
+    `t < L <= max_tile_side` (one tile, the whole axis); else the side `ceil((L + (k - 1) * o) / k)` of the fewest
+    `k = ceil((L - o) / (max_tile_side - o))` tiles that overlap by at least `o`, never below `t`. A 1080 x 1920
+    frame with `max_tile_side=1920` is one 1080 x 1920 tile; a 2160 x 3840 one 2 x 3 tiles of 1144 x 1366 (28 fitted 640 px
     tiles). Cut the image with the returned size and the overlap in pixels: :func:`tile_grid` then gives at most
     those `k` tiles per axis.
 
@@ -283,27 +284,27 @@ def cover_tile_size(height: int, width: int, tile_size: SizeArg = 640, overlap: 
         height, width: image size in pixels (> 0).
         tile_size: the tile side, or `(tile_h, tile_w)`: the smallest tile (a shorter axis is padded to it).
         overlap: as :func:`tile_grid`.
-        max_side: the longest tile side in pixels (an int >= the tile's sides).
+        max_tile_side: the longest tile side in pixels (an int >= the tile's sides).
 
     Returns:
         `(tile_h, tile_w)`.
     """
     height, width, (th, tw), (oy, ox) = _checked_frame(height, width, tile_size, overlap)
-    if not is_int(max_side) or max_side < max(th, tw):
-        raise ValueError(f"max_side: expected an int >= the tile side {max(th, tw)}, got {max_side!r}")
-    return _cover_axis(height, th, oy, int(max_side)), _cover_axis(width, tw, ox, int(max_side))
+    if not is_int(max_tile_side) or max_tile_side < max(th, tw):
+        raise ValueError(f"max_tile_side: expected an int >= the tile side {max(th, tw)}, got {max_tile_side!r}")
+    return _cover_axis(height, th, oy, int(max_tile_side)), _cover_axis(width, tw, ox, int(max_tile_side))
 
 
 def planned_tile_size(height: int, width: int, tile_size: SizeArg = 640, overlap: OverlapArg = 0.2,
-                      max_stretch: float = 0.0, max_side: Optional[int] = None) -> Tuple[int, int]:
-    """The tile size a frame is cut with: :func:`cover_tile_size` with `max_side`, :func:`fit_tile_size` with
+                      max_stretch: float = 0.0, max_tile_side: Optional[int] = None) -> Tuple[int, int]:
+    """The tile size a frame is cut with: :func:`cover_tile_size` with `max_tile_side`, :func:`fit_tile_size` with
     `max_stretch` > 0, else `tile_size` (as `(tile_h, tile_w)`); cut with the overlap in pixels of `tile_size`.
-    `max_side` and `max_stretch` > 0 are two ways of fitting tiles and exclude each other (ValueError)."""
-    if max_side is not None:
+    `max_tile_side` and `max_stretch` > 0 are two ways of fitting tiles and exclude each other (ValueError)."""
+    if max_tile_side is not None:
         if max_stretch:
-            raise ValueError(f"max_side: expected max_stretch=0 with it (two ways of fitting tiles), got "
+            raise ValueError(f"max_tile_side: expected max_stretch=0 with it (two ways of fitting tiles), got "
                              f"max_stretch={max_stretch!r}")
-        return cover_tile_size(height, width, tile_size, overlap, max_side)
+        return cover_tile_size(height, width, tile_size, overlap, max_tile_side)
     if max_stretch:
         return fit_tile_size(height, width, tile_size, overlap, max_stretch)
     return _checked_frame(height, width, tile_size, overlap)[2]

@@ -247,34 +247,26 @@ def test_track_several_finds_one_srt_beside_each(tmp_path):
             srt_beside(tmp_path / "DJI_0001.MP4")
 
 
-def test_track_passes_the_zoom_verification_setting_to_its_detector(flight, monkeypatch, tmp_path, capsys):
+@pytest.mark.parametrize("key, runs", [
+    ("verifier", [((), "default"), (("--no-verify",), None)]),
+    ("max_tile_side", [((), None), (("--max-tile-side", "1000"), 1000)]),
+])
+def test_track_passes_its_detector_options_on(key, runs, flight, monkeypatch, tmp_path, capsys):
     seen = []
 
     def build(*args, **kwargs):
-        seen.append(kwargs.get("verifier", "not given"))
+        seen.append(kwargs.get(key, "not given"))
         return FixedDetector(), 0.5
 
     monkeypatch.setattr(video, "build_video_detector", build)
-    for extra, out in (((), "on"), (("--no-verify",), "off")):
+    for k, (extra, _) in enumerate(runs):
         rc, _, err = run([flight / "flight.mp4", "--srt", flight / "flight.srt", "--camera", "dji_m210_1080p",
-                          "--out", tmp_path / out, *extra], capsys)
+                          "--out", tmp_path / str(k), *extra], capsys)
         assert rc == 0, err
-    assert seen == ["default", None]
+    assert seen == [expected for _, expected in runs]
 
 
-def test_track_passes_max_tile_side_to_its_detector_and_checks_it(flight, monkeypatch, tmp_path, capsys):
-    seen = []
-
-    def build(*args, **kwargs):
-        seen.append(kwargs.get("max_tile_side", "not given"))
-        return FixedDetector(), 0.5
-
-    monkeypatch.setattr(video, "build_video_detector", build)
-    for extra, out in (((), "default"), (("--max-tile-side", "1000"), "cover")):
-        rc, _, err = run([flight / "flight.mp4", "--srt", flight / "flight.srt", "--camera", "dji_m210_1080p",
-                          "--out", tmp_path / out, *extra], capsys)
-        assert rc == 0, err
-    assert seen == [None, 1000]
+def test_track_checks_max_tile_side_before_any_work(flight, stand_in, tmp_path, capsys):
     rc, _, err = run([flight / "flight.mp4", "--out", tmp_path / "bad", "--max-tile-side", "600"], capsys)
     assert rc == 2 and "--max-tile-side: expected a side >= the tile size 640, got 600" in err
     assert not (tmp_path / "bad").exists()

@@ -98,7 +98,7 @@ def test_errors_name_the_argument_and_file(hover, tmp_path):
         (short / name).write_bytes((folder / name).read_bytes())
     text = (folder / "flight.srt").read_text().strip().split("\n\n")
     (short / "flight.srt").write_text("\n\n".join(text[:3]) + "\n")
-    with pytest.raises(ValueError, match="flight.srt: 3 records, the video has frame 4"):
+    with pytest.raises(ValueError, match="flight.srt: 3 records for 5 video frames"):
         ff.flight_frames_coco(short, tmp_path / "img")
     bad = tmp_path / "bad"
     bad.mkdir()

@@ -65,15 +65,15 @@ def test_the_field_and_video_detectors_verify_by_default():
 
 
 def test_the_pipelines_fit_tiles_by_default_and_cover_with_max_tile_side():
-    from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, resolve_tiling
+    from maritime_sod.models.pipeline import DEFAULT_MAX_STRETCH, tiling_options
     from maritime_sod.video import build_video_detector
 
     from .stubs import BrightBoxModel
 
-    assert resolve_tiling(None, None) == (DEFAULT_MAX_STRETCH, None)
-    assert resolve_tiling(None, 1920) == (0.0, 1920)
-    assert resolve_tiling(0.5, None) == (0.5, None)
-    assert resolve_tiling(0.5, 1920) == (0.5, 1920)  # both: the SlicedDetector's error, below
+    assert tiling_options(None, None) == {"max_stretch": DEFAULT_MAX_STRETCH, "max_tile_side": None}
+    assert tiling_options(None, 1920) == {"max_stretch": 0.0, "max_tile_side": 1920}
+    assert tiling_options(0.5, None) == {"max_stretch": 0.5, "max_tile_side": None}
+    assert tiling_options(0.5, 1920) == {"max_stretch": 0.5, "max_tile_side": 1920}  # the SlicedDetector's error
     sliced = build_field_detector(BrightBoxModel()).detector.sliced
     assert (sliced.max_stretch, sliced.max_tile_side) == (DEFAULT_MAX_STRETCH, None)
     sliced = build_field_detector(BrightBoxModel(), max_tile_side=1920).detector.sliced

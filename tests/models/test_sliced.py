@@ -348,9 +348,9 @@ def test_max_tile_side_grows_the_models_box_cap_with_the_tile_area_and_restores_
 
 
 def test_max_tile_side_bad_values_name_the_argument():
-    with pytest.raises(ValueError, match=r"max_tile_side: expected None or an int >= the tile side 640, got 500"):
+    with pytest.raises(ValueError, match=r"max_tile_side: expected an int >= the tile side 640, got 500"):
         SlicedDetector(BrightBoxModel(), max_tile_side=500)
-    with pytest.raises(ValueError, match=r"max_tile_side: expected None or an int >= the tile side 640, got 1920.0"):
+    with pytest.raises(ValueError, match=r"max_tile_side: expected an int >= the tile side 640, got 1920.0"):
         SlicedDetector(BrightBoxModel(), max_tile_side=1920.0)
     with pytest.raises(ValueError, match=r"max_tile_side: expected max_stretch=0 with it .*got max_stretch=0.25"):
         SlicedDetector(BrightBoxModel(), max_stretch=0.25, max_tile_side=1920)

@@ -6,8 +6,9 @@ under the camera, objects seen over many frames at slowly changing sizes, and th
 `flight_frames_coco` turns a written flight into COCO images and annotations that `tile_coco_dataset` and the
 trainer read like any other set:
 
-* every `every`-th frame of `flight.mp4` decoded with OpenCV (what `maritime-sod track` reads) and written as a
-  JPEG (quality `FLIGHT_JPEG_QUALITY`, so the MP4's artefacts dominate);
+* every `every`-th frame of `flight.mp4` as `maritime-sod track` reads it (`maritime_sod.video.FrameSource`),
+  written as a JPEG (`maritime_sod.data.image.save_image`, quality `FLIGHT_JPEG_QUALITY`, so the MP4's artefacts
+  dominate);
 * the boxes of `truth.csv` (the tight box of each visible object's drawn mask, `visible == 1`), with each object's
   `kind` as in the still sets;
 * the frame's meta from `flight.srt` in the raw SeaDronesSee keys of the still sets:
@@ -25,11 +26,8 @@ import json
 from pathlib import Path
 from typing import Dict, List, NamedTuple, Optional, Union
 
-import cv2
-
 from ...classes import coco_categories
 from ...meta import GIMBAL_PITCH_KEYS, RAW_ALTITUDE_KEYS
-from ...outputs import atomic_write_bytes
 from ...validation import check_int, check_positive_int
 
 __all__ = ["FLIGHT_JPEG_QUALITY", "TRAINING_FLIGHT_SEED_BASE", "TRAINING_FLIGHT_SCHEDULE", "TRAINING_FLIGHT_FRAMES",
@@ -103,6 +101,8 @@ def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1
         disagree (frame counts, frame size), naming the file.
     """
     from ...telemetry import read_srt
+    from ...video import FrameSource
+    from ..image import save_image
     from .flight import FLIGHT_FILES, read_truth
 
     flight_dir = Path(flight_dir)
@@ -119,48 +119,34 @@ def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1
     image_dir = Path(image_dir)
     image_dir.mkdir(parents=True, exist_ok=True)
 
+    source = FrameSource(files["video"], every=every, option="flight_dir")  # the video as `track` reads it
+    if (source.width, source.height) != (width, height):
+        raise ValueError(f"{files['video']}: frames are {source.width}x{source.height}, {files['meta'].name} says "
+                         f"{width}x{height}")
+    if source.num_frames is not None and source.num_frames != len(records):
+        raise ValueError(f"{files['srt']}: {len(records)} records for {source.num_frames} video frames")
     images: List[dict] = []
     annotations: List[dict] = []
-    cap = cv2.VideoCapture(str(files["video"]))
-    if not cap.isOpened():
-        raise ValueError(f"flight_dir: OpenCV cannot open {str(files['video'])!r}")
-    try:
-        frame = 0
-        while cap.grab():  # every frame is read in order; only the kept ones are decoded
-            frame += 1
-            if frame > len(records):
-                raise ValueError(f"{files['srt']}: {len(records)} records, the video has frame {frame}")
-            if (frame - 1) % every:
+    for vf in source:
+        frame = vf.number
+        if frame > len(records):  # a container that does not say its frame count
+            raise ValueError(f"{files['srt']}: {len(records)} records, the video has frame {frame}")
+        name = f"{prefix}_{frame:05d}.jpg"
+        save_image(image_dir / name, vf.image, quality=FLIGHT_JPEG_QUALITY)  # checked encode, atomic write
+        image_id = len(images) + 1
+        rec = records[frame - 1]
+        pitch = None if rec.gimbal_pitch_deg is None else -float(rec.gimbal_pitch_deg)
+        images.append({"id": image_id, "file_name": name, "width": width, "height": height, "source": camera,
+                       "sea_condition": meta.get("sea_condition"), "flight": prefix, "frame": frame,
+                       "meta": {RAW_ALTITUDE_KEYS[0]: rec.rel_altitude_m, GIMBAL_PITCH_KEYS[0]: pitch,
+                                "sea_condition": meta.get("sea_condition")}})
+        for t in truth.get(frame, []):
+            if t.box is None:
                 continue
-            ok, bgr = cap.retrieve()
-            if not ok:
-                raise ValueError(f"{files['video']}: frame {frame} cannot be decoded")
-            if bgr.shape[:2] != (height, width):
-                raise ValueError(f"{files['video']}: frame {frame} is {bgr.shape[1]}x{bgr.shape[0]}, "
-                                 f"{files['meta'].name} says {width}x{height}")
-            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, FLIGHT_JPEG_QUALITY])
-            if not ok:
-                raise RuntimeError(f"JPEG encoding failed for frame {frame} of {files['video']}")
-            name = f"{prefix}_{frame:05d}.jpg"
-            atomic_write_bytes(image_dir / name, buf.tobytes())
-            image_id = len(images) + 1
-            rec = records[frame - 1]
-            pitch = None if rec.gimbal_pitch_deg is None else -float(rec.gimbal_pitch_deg)
-            images.append({"id": image_id, "file_name": name, "width": width, "height": height, "source": camera,
-                           "sea_condition": meta.get("sea_condition"), "flight": prefix, "frame": frame,
-                           "meta": {RAW_ALTITUDE_KEYS[0]: rec.rel_altitude_m, GIMBAL_PITCH_KEYS[0]: pitch,
-                                    "sea_condition": meta.get("sea_condition")}})
-            for t in truth.get(frame, []):
-                if t.box is None:
-                    continue
-                x1, y1, x2, y2 = t.box
-                annotations.append({"id": len(annotations) + 1, "image_id": image_id,
-                                    "category_id": t.category_id, "bbox": [x1, y1, x2 - x1, y2 - y1],
-                                    "area": float(t.area), "iscrowd": 0, "kind": t.kind})
-    finally:
-        cap.release()
-    if frame == 0:
+            x1, y1, x2, y2 = t.box
+            annotations.append({"id": len(annotations) + 1, "image_id": image_id,
+                                "category_id": t.category_id, "bbox": [x1, y1, x2 - x1, y2 - y1],
+                                "area": float(t.area), "iscrowd": 0, "kind": t.kind})
+    if not images:
         raise ValueError(f"{files['video']}: no frame could be decoded")
-    if frame != len(records):
-        raise ValueError(f"{files['srt']}: {len(records)} records for {frame} video frames")
     return {"images": images, "annotations": annotations, "categories": coco_categories()}

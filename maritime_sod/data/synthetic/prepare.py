@@ -96,7 +96,7 @@ def _with_flights(root: Path, train_split: Path, image_dir: Path, flights: int, 
                   out_json: Path, show_progress: bool) -> Path:
     """The training split plus the frames of `flights` training flights (see `prepare_synthetic_data`)."""
     from ..coco import load_coco, merge_coco, write_coco
-    from .flight import plan_flight, write_flight
+    from .flight import FLIGHT_FILES, plan_flight, write_flight
     from .flight_frames import flight_frames_coco, training_flights
 
     if out_json.is_file():
@@ -104,7 +104,7 @@ def _with_flights(root: Path, train_split: Path, image_dir: Path, flights: int, 
     parts = []
     for fl in training_flights(flights, seed):
         folder = root / "flights" / fl.name
-        if not (folder / "flight.json").is_file():
+        if not (folder / FLIGHT_FILES["meta"]).is_file():
             _log(f"rendering training flight {fl.index + 1}/{flights} ({fl.scenario}, {fl.camera}, seed {fl.seed}, "
                  f"{fl.frames} frames) under {folder}")
             write_flight(plan_flight(fl.scenario, frames=fl.frames, seed=fl.seed, camera=fl.camera), folder,
