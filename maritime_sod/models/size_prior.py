@@ -7,10 +7,14 @@ makes that physical. The default ranges come from the real SeaDronesSee val anno
 (`tests/fixtures/seadronessee/instances_val.json`, CC0): for every box of an image with an altitude, the long side
 times the GSD at the box's centre (the oblique ground geometry of maritime_sod.geo where the meta gives a gimbal
 pitch, the nadir formula otherwise), then per class the 0.5th and 99.5th percentiles widened by a margin of 1.5x.
+One physical floor lowers a range's low end where the annotations stop short of the smallest object that can show
+(`PHYSICAL_MIN_LONG_SIDE_M`): a swimmer of whom only the head is above the water is about 0.2 m long (an adult
+head), smaller than almost every annotated swimmer (0.5th percentile 0.42 m), and a rescue tool must not drop it;
+so the swimmer range starts at 0.2 / 1.5 = 0.13 m instead of the annotations' 0.28 m.
 `python -m benchmarks.size_prior` reproduces the table and the share of real boxes each range rejects.
 
     class                   range (m)     real p5 / median / p95 (m)   real boxes rejected
-    swimmer                 0.28 - 4.2    0.54 / 0.98 / 1.99           2 of 3989
+    swimmer                 0.13 - 4.2    0.54 / 0.98 / 1.99           2 of 3989
     boat                    1.6 - 28      3.6 / 5.6 / 14.6             4 of 1813
     jet-ski                 0.94 - 7.7    1.7 / 2.7 / 4.2              0 of 252
     life-saving appliance   0.32 - 2.1    0.55 / 0.74 / 0.95           0 of 306
@@ -25,7 +29,7 @@ Public API:
 - `SizePrior(ranges=None, mode="drop", soft_sigma=0.25)`: `keep_mask(boxes, labels, gsd) -> Tensor[N] bool`,
   `weights(boxes, labels, gsd) -> Tensor[N] float`, `apply(prediction, gsd) -> prediction`;
 - `long_side_m(boxes, gsd) -> Tensor[N]`;
-- `derive_size_ranges(long_sides, quantiles, margin) -> dict`: the derivation, from per-class samples.
+- `derive_size_ranges(long_sides, quantiles, margin, floors) -> dict`: the derivation, from per-class samples.
 """
 from __future__ import annotations
 
@@ -39,17 +43,21 @@ from torch import Tensor
 from ..classes import CLASS_IDS, CLASS_NAMES, TARGET_CLASS_IDS
 
 __all__ = ["SizePrior", "DEFAULT_SIZE_RANGES_M", "long_side_m", "derive_size_ranges", "DEFAULT_QUANTILES",
-           "DEFAULT_MARGIN", "frame_box_gsd", "dji_pitch"]
+           "DEFAULT_MARGIN", "PHYSICAL_MIN_LONG_SIDE_M", "frame_box_gsd", "dji_pitch"]
 
 #: Percentiles of the real long sides that bound each class's range (before the margin).
 DEFAULT_QUANTILES: Tuple[float, float] = (0.5, 99.5)
 #: Factor the percentile range is widened by (low / margin, high * margin).
 DEFAULT_MARGIN: float = 1.5
+#: Smallest long side in metres an object of the class can show, where the annotations stop short of it (class id
+#: -> metres): a swimmer with only the head above the water, an adult head being about 0.2 m long. A range's low
+#: end is at most this divided by the margin.
+PHYSICAL_MIN_LONG_SIDE_M: Dict[int, float] = {1: 0.2}
 
 #: Plausible long side in metres per class id (1 swimmer, 2 boat, 3 jet-ski, 4 life-saving appliance, 5 buoy):
 #: the output of `python -m benchmarks.size_prior` on the real SeaDronesSee val annotations (see module docstring).
 DEFAULT_SIZE_RANGES_M: Dict[int, Tuple[float, float]] = {
-    1: (0.28, 4.2),   # swimmer: real p5 / median / p95 0.54 / 0.98 / 1.99 m (3989 boxes)
+    1: (0.13, 4.2),   # swimmer: real p5 / median / p95 0.54 / 0.98 / 1.99 m (3989 boxes); low end: a head
     2: (1.6, 28.0),   # boat: 3.6 / 5.6 / 14.6 m (1813)
     3: (0.94, 7.7),   # jet-ski: 1.7 / 2.7 / 4.2 m (252)
     4: (0.32, 2.1),   # life-saving appliance: 0.55 / 0.74 / 0.95 m (306)
@@ -245,20 +253,27 @@ class SizePrior:
 
 def derive_size_ranges(long_sides: Mapping[int, Sequence[float]],
                        quantiles: Tuple[float, float] = DEFAULT_QUANTILES,
-                       margin: float = DEFAULT_MARGIN) -> Dict[int, Tuple[float, float]]:
-    """Per-class ranges from samples of long sides in metres: `(q_low / margin, q_high * margin)`, rounded to
-    two significant digits outward (percentiles in [0, 100], numpy's linear interpolation).
+                       margin: float = DEFAULT_MARGIN,
+                       floors: Optional[Mapping[int, float]] = None) -> Dict[int, Tuple[float, float]]:
+    """Per-class ranges from samples of long sides in metres: `(min(q_low, floor) / margin, q_high * margin)`,
+    rounded to two significant digits outward (percentiles in [0, 100], numpy's linear interpolation).
 
     Args:
         long_sides: class id -> long sides in metres (e.g. the real annotations with an altitude).
         quantiles: (low, high) percentiles.
         margin: >= 1.
+        floors: class id -> the smallest long side in metres an object of the class can show (> 0); a class's low
+            end is at most `floor / margin`. None: `PHYSICAL_MIN_LONG_SIDE_M`; {}: the percentiles alone.
     """
     lo_q, hi_q = quantiles
     if not 0 <= lo_q < hi_q <= 100:
         raise ValueError(f"quantiles: expected 0 <= low < high <= 100, got {quantiles!r}")
     if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 1):
         raise ValueError(f"margin: expected a number >= 1, got {margin!r}")
+    floors = PHYSICAL_MIN_LONG_SIDE_M if floors is None else floors
+    for cid, floor in floors.items():
+        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not (math.isfinite(floor) and floor > 0):
+            raise ValueError(f"floors[{cid!r}]: expected a positive number of metres, got {floor!r}")
     import numpy as np
 
     out = {}
@@ -267,7 +282,7 @@ def derive_size_ranges(long_sides: Mapping[int, Sequence[float]],
         v = v[np.isfinite(v) & (v > 0)]
         if v.size == 0:
             continue
-        lo = float(np.percentile(v, lo_q)) / margin
+        lo = min(float(np.percentile(v, lo_q)), float(floors.get(int(cid), math.inf))) / margin
         hi = float(np.percentile(v, hi_q)) * margin
         out[int(cid)] = (_round_sig(lo, down=True), _round_sig(hi, down=False))
     return out

@@ -168,7 +168,7 @@ def test_the_match_threshold_help_names_the_pipeline_default():
 
 def test_the_size_prior_drops_sizes_no_object_has_when_the_altitude_is_known(tmp_path, cli, use_model):
     # a 200 px "swimmer" on a 384 px wide Mavic frame at 10 m: GSD 2 * 10 * tan(32.5 deg) / 384 = 0.0332 m/px,
-    # so 6.6 m long (swimmers: 0.28 to 4.2 m); a 30 px one is 1.0 m
+    # so 6.6 m long (swimmers: 0.13 to 4.2 m); a 30 px one is 1.0 m
     use_model(FixedBoxModel([[10.0, 10.0, 210.0, 60.0], [250.0, 100.0, 280.0, 110.0]], scores=[0.9, 0.8],
                             labels=[1, 1]))
     image = square_image(tmp_path / "in" / "a.png")

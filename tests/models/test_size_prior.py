@@ -85,16 +85,38 @@ def test_empty_predictions():
 
 def test_derive_size_ranges_percentiles_and_margin():
     # 1..101 m in 1 m steps: 25th / 75th percentiles are 26 and 76 -> (26 / 2, 76 * 2) = (13, 152 -> 160)
-    ranges = derive_size_ranges({1: [float(v) for v in range(1, 102)]}, quantiles=(25, 75), margin=2.0)
+    ranges = derive_size_ranges({1: [float(v) for v in range(1, 102)]}, quantiles=(25, 75), margin=2.0, floors={})
     assert ranges == {1: (13.0, 160.0)}
     # zeros and NaN are not sizes: left out
-    assert derive_size_ranges({1: [0.0, float("nan"), 2.0, 40.0]}, quantiles=(0, 100), margin=2.0) == {1: (1.0, 80.0)}
+    assert derive_size_ranges({1: [0.0, float("nan"), 2.0, 40.0]}, quantiles=(0, 100), margin=2.0,
+                              floors={}) == {1: (1.0, 80.0)}
     # rounded outward to two significant digits: 1.234 / 1 -> 1.2, 5.678 -> 5.7
     assert derive_size_ranges({2: [1.234, 5.678]}, quantiles=(0, 100), margin=1.0) == {2: (1.2, 5.7)}
     with pytest.raises(ValueError, match="quantiles"):
         derive_size_ranges({1: [1.0]}, quantiles=(50, 10))
+    with pytest.raises(ValueError, match=r"floors\[1\]: expected a positive number of metres, got -0.2"):
+        derive_size_ranges({1: [1.0]}, floors={1: -0.2})
     with pytest.raises(ValueError, match="margin"):
         derive_size_ranges({1: [1.0]}, margin=0.5)
+
+
+def test_derive_size_ranges_physical_floor_lowers_only_the_low_end():
+    sides = {1: [float(v) for v in range(1, 102)], 2: [float(v) for v in range(1, 102)]}
+    # class 1: min(26, 10) / 2 = 5; a floor above the percentile changes nothing (class 2: 26 / 2 = 13)
+    assert derive_size_ranges(sides, quantiles=(25, 75), margin=2.0, floors={1: 10.0, 2: 30.0}) == {
+        1: (5.0, 160.0), 2: (13.0, 160.0)}
+    # the default floor: a swimmer's head, 0.2 m / 1.5 = 0.133 -> 0.13 (rounded down)
+    assert derive_size_ranges({1: [0.5, 1.0, 2.0]}, quantiles=(0, 100), margin=1.5) == {1: (0.13, 3.0)}
+
+
+@pytest.mark.parametrize("altitude", [20.0, 60.0, 100.0])
+def test_default_prior_keeps_a_head_only_swimmer(altitude):
+    # an adult head, 0.2 x 0.16 m, seen at nadir: box = size / GSD pixels; the prior keeps it as a swimmer
+    gsd = 0.0005 * altitude
+    box = torch.tensor([[100.0, 100.0, 100.0 + 0.2 / gsd, 100.0 + 0.16 / gsd]])
+    assert SizePrior().keep_mask(box, torch.tensor([1]), gsd).tolist() == [True]
+    # ... but not as a boat (at least 1.6 m)
+    assert SizePrior().keep_mask(box, torch.tensor([2]), gsd).tolist() == [False]
 
 
 def test_frame_box_gsd_nadir_equals_thesis_formula_and_pitch_conventions():

@@ -222,7 +222,7 @@ def test_altitude_aware_bad_arguments():
 
 def test_altitude_aware_applies_the_size_prior_when_altitude_is_known():
     # Mavic 4K at 50 m: GSD = 2 * 50 * tan(32.5 deg) / 3840 = 0.01659 m/px. A 1300 px "swimmer" (21.6 m; its
-    # tile fragments 540, 640 and 376 px: 9.0, 10.6, 6.2 m) is longer than the default swimmer range 0.28-4.2 m:
+    # tile fragments 540, 640 and 376 px: 9.0, 10.6, 6.2 m) is longer than the default swimmer range 0.13-4.2 m:
     # dropped; a 60 px one (1.0 m) is kept.
     gsd = 2 * 50 * np.tan(np.radians(32.5)) / 3840
     assert 376 * gsd == pytest.approx(6.24, abs=0.01)
