@@ -87,6 +87,7 @@ __all__ = [
     "mot_rows",
     "tracks_geojson",
     "tracks_kml",
+    "tracks_table",
     "ANCHORS",
     "FLAGS",
     "DEFAULT_LOW_THRESHOLD",
@@ -900,6 +901,45 @@ def tracks_csv(result: VideoTrackResult) -> str:
             f"{r.score:.4f}", *(f"{v:.2f}" for v in r.box), _num(r.lat, ".8f"), _num(r.lon, ".8f"),
             _num(r.east_m, ".3f"), _num(r.north_m, ".3f"), r.flag]))
     return "\n".join(lines) + "\n"
+
+
+def _clock(seconds: float) -> str:
+    minutes, rest = divmod(max(0.0, float(seconds)), 60.0)
+    return f"{int(minutes):02d}:{rest:04.1f}"
+
+
+def _latlon_text(lat: float, lon: float) -> str:
+    return f"{abs(lat):.6f} {'N' if lat >= 0 else 'S'}, {abs(lon):.6f} {'E' if lon >= 0 else 'W'}"
+
+
+def tracks_table(result: VideoTrackResult, limit: Optional[int] = 20) -> str:
+    """The tracks as an operator reads them: one line per track, swimmers first, then by best score; each with its
+    class, when it was seen (video time, mm:ss.s), the frames it was matched in, its best score and its last
+    position (WGS84 degrees; "-" in pixel mode). At most `limit` tracks (None: all), then a line counting the
+    others; "no tracks" when there is none.
+
+    Example (ground mode)::
+
+        track  class      seen             frames  best  last position
+            2  swimmer    00:00.1-00:01.1      11  0.81  63.469955 N, 10.380178 E
+    """
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise ValueError(f"limit: expected a positive int or None, got {limit!r}")
+    if not result.tracks:
+        return "no tracks"
+    swimmer = next((k for k, v in CLASS_NAMES.items() if v == "swimmer"), None)
+    ordered = sorted(result.tracks, key=lambda t: (t.label != swimmer, -t.best_score, t.track_id))
+    shown = ordered if limit is None else ordered[:limit]
+    width = max(len("class"), *(len(t.class_name) for t in shown))
+    lines = [f"{'track':>5}  {'class':<{width}}  {'seen':<15}  {'frames':>6}  {'best':>4}  last position"]
+    for t in shown:
+        pos = t.last_position
+        lines.append(f"{t.track_id:>5}  {t.class_name:<{width}}  "
+                     f"{_clock(t.first_time_s) + '-' + _clock(t.last_time_s):<15}  {t.hits:>6}  "
+                     f"{t.best_score:.2f}  {'-' if pos is None else _latlon_text(*pos)}")
+    if len(ordered) > len(shown):
+        lines.append(f"... and {len(ordered) - len(shown)} more track(s) (all in tracks.csv)")
+    return "\n".join(lines)
 
 
 def frames_csv(result: VideoTrackResult) -> str:

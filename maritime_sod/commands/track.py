@@ -369,7 +369,8 @@ def run(args: argparse.Namespace) -> int:
         return run_sharded(args, run, SHARDED_TRACK)
     from ..eval.mot import write_mot
     from ..outputs import OutputDir
-    from ..video import build_video_detector, frames_csv, mot_rows, track_video, tracks_csv, tracks_geojson, tracks_kml
+    from ..video import (build_video_detector, frames_csv, mot_rows, track_video, tracks_csv, tracks_geojson,
+                         tracks_kml, tracks_table)
     from ._common import BatchRun, one_line
 
     check_options(args)
@@ -477,6 +478,7 @@ def run(args: argparse.Namespace) -> int:
                 if result.mode != "ground":
                     print(f"{label}no tracks.geojson / tracks.kml written: {result.reason}", file=sys.stderr)
                 print(label + _summary_line(entry, out_path))
+                print("\n".join(label + line for line in tracks_table(result).split("\n")))
                 t = result.timings
                 if result.frames:
                     print(f"{label}per frame: detector {t['detector_ms_median']:.1f} ms, georeferencing + tracking "

@@ -65,6 +65,10 @@ def test_track_writes_every_output(flight, stand_in, tmp_path, capsys):
     assert [f["geometry"]["type"] for f in gj["features"]] == ["LineString", "Point"]
     lon, lat = gj["features"][1]["geometry"]["coordinates"]
     assert abs(lon - 10.38) < 1e-3 and abs(lat - 63.47) < 1e-3
+    # the table of tracks on the terminal: the swimmer and where it was last, as the GeoJSON has it
+    table = stdout.split("track(s) (ground tracking)", 1)[1].split("\n")[1:3]
+    assert table[0].split()[:2] == ["track", "class"]
+    assert table[1].split()[:2] == ["1", "swimmer"] and table[1].endswith(f"{lat:.6f} N, {lon:.6f} E")
     props = gj["features"][0]["properties"]
     assert props["track_id"] == 1 and props["class"] == "swimmer" and props["best_score"] == 0.9
     assert props["first_frame"] == 2 and props["last_frame"] == FRAMES and props["first_seen"].startswith("2023-06-01")

@@ -170,3 +170,25 @@ def test_default_prior_rejects_at_most_one_percent_of_real_boxes(fixtures_dir):
     assert total > 6000
     assert rejected / total <= 0.01, (rejected, total)
     assert derive_size_ranges(sides) == DEFAULT_SIZE_RANGES_M
+
+
+def test_default_prior_admits_every_swimmer_boat_jetski_and_buoy_the_renderer_draws():
+    """The long side (metres) of the axis-aligned box of each annotated shape, at a random heading, for 1,500 random
+    objects per class: inside the default range. With the annotations' 0.28 m floor, heads of 0.23 m failed.
+    Life-saving appliances are left out: the renderer's largest rafts (2.1-2.2 m at some headings, under 1 % of
+    draws) exceed the real annotations' 2.1 m."""
+    import numpy as np
+
+    from maritime_sod.data.synthetic.objects import build_object
+    from maritime_sod.models.size_prior import DEFAULT_SIZE_RANGES_M
+
+    rng = np.random.default_rng(0)
+    for cid in (1, 2, 3, 5):
+        lo, hi = DEFAULT_SIZE_RANGES_M[cid]
+        for _ in range(1500):
+            spec = build_object(cid, rng)
+            pts = np.concatenate([c for p in spec.parts if p.in_mask for c in p.contours])
+            a = rng.uniform(0.0, np.pi)
+            rot = pts @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+            long_side = float((rot.max(0) - rot.min(0)).max())
+            assert lo <= long_side <= hi, (cid, spec.kind, long_side, (lo, hi))

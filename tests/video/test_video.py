@@ -13,7 +13,8 @@ from maritime_sod.telemetry import TelemetryRecord
 from maritime_sod.tiling.camera import get_camera
 from maritime_sod.tracking import Tracker
 from maritime_sod.video import (FLAGS, TRACK_COLUMNS, FrameSource, VideoTracker, anchor_points, frame_pose,
-                                mot_rows, resolve_video_camera, track_video, tracks_csv, tracks_geojson, tracks_kml)
+                                mot_rows, resolve_video_camera, track_video, tracks_csv, tracks_geojson, tracks_kml,
+                                tracks_table)
 
 LAT0, LON0 = 63.47, 10.38
 CAM = get_camera("dji_m210_1080p")  # 1920x1080, hfov 57.12 deg
@@ -251,6 +252,41 @@ def test_outputs_geojson_kml_csv_mot(frame_dir):
     assert lines[1].split(",")[:3] == ["2", "0.100", "1"] and lines[1].endswith(",ok")
     mot = mot_rows(res)
     assert mot.shape == (5, 7) and mot[:, 1].tolist() == [1.0] * 5 and mot[0, 0] == 2
+
+
+def test_tracks_table_reads_as_an_operator_needs_it(frame_dir):
+    cam = CAM.with_size(320, 180)
+    gsd = 2 * 40.0 * math.tan(math.radians(CAM.hfov_deg / 2)) / 320
+    script = [[(box_at(160 + 4.0 / gsd, 90 - 0.5 * k / gsd, 3), 0.8 + 0.01 * k, 1)] for k in range(6)]
+    res = track_video(frame_dir, ScriptedDetector(script), srt=[record(i, altitude=40.0) for i in range(1, 7)],
+                      camera=cam, fps=10.0)
+    header, row = tracks_table(res).split("\n")
+    assert header.split() == ["track", "class", "seen", "frames", "best", "last", "position"]
+    # matched in frames 2-6 of a 10 fps video: 0.1 s to 0.5 s; best score 0.8 + 0.05
+    lon, lat = tracks_geojson(res)["features"][1]["geometry"]["coordinates"]
+    assert row.split() == ["1", "swimmer", "00:00.1-00:00.5", "5", "0.85", f"{lat:.6f}", "N,", f"{lon:.6f}", "E"]
+
+
+def test_tracks_table_order_limit_pixel_mode_and_errors():
+    from maritime_sod.video import TrackSummary, VideoTrackResult
+
+    def summary(tid, label, best, points):
+        return TrackSummary(tid, label, best, 1, 3, 0.0, 62.5, 3, points=points)
+
+    south_west = [(3, 62.5, -33.5, -70.25)]
+    tracks = [summary(1, 2, 0.9, south_west), summary(2, 1, 0.4, south_west), summary(3, 1, 0.7, south_west)]
+    res = VideoTrackResult("ground", [], [], tracks, (0.0, 0.0), None, {})
+    lines = tracks_table(res, limit=2).split("\n")
+    # swimmers first (best score first among them), the boat after; one left out and counted
+    assert [line.split()[0] for line in lines[1:3]] == ["3", "2"]
+    assert lines[1].split()[2:] == ["00:00.0-01:02.5", "3", "0.70", "33.500000", "S,", "70.250000", "W"]
+    assert lines[3] == "... and 1 more track(s) (all in tracks.csv)"
+    assert len(tracks_table(res, limit=None).split("\n")) == 4
+    pixel = VideoTrackResult("pixel", [], [], [summary(1, 1, 0.5, [(3, 62.5, None, None)])], None, None, {})
+    assert tracks_table(pixel).split("\n")[1].split()[-1] == "-"
+    assert tracks_table(VideoTrackResult("pixel", [], [], [], None, None, {})) == "no tracks"
+    with pytest.raises(ValueError, match="limit: expected a positive int or None, got 0"):
+        tracks_table(res, limit=0)
 
 
 # ---------------------------------------------------------------------------------------------------------------
