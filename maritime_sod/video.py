@@ -60,11 +60,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .classes import CLASS_NAMES
+from .classes import CLASS_IDS, CLASS_NAMES
 from .geo import CameraPose, enu_to_latlon, latlon_to_enu, pixel_to_latlon
 from .telemetry import TelemetryError, TelemetryRecord, read_srt, telemetry_at, xmp_record
 from .tiling.camera import CAMERAS, Camera, camera_for_image, get_camera
 from .tracking import Tracker
+from .validation import check_positive_int
 
 __all__ = [
     "FrameSource",
@@ -923,12 +924,10 @@ def tracks_table(result: VideoTrackResult, limit: Optional[int] = 20) -> str:
         track  class      seen             frames  best  last position
             2  swimmer    00:00.1-00:01.1      11  0.81  63.469955 N, 10.380178 E
     """
-    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
-        raise ValueError(f"limit: expected a positive int or None, got {limit!r}")
+    limit = check_positive_int("limit", limit, allow_none=True)
     if not result.tracks:
         return "no tracks"
-    swimmer = next((k for k, v in CLASS_NAMES.items() if v == "swimmer"), None)
-    ordered = sorted(result.tracks, key=lambda t: (t.label != swimmer, -t.best_score, t.track_id))
+    ordered = sorted(result.tracks, key=lambda t: (t.label != CLASS_IDS["swimmer"], -t.best_score, t.track_id))
     shown = ordered if limit is None else ordered[:limit]
     width = max(len("class"), *(len(t.class_name) for t in shown))
     lines = [f"{'track':>5}  {'class':<{width}}  {'seen':<15}  {'frames':>6}  {'best':>4}  last position"]

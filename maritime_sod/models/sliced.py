@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from ..data.image import check_validate
 from ..meta import FrameGeometry, frame_geometry
 from ..tiling.fragments import FragmentFilter, resolve_fragments
-from ..tiling.grid import count_tiles, fit_tile_size, planned_tile_size
+from ..tiling.grid import count_tiles, planned_tile_size
 from ..tiling.scaling import target_sizes
 from ..validation import check_int, check_number
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
@@ -117,8 +117,7 @@ class SlicedDetector(nn.Module):
         self.score_threshold = None if score_threshold is None else float(score_threshold)
         self.validate = check_validate(validate)  # True, False or "full"
         self.fragments = resolve_fragments(fragments)
-        fit_tile_size(1, 1, tile_size, overlap, max_stretch)  # checks the three, naming the bad one
-        planned_tile_size(1, 1, tile_size, overlap, max_stretch, max_tile_side)  # and max_tile_side
+        planned_tile_size(1, 1, tile_size, overlap, max_stretch, max_tile_side)  # checks all four, naming the bad one
         self.max_stretch = float(max_stretch)
         self.max_tile_side = None if max_tile_side is None else int(max_tile_side)
 

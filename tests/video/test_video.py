@@ -285,7 +285,7 @@ def test_tracks_table_order_limit_pixel_mode_and_errors():
     pixel = VideoTrackResult("pixel", [], [], [summary(1, 1, 0.5, [(3, 62.5, None, None)])], None, None, {})
     assert tracks_table(pixel).split("\n")[1].split()[-1] == "-"
     assert tracks_table(VideoTrackResult("pixel", [], [], [], None, None, {})) == "no tracks"
-    with pytest.raises(ValueError, match="limit: expected a positive int or None, got 0"):
+    with pytest.raises(ValueError, match="limit: expected None or a positive int, got 0"):
         tracks_table(res, limit=0)
 
 
