@@ -89,6 +89,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                         "the training process, as every shipped round; N >= 1 seeds each sample's augmentation "
                         "from (seed, epoch, batch, position): the same batches with any N, not those of 0; for a "
                         "GPU, which otherwise waits for one core's JPEG decoding)")
+    p.add_argument("--freeze-norm", action="store_true",
+                   help="BatchNorm layers keep their running statistics (TrainConfig.freeze_norm): for fine-tuning "
+                        "with few images per step, e.g. --crop-size 640 --batch-size 2")
     p.add_argument("--metrics-out", metavar="JSON", help="write validation/test metrics here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -176,7 +179,7 @@ def _run(args: argparse.Namespace, started: float, command: str) -> int:
         lr=args.lr, warmup_steps=args.warmup_steps, augment=aug, val_every=args.val_every,
         val_max_images=args.val_max_images,
         device=args.device, seed=args.seed, resume=args.resume, init=args.init, threads=args.threads,
-        workers=args.workers,
+        workers=args.workers, freeze_norm=args.freeze_norm,
         progress=False if args.no_progress else None, meta={"command": command},
         overrides={} if args.cls_loss in (None, "focal") else {"cls_loss": args.cls_loss},
     )

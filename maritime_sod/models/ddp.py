@@ -38,7 +38,7 @@ from ..trainer import TrainingLoop, log_line, torch_threads
 from .checkpoint import load_checkpoint, save_checkpoint
 from .factory import build_detector
 from .training import (TrainConfig, WarmupCosine, check_train_config, epoch_order, evaluate_detector, init_weights,
-                       load_sample, metrics_summary, rng_state, schedule_progress)
+                       load_sample, metrics_summary, rng_state, schedule_progress, train_mode)
 
 __all__ = ["train_ddp", "rank_batch", "steps_per_epoch", "rank_generator", "agree", "wrap_model",
            "sync_buffers", "weights_checksum"]
@@ -259,7 +259,7 @@ def _train_ddp(cfg: TrainConfig) -> Dict[str, Any]:
         model.eval()
         m = evaluate_detector(model, cfg.val, image_dir=cfg.val_images, batch_size=4,
                               max_images=cfg.val_max_images, progress=False)
-        model.train()
+        train_mode(model, cfg.freeze_norm)
         history.append({"epoch": state["epoch"], "step": state["step"], "minutes": round(minutes(), 2),
                         **metrics_summary(m)})
         _log(info, f"val epoch {state['epoch']} step {state['step']}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
@@ -307,7 +307,7 @@ def _train_ddp(cfg: TrainConfig) -> Dict[str, Any]:
     _log(info, f"training {cfg.preset} on {len(dataset)} images with {world} process(es) ({cfg.batch_size} per "
                f"process, {cfg.batch_size * world} per step, {spe} steps/epoch, schedule of {total_steps} steps"
                f"{budget}) on {device}")
-    net.train()
+    train_mode(net, cfg.freeze_norm)
     result = loop.run(step_fn, start_epoch=epoch, start_step=step, on_epoch_end=on_epoch_end)
     state["epoch"], state["step"] = result.epoch, result.step
     sync_buffers(model)  # BatchNorm statistics of the last step are each rank's own: take rank 0's everywhere

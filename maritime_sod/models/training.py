@@ -36,7 +36,7 @@ from .sliced import model_device
 
 __all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "init_weights",
            "check_train_config", "schedule_progress", "prepare_synthetic_data", "BatchPrefetcher", "epoch_order",
-           "sample_seed"]
+           "sample_seed", "freeze_batch_norm", "train_mode"]
 
 PathLike = Union[str, Path]
 
@@ -74,6 +74,10 @@ class TrainConfig:
         meta: extra metadata stored in the checkpoint (e.g. the command line).
         threads: ``torch.set_num_threads`` for the run (``None``: torch's default), restored when training ends.
             On a CPU shared with other jobs, 1 thread can be several times faster than 2 (no OpenMP spinning).
+        freeze_norm: the model's BatchNorm layers keep their running statistics (they normalise with them and do
+            not update them; their scale and shift still train), as torchvision freezes the BatchNorm of its
+            detection backbones. For fine-tuning with few images per step (e.g. whole 640 px tiles 2 at a time
+            on a CPU), whose batch statistics would be noisy; GroupNorm layers (the FCOS head's) are unaffected.
         workers: processes that load and augment the training samples ahead of the steps (a GPU otherwise
             waits for JPEG decoding and augmentation on one core). 0 (default): in the training process, one
             random stream for the whole run (what every shipped round used). >= 1: each sample's augmentation is
@@ -110,6 +114,7 @@ class TrainConfig:
     meta: Dict[str, Any] = field(default_factory=dict)
     threads: Optional[int] = None
     workers: int = 0
+    freeze_norm: bool = False
 
     def to_dict(self) -> Dict[str, Any]:
         d = asdict(self)
@@ -158,6 +163,27 @@ class WarmupCosine:
         self.min_lr_ratio = float(state["min_lr_ratio"])
         self.steps = int(state["steps"])
         self.progress = float(state["progress"])
+
+
+def freeze_batch_norm(model: nn.Module) -> int:
+    """Put every BatchNorm layer of `model` in eval mode (normalise with, and keep, its running statistics).
+
+    `nn.Module.train()` undoes this, so call it after each `train()` (`train_mode` does both). The layers'
+    affine parameters keep their ``requires_grad``. Returns the number of layers frozen (0 for a model without
+    BatchNorm).
+    """
+    layers = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    for m in layers:
+        m.eval()
+    return len(layers)
+
+
+def train_mode(model: nn.Module, freeze_norm: bool = False) -> nn.Module:
+    """`model.train()`, then `freeze_batch_norm(model)` when `freeze_norm` (`TrainConfig.freeze_norm`)."""
+    model.train()
+    if freeze_norm:
+        freeze_batch_norm(model)
+    return model
 
 
 def _seed_everything(seed: int) -> torch.Generator:
@@ -404,6 +430,8 @@ def check_train_config(cfg: TrainConfig) -> TrainConfig:
                  what="a positive number or None")
     check_int("threads", cfg.threads, 1, allow_none=True, what="None or an int >= 1")
     check_int("workers", cfg.workers, 0, what="an int >= 0")
+    if not isinstance(cfg.freeze_norm, bool):
+        raise ValueError(f"freeze_norm: expected True or False, got {cfg.freeze_norm!r}")
     if cfg.init and cfg.resume:
         raise ValueError(f"train: expected init or resume, got both (init={str(cfg.init)!r}, "
                          f"resume={str(cfg.resume)!r})")
@@ -478,7 +506,7 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
         model.eval()
         m = evaluate_detector(model, cfg.val, image_dir=cfg.val_images, batch_size=4,
                               max_images=cfg.val_max_images, progress=False)
-        model.train()
+        train_mode(model, cfg.freeze_norm)
         history.append({"epoch": state["epoch"], "step": state["step"], "minutes": round(minutes(), 2),
                         **metrics_summary(m)})
         _log(f"val epoch {state['epoch']} step {state['step']}: AP {m['AP']:.4f} AP50 {m['AP50']:.4f} "
@@ -526,7 +554,9 @@ def _train(cfg: TrainConfig) -> Dict[str, Any]:
     budget = "" if cfg.max_minutes is None else f", at most {cfg.max_minutes:g} min in this run"
     _log(f"training {cfg.preset} on {len(dataset)} images ({steps_per_epoch} steps/epoch, schedule of {total_steps} "
          f"steps{budget}) on {device}")
-    model.train()
+    if cfg.freeze_norm:
+        _log(f"BatchNorm frozen: {freeze_batch_norm(model)} layers keep their running statistics")
+    train_mode(model, cfg.freeze_norm)
     try:
         result = loop.run(step_fn, start_epoch=epoch, start_step=step, on_epoch_end=on_epoch_end)
     finally:

@@ -138,3 +138,13 @@ def test_train_detector_workers_reach_the_run(toy_coco, tmp_path):
     assert main(["train-detector", "--train", str(toy_coco), "--batch-size", "3", "--crop-size", "64", "--epochs", "1",
                  "--no-progress", "--threads", "1", "--workers", "2", "--out", str(out)]) == 0
     assert torch.load(out, weights_only=True)["meta"]["train_config"]["workers"] == 2
+
+
+def test_train_detector_freeze_norm_reaches_the_run(toy_coco, tmp_path):
+    out = tmp_path / "f.pt"
+    args = ["train-detector", "--train", str(toy_coco), "--batch-size", "3", "--crop-size", "64", "--epochs", "1",
+            "--no-progress", "--threads", "1", "--out", str(out)]
+    assert main(args + ["--freeze-norm"]) == 0
+    assert torch.load(out, weights_only=True)["meta"]["train_config"]["freeze_norm"] is True
+    assert main(args) == 0
+    assert torch.load(out, weights_only=True)["meta"]["train_config"]["freeze_norm"] is False

@@ -213,3 +213,51 @@ def test_workers_errors(toy_coco, tmp_path):
         train(_cfg(toy_coco, tmp_path, workers=-1))
     with pytest.raises(ValueError, match=r"workers: expected 0 under torchrun .*got 2"):
         train_ddp(_cfg(toy_coco, tmp_path, workers=2))
+
+
+def _batch_norm_stats(model):
+    return {n: (m.running_mean.clone(), m.running_var.clone(), int(m.num_batches_tracked))
+            for n, m in model.named_modules() if isinstance(m, torch.nn.BatchNorm2d)}
+
+
+def test_freeze_norm_keeps_the_batch_norm_statistics_of_the_init_weights(toy_coco, tmp_path):
+    start = tmp_path / "start"
+    train(_cfg(toy_coco, start, max_steps=2, val=None))
+    before = _batch_norm_stats(load_checkpoint(start / "det.pt")[0])
+    assert before  # the tiny backbone has BatchNorm layers
+    frozen = train(_cfg(toy_coco, tmp_path / "frozen", max_steps=3, val=None, init=str(start / "det.pt"),
+                        freeze_norm=True))
+    model, ckpt = load_checkpoint(tmp_path / "frozen" / "det.pt")
+    assert frozen["steps"] == 3 and ckpt["meta"]["train_config"]["freeze_norm"] is True
+    for name, (mean, var, count) in _batch_norm_stats(model).items():
+        torch.testing.assert_close(mean, before[name][0], rtol=0, atol=0)
+        torch.testing.assert_close(var, before[name][1], rtol=0, atol=0)
+        assert count == before[name][2]
+    # the weights did train (the affine parameters of the frozen layers among them)
+    start_sd = load_checkpoint(start / "det.pt")[0].state_dict()
+    bn_weights = [k for k in start_sd if k.endswith(".weight") and k.rsplit(".", 1)[0] in before]
+    assert bn_weights and any(not torch.equal(model.state_dict()[k], start_sd[k]) for k in bn_weights)
+    # without it the same run moves the statistics
+    train(_cfg(toy_coco, tmp_path / "free", max_steps=3, val=None, init=str(start / "det.pt")))
+    free = _batch_norm_stats(load_checkpoint(tmp_path / "free" / "det.pt")[0])
+    assert all(free[n][2] == before[n][2] + 3 for n in before)
+    assert any(not torch.equal(free[n][0], before[n][0]) for n in before)
+
+
+def test_freeze_batch_norm_and_train_mode():
+    from maritime_sod.models.training import freeze_batch_norm, train_mode
+
+    net = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4), torch.nn.GroupNorm(2, 4),
+                              torch.nn.Sequential(torch.nn.BatchNorm1d(4)))
+    assert freeze_batch_norm(net) == 2
+    assert not net[1].training and not net[3][0].training and net[2].training and net[0].training
+    train_mode(net)  # a plain train() undoes it
+    assert net[1].training and net[3][0].training
+    train_mode(net, freeze_norm=True)
+    assert net.training and not net[1].training and not net[3][0].training and net[2].training
+    assert freeze_batch_norm(torch.nn.Linear(2, 2)) == 0
+
+
+def test_freeze_norm_error(toy_coco, tmp_path):
+    with pytest.raises(ValueError, match="freeze_norm: expected True or False, got 'yes'"):
+        train(_cfg(toy_coco, tmp_path, freeze_norm="yes"))
