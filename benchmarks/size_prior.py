@@ -8,7 +8,8 @@ For every box of an image with an altitude (`tests/fixtures/seadronessee/instanc
 from the image size and source (maritime_sod.tiling.camera.camera_for_image), the GSD at the box centre from the
 oblique ground geometry with the image's gimbal pitch (maritime_sod.models.size_prior.frame_box_gsd), the long
 side in metres. Per class the 0.5th / 99.5th percentiles, widened 1.5x, with the low end at most a physical floor
-divided by the same margin (`PHYSICAL_MIN_LONG_SIDE_M`: a swimmer's head alone, 0.2 m; see
+divided by the same margin (`PHYSICAL_MIN_LONG_SIDE_M`: a swimmer's head alone, 0.2 m) and the high end at least a
+physical ceiling times it (`PHYSICAL_MAX_LONG_SIDE_M`: a 25-person life raft, 4 m; see
 maritime_sod.models.size_prior.derive_size_ranges), are `DEFAULT_SIZE_RANGES_M`; the share of real boxes each range
 rejects is printed (target: at most 1 % over all boxes with an altitude).
 """
@@ -24,7 +25,7 @@ import torch
 from maritime_sod.classes import CLASS_NAMES, TARGET_CLASS_IDS
 from maritime_sod.data.coco import load_coco, read_altitude, read_gimbal_pitch, read_source
 from maritime_sod.models.size_prior import (DEFAULT_MARGIN, DEFAULT_QUANTILES, DEFAULT_SIZE_RANGES_M,
-                                            PHYSICAL_MIN_LONG_SIDE_M, derive_size_ranges, frame_box_gsd,
+                                            PHYSICAL_MAX_LONG_SIDE_M, PHYSICAL_MIN_LONG_SIDE_M, derive_size_ranges, frame_box_gsd,
                                             long_side_m)
 from maritime_sod.tiling.camera import camera_for_image
 from maritime_sod.outputs import atomic_write_json
@@ -75,7 +76,8 @@ def run(ann: Path) -> dict:
                                   "rejected_share": round(rej / max(v.size, 1), 4)}
     return {"annotations": str(ann.relative_to(REPO)) if ann.is_relative_to(REPO) else str(ann),
             "quantiles": list(DEFAULT_QUANTILES), "margin": DEFAULT_MARGIN,
-            "floors_m": {CLASS_NAMES[c]: v for c, v in sorted(PHYSICAL_MIN_LONG_SIDE_M.items())}, "classes": rows,
+            "floors_m": {CLASS_NAMES[c]: v for c, v in sorted(PHYSICAL_MIN_LONG_SIDE_M.items())},
+            "ceilings_m": {CLASS_NAMES[c]: v for c, v in sorted(PHYSICAL_MAX_LONG_SIDE_M.items())}, "classes": rows,
             "boxes": total, "rejected": rejected, "rejected_share": round(rejected / max(total, 1), 4),
             "defaults_match_derivation": all(tuple(derived[c]) == tuple(DEFAULT_SIZE_RANGES_M[c]) for c in derived)}
 

@@ -65,7 +65,7 @@ from .geo import CameraPose, enu_to_latlon, latlon_to_enu, pixel_to_latlon
 from .telemetry import TelemetryError, TelemetryRecord, read_srt, telemetry_at, xmp_record
 from .tiling.camera import CAMERAS, Camera, camera_for_image, get_camera
 from .tracking import Tracker
-from .validation import check_positive_int
+from .validation import check_int, check_positive_int
 
 __all__ = [
     "FrameSource",
@@ -130,12 +130,6 @@ class VideoFrame:
     path: Optional[Path] = None
 
 
-def _check_positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    return int(value)
-
-
 def _check_fps(name: str, value: Any) -> Optional[float]:
     if value is None:
         return None
@@ -171,7 +165,7 @@ class FrameSource:
         from .data.image import IMAGE_EXTENSIONS, load_image
 
         self.path = Path(path)
-        self.every = _check_positive_int("every", every)
+        self.every = int(check_int("every", every, 1, what="a positive integer"))
         self.option = option
         fps = _check_fps("fps", fps)
         self.files: List[Path] = []

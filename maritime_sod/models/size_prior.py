@@ -10,14 +10,19 @@ pitch, the nadir formula otherwise), then per class the 0.5th and 99.5th percent
 One physical floor lowers a range's low end where the annotations stop short of the smallest object that can show
 (`PHYSICAL_MIN_LONG_SIDE_M`): a swimmer of whom only the head is above the water is about 0.2 m long (an adult
 head), smaller than almost every annotated swimmer (0.5th percentile 0.42 m), and a rescue tool must not drop it;
-so the swimmer range starts at 0.2 / 1.5 = 0.13 m instead of the annotations' 0.28 m.
+so the swimmer range starts at 0.2 / 1.5 = 0.13 m instead of the annotations' 0.28 m. One physical ceiling raises a
+range's high end where the annotations stop short of the largest object of the class (`PHYSICAL_MAX_LONG_SIDE_M`):
+the real life-saving appliances are ring buoys and life jackets (99.5th percentile 1.4 m), but a life raft is one
+too, and rafts are sized by the people they carry: the LSA Code rates an inflatable raft at one person per
+0.372 m^2 of floor, so a 25-person raft has 9.3 m^2, a round floor 3.4 m across, about 4 m with its buoyancy tubes;
+so the range ends at 4.0 x 1.5 = 6.0 m instead of the annotations' 2.1 m.
 `python -m benchmarks.size_prior` reproduces the table and the share of real boxes each range rejects.
 
     class                   range (m)     real p5 / median / p95 (m)   real boxes rejected
     swimmer                 0.13 - 4.2    0.54 / 0.98 / 1.99           2 of 3989
     boat                    1.6 - 28      3.6 / 5.6 / 14.6             4 of 1813
     jet-ski                 0.94 - 7.7    1.7 / 2.7 / 4.2              0 of 252
-    life-saving appliance   0.32 - 2.1    0.55 / 0.74 / 0.95           0 of 306
+    life-saving appliance   0.32 - 6.0    0.55 / 0.74 / 0.95           0 of 306
     buoy                    0.99 - 6.6    1.7 / 2.0 / 3.8              0 of 522
 
 On an oblique frame the GSD used is the "range" GSD of maritime_sod.geo (metres per pixel across the line of sight
@@ -29,7 +34,8 @@ Public API:
 - `SizePrior(ranges=None, mode="drop", soft_sigma=0.25)`: `keep_mask(boxes, labels, gsd) -> Tensor[N] bool`,
   `weights(boxes, labels, gsd) -> Tensor[N] float`, `apply(prediction, gsd) -> prediction`;
 - `long_side_m(boxes, gsd) -> Tensor[N]`;
-- `derive_size_ranges(long_sides, quantiles, margin, floors) -> dict`: the derivation, from per-class samples.
+- `derive_size_ranges(long_sides, quantiles, margin, floors, ceilings) -> dict`: the derivation, from per-class
+  samples.
 """
 from __future__ import annotations
 
@@ -43,7 +49,7 @@ from torch import Tensor
 from ..classes import CLASS_IDS, CLASS_NAMES, TARGET_CLASS_IDS
 
 __all__ = ["SizePrior", "DEFAULT_SIZE_RANGES_M", "long_side_m", "derive_size_ranges", "DEFAULT_QUANTILES",
-           "DEFAULT_MARGIN", "PHYSICAL_MIN_LONG_SIDE_M", "frame_box_gsd", "dji_pitch"]
+           "DEFAULT_MARGIN", "PHYSICAL_MIN_LONG_SIDE_M", "PHYSICAL_MAX_LONG_SIDE_M", "frame_box_gsd", "dji_pitch"]
 
 #: Percentiles of the real long sides that bound each class's range (before the margin).
 DEFAULT_QUANTILES: Tuple[float, float] = (0.5, 99.5)
@@ -53,6 +59,10 @@ DEFAULT_MARGIN: float = 1.5
 #: -> metres): a swimmer with only the head above the water, an adult head being about 0.2 m long. A range's low
 #: end is at most this divided by the margin.
 PHYSICAL_MIN_LONG_SIDE_M: Dict[int, float] = {1: 0.2}
+#: Largest long side in metres an object of the class can show, where the annotations stop short of it (class id
+#: -> metres): a 25-person inflatable life raft, about 4 m across (see the module docstring). A range's high end
+#: is at least this times the margin.
+PHYSICAL_MAX_LONG_SIDE_M: Dict[int, float] = {4: 4.0}
 
 #: Plausible long side in metres per class id (1 swimmer, 2 boat, 3 jet-ski, 4 life-saving appliance, 5 buoy):
 #: the output of `python -m benchmarks.size_prior` on the real SeaDronesSee val annotations (see module docstring).
@@ -60,7 +70,7 @@ DEFAULT_SIZE_RANGES_M: Dict[int, Tuple[float, float]] = {
     1: (0.13, 4.2),   # swimmer: real p5 / median / p95 0.54 / 0.98 / 1.99 m (3989 boxes); low end: a head
     2: (1.6, 28.0),   # boat: 3.6 / 5.6 / 14.6 m (1813)
     3: (0.94, 7.7),   # jet-ski: 1.7 / 2.7 / 4.2 m (252)
-    4: (0.32, 2.1),   # life-saving appliance: 0.55 / 0.74 / 0.95 m (306)
+    4: (0.32, 6.0),   # life-saving appliance: 0.55 / 0.74 / 0.95 m (306); high end: a 25-person life raft
     5: (0.99, 6.6),   # buoy: 1.7 / 2.0 / 3.8 m (522)
 }
 
@@ -254,9 +264,11 @@ class SizePrior:
 def derive_size_ranges(long_sides: Mapping[int, Sequence[float]],
                        quantiles: Tuple[float, float] = DEFAULT_QUANTILES,
                        margin: float = DEFAULT_MARGIN,
-                       floors: Optional[Mapping[int, float]] = None) -> Dict[int, Tuple[float, float]]:
-    """Per-class ranges from samples of long sides in metres: `(min(q_low, floor) / margin, q_high * margin)`,
-    rounded to two significant digits outward (percentiles in [0, 100], numpy's linear interpolation).
+                       floors: Optional[Mapping[int, float]] = None,
+                       ceilings: Optional[Mapping[int, float]] = None) -> Dict[int, Tuple[float, float]]:
+    """Per-class ranges from samples of long sides in metres: `(min(q_low, floor) / margin,
+    max(q_high, ceiling) * margin)`, rounded to two significant digits outward (percentiles in [0, 100], numpy's
+    linear interpolation).
 
     Args:
         long_sides: class id -> long sides in metres (e.g. the real annotations with an altitude).
@@ -264,6 +276,8 @@ def derive_size_ranges(long_sides: Mapping[int, Sequence[float]],
         margin: >= 1.
         floors: class id -> the smallest long side in metres an object of the class can show (> 0); a class's low
             end is at most `floor / margin`. None: `PHYSICAL_MIN_LONG_SIDE_M`; {}: the percentiles alone.
+        ceilings: class id -> the largest long side in metres an object of the class can show (> 0); a class's
+            high end is at least `ceiling * margin`. None: `PHYSICAL_MAX_LONG_SIDE_M`; {}: the percentiles alone.
     """
     lo_q, hi_q = quantiles
     if not 0 <= lo_q < hi_q <= 100:
@@ -271,9 +285,11 @@ def derive_size_ranges(long_sides: Mapping[int, Sequence[float]],
     if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 1):
         raise ValueError(f"margin: expected a number >= 1, got {margin!r}")
     floors = PHYSICAL_MIN_LONG_SIDE_M if floors is None else floors
-    for cid, floor in floors.items():
-        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not (math.isfinite(floor) and floor > 0):
-            raise ValueError(f"floors[{cid!r}]: expected a positive number of metres, got {floor!r}")
+    ceilings = PHYSICAL_MAX_LONG_SIDE_M if ceilings is None else ceilings
+    for name, bounds in (("floors", floors), ("ceilings", ceilings)):
+        for cid, value in bounds.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}[{cid!r}]: expected a positive number of metres, got {value!r}")
     import numpy as np
 
     out = {}
@@ -283,7 +299,7 @@ def derive_size_ranges(long_sides: Mapping[int, Sequence[float]],
         if v.size == 0:
             continue
         lo = min(float(np.percentile(v, lo_q)), float(floors.get(int(cid), math.inf))) / margin
-        hi = float(np.percentile(v, hi_q)) * margin
+        hi = max(float(np.percentile(v, hi_q)), float(ceilings.get(int(cid), 0.0))) * margin
         out[int(cid)] = (_round_sig(lo, down=True), _round_sig(hi, down=False))
     return out
 

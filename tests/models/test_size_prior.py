@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from maritime_sod.models.size_prior import SizePrior, derive_size_ranges, long_side_m
+from maritime_sod.models.size_prior import DEFAULT_SIZE_RANGES_M, SizePrior, derive_size_ranges, long_side_m
 
 
 def _boxes(*wh):
@@ -85,17 +85,22 @@ def test_empty_predictions():
 
 def test_derive_size_ranges_percentiles_and_margin():
     # 1..101 m in 1 m steps: 25th / 75th percentiles are 26 and 76 -> (26 / 2, 76 * 2) = (13, 152 -> 160)
-    ranges = derive_size_ranges({1: [float(v) for v in range(1, 102)]}, quantiles=(25, 75), margin=2.0, floors={})
+    ranges = derive_size_ranges({1: [float(v) for v in range(1, 102)]}, quantiles=(25, 75), margin=2.0, floors={},
+                                ceilings={})
     assert ranges == {1: (13.0, 160.0)}
     # zeros and NaN are not sizes: left out
     assert derive_size_ranges({1: [0.0, float("nan"), 2.0, 40.0]}, quantiles=(0, 100), margin=2.0,
-                              floors={}) == {1: (1.0, 80.0)}
+                              floors={}, ceilings={}) == {1: (1.0, 80.0)}
     # rounded outward to two significant digits: 1.234 / 1 -> 1.2, 5.678 -> 5.7
     assert derive_size_ranges({2: [1.234, 5.678]}, quantiles=(0, 100), margin=1.0) == {2: (1.2, 5.7)}
     with pytest.raises(ValueError, match="quantiles"):
         derive_size_ranges({1: [1.0]}, quantiles=(50, 10))
     with pytest.raises(ValueError, match=r"floors\[1\]: expected a positive number of metres, got -0.2"):
         derive_size_ranges({1: [1.0]}, floors={1: -0.2})
+    with pytest.raises(ValueError, match=r"ceilings\[4\]: expected a positive number of metres, got nan"):
+        derive_size_ranges({4: [1.0]}, ceilings={4: float("nan")})
+    with pytest.raises(ValueError, match=r"ceilings\[4\]: expected a positive number of metres, got True"):
+        derive_size_ranges({4: [1.0]}, ceilings={4: True})
     with pytest.raises(ValueError, match="margin"):
         derive_size_ranges({1: [1.0]}, margin=0.5)
 
@@ -107,6 +112,27 @@ def test_derive_size_ranges_physical_floor_lowers_only_the_low_end():
         1: (5.0, 160.0), 2: (13.0, 160.0)}
     # the default floor: a swimmer's head, 0.2 m / 1.5 = 0.133 -> 0.13 (rounded down)
     assert derive_size_ranges({1: [0.5, 1.0, 2.0]}, quantiles=(0, 100), margin=1.5) == {1: (0.13, 3.0)}
+
+
+def test_derive_size_ranges_physical_ceiling_raises_only_the_high_end():
+    sides = {4: [float(v) for v in range(1, 102)], 5: [float(v) for v in range(1, 102)]}
+    # class 4: max(76, 100) * 2 = 200; a ceiling below the percentile changes nothing (class 5: 76 * 2 = 152 -> 160)
+    assert derive_size_ranges(sides, quantiles=(25, 75), margin=2.0, floors={}, ceilings={4: 100.0, 5: 50.0}) == {
+        4: (13.0, 200.0), 5: (13.0, 160.0)}
+    # the default ceiling: a 25-person life raft, 4.0 m * 1.5 = 6.0 m, above ring buoys of 0.75-0.9 m * 1.5
+    assert derive_size_ranges({4: [0.75, 0.8, 0.9]}, quantiles=(0, 100), margin=1.5) == {4: (0.5, 6.0)}
+    # floor and ceiling together on one class
+    assert derive_size_ranges({4: [2.0, 3.0]}, quantiles=(0, 100), margin=1.0, floors={4: 1.0},
+                              ceilings={4: 5.0}) == {4: (1.0, 5.0)}
+
+
+def test_default_prior_keeps_a_25_person_life_raft():
+    # a round raft 4.0 m across (9.3 m^2 of floor at the LSA Code's 0.372 m^2 per person, plus its tubes), at nadir
+    # from 40 m (GSD 0.02 m/px): a 200 x 200 px box, kept as a life-saving appliance; the old 2.1 m end dropped it
+    box = torch.tensor([[500.0, 500.0, 700.0, 700.0]])
+    assert SizePrior().keep_mask(box, torch.tensor([4]), 0.02).tolist() == [True]
+    assert SizePrior(ranges={**DEFAULT_SIZE_RANGES_M, 4: (0.32, 2.1)}).keep_mask(
+        box, torch.tensor([4]), 0.02).tolist() == [False]
 
 
 @pytest.mark.parametrize("altitude", [20.0, 60.0, 100.0])
@@ -172,18 +198,17 @@ def test_default_prior_rejects_at_most_one_percent_of_real_boxes(fixtures_dir):
     assert derive_size_ranges(sides) == DEFAULT_SIZE_RANGES_M
 
 
-def test_default_prior_admits_every_swimmer_boat_jetski_and_buoy_the_renderer_draws():
+def test_default_prior_admits_every_object_the_renderer_draws():
     """The long side (metres) of the axis-aligned box of each annotated shape, at a random heading, for 1,500 random
-    objects per class: inside the default range. With the annotations' 0.28 m floor, heads of 0.23 m failed.
-    Life-saving appliances are left out: the renderer's largest rafts (2.1-2.2 m at some headings, under 1 % of
-    draws) exceed the real annotations' 2.1 m."""
+    objects per class: inside the default range. With the annotations' 0.28 m floor, heads of 0.23 m failed; with
+    their 2.1 m high end for life-saving appliances, the largest rafts failed."""
     import numpy as np
 
     from maritime_sod.data.synthetic.objects import build_object
     from maritime_sod.models.size_prior import DEFAULT_SIZE_RANGES_M
 
     rng = np.random.default_rng(0)
-    for cid in (1, 2, 3, 5):
+    for cid in (1, 2, 3, 4, 5):
         lo, hi = DEFAULT_SIZE_RANGES_M[cid]
         for _ in range(1500):
             spec = build_object(cid, rng)
