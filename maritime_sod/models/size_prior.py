@@ -12,8 +12,8 @@ One physical floor lowers a range's low end where the annotations stop short of 
 head), smaller than almost every annotated swimmer (0.5th percentile 0.42 m), and a rescue tool must not drop it;
 so the swimmer range starts at 0.2 / 1.5 = 0.13 m instead of the annotations' 0.28 m. One physical ceiling raises a
 range's high end where the annotations stop short of the largest object of the class (`PHYSICAL_MAX_LONG_SIDE_M`):
-the real life-saving appliances are ring buoys and life jackets (99.5th percentile 1.4 m), but a life raft is one
-too, and rafts are sized by the people they carry: the LSA Code rates an inflatable raft at one person per
+the real life-saving appliances are mostly ring buoys and life jackets (median 0.74 m, 99.5th percentile 1.36 m),
+but a life raft is one too, and rafts are sized by the people they carry: the LSA Code rates an inflatable raft at one person per
 0.372 m^2 of floor, so a 25-person raft has 9.3 m^2, a round floor 3.4 m across, about 4 m with its buoyancy tubes;
 so the range ends at 4.0 x 1.5 = 6.0 m instead of the annotations' 2.1 m.
 `python -m benchmarks.size_prior` reproduces the table and the share of real boxes each range rejects.
