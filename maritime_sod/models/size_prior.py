@@ -12,9 +12,9 @@ One physical floor lowers a range's low end where the annotations stop short of 
 head), smaller than almost every annotated swimmer (0.5th percentile 0.42 m), and a rescue tool must not drop it;
 so the swimmer range starts at 0.2 / 1.5 = 0.13 m instead of the annotations' 0.28 m. One physical ceiling raises a
 range's high end where the annotations stop short of the largest object of the class (`PHYSICAL_MAX_LONG_SIDE_M`):
-the real life-saving appliances are mostly ring buoys and life jackets (median 0.74 m, 99.5th percentile 1.36 m),
-but a life raft is one too, and rafts are sized by the people they carry: the LSA Code rates an inflatable raft at one person per
-0.372 m^2 of floor, so a 25-person raft has 9.3 m^2, a round floor 3.4 m across, about 4 m with its buoyancy tubes;
+the real life-saving appliances are mostly ring buoys and life jackets (median 0.74 m), but a life raft is one too,
+and rafts are sized by the people they carry: the LSA Code rates an inflatable raft at one person per 0.372 m^2 of
+floor, so a 25-person raft has 9.3 m^2, a round floor 3.4 m across, about 4 m with its buoyancy tubes;
 so the range ends at 4.0 x 1.5 = 6.0 m instead of the annotations' 2.1 m.
 `python -m benchmarks.size_prior` reproduces the table and the share of real boxes each range rejects.
 
@@ -47,6 +47,7 @@ import torch
 from torch import Tensor
 
 from ..classes import CLASS_IDS, CLASS_NAMES, TARGET_CLASS_IDS
+from ..validation import check_number
 
 __all__ = ["SizePrior", "DEFAULT_SIZE_RANGES_M", "long_side_m", "derive_size_ranges", "DEFAULT_QUANTILES",
            "DEFAULT_MARGIN", "PHYSICAL_MIN_LONG_SIDE_M", "PHYSICAL_MAX_LONG_SIDE_M", "frame_box_gsd", "dji_pitch"]
@@ -288,8 +289,7 @@ def derive_size_ranges(long_sides: Mapping[int, Sequence[float]],
     ceilings = PHYSICAL_MAX_LONG_SIDE_M if ceilings is None else ceilings
     for name, bounds in (("floors", floors), ("ceilings", ceilings)):
         for cid, value in bounds.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}[{cid!r}]: expected a positive number of metres, got {value!r}")
+            check_number(f"{name}[{cid!r}]", value, 0.0, low_open=True, what="a positive number of metres")
     import numpy as np
 
     out = {}

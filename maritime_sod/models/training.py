@@ -31,7 +31,7 @@ from .augment import AugmentConfig, augment
 from .checkpoint import load_checkpoint, save_checkpoint
 from .factory import DEFAULT_PRESET, build_detector
 from ..trainer import TrainingLoop, log_line, torch_threads
-from ..validation import check_int, check_number
+from ..validation import check_bool, check_int, check_number
 from .sliced import model_device
 
 __all__ = ["TrainConfig", "train", "evaluate_detector", "WarmupCosine", "predict_dataset", "init_weights",
@@ -430,8 +430,7 @@ def check_train_config(cfg: TrainConfig) -> TrainConfig:
                  what="a positive number or None")
     check_int("threads", cfg.threads, 1, allow_none=True, what="None or an int >= 1")
     check_int("workers", cfg.workers, 0, what="an int >= 0")
-    if not isinstance(cfg.freeze_norm, bool):
-        raise ValueError(f"freeze_norm: expected True or False, got {cfg.freeze_norm!r}")
+    check_bool("freeze_norm", cfg.freeze_norm)
     if cfg.init and cfg.resume:
         raise ValueError(f"train: expected init or resume, got both (init={str(cfg.init)!r}, "
                          f"resume={str(cfg.resume)!r})")

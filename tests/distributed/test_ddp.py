@@ -123,3 +123,19 @@ def test_train_ddp_runs_the_loop_of_train_with_its_budget_rules(ddp_run, tmp_pat
     _, ckpt = load_checkpoint(tmp_path / "det.pt")
     assert ckpt["step"] == 5 and ckpt["elapsed_s"] == pytest.approx(300.0)
     assert torch.get_num_threads() == before
+
+
+def test_train_ddp_freeze_norm_keeps_the_batch_norm_statistics(ddp_run, tmp_path):
+    # one process, no torchrun: from scratch the BatchNorm layers start at mean 0, variance 1, no batch seen;
+    # frozen they end there after 2 steps, free they move
+    same, _, _ = ddp_run
+    base = dict(train=str(same), epochs=1, max_steps=2, batch_size=2, warmup_steps=0, augment=None, seed=0,
+                log_every=0, progress=False, overrides={"channels_last": False})
+    stats = {}
+    for freeze in (True, False):
+        train_ddp(TrainConfig(out=str(tmp_path / f"{freeze}.pt"), freeze_norm=freeze, **base))
+        model, _ = load_checkpoint(tmp_path / f"{freeze}.pt")
+        stats[freeze] = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert stats[True] and all(int(m.num_batches_tracked) == 0 and torch.all(m.running_mean == 0)
+                               and torch.all(m.running_var == 1) for m in stats[True])
+    assert all(int(m.num_batches_tracked) == 2 for m in stats[False])

@@ -259,5 +259,5 @@ def test_freeze_batch_norm_and_train_mode():
 
 
 def test_freeze_norm_error(toy_coco, tmp_path):
-    with pytest.raises(ValueError, match="freeze_norm: expected True or False, got 'yes'"):
+    with pytest.raises(ValueError, match="freeze_norm: expected a bool, got 'yes'"):
         train(_cfg(toy_coco, tmp_path, freeze_norm="yes"))
