@@ -190,7 +190,7 @@ def _bin_of(altitude: float, lo: float) -> str:
 
 
 def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True,
-                verify: object = True, max_tile_side: Optional[int] = None) -> dict:
+                verify: object = True, max_tile_side: Optional[int] = None, rescorer: object = None) -> dict:
     from benchmarks.fps_vs_map import build_setups
     from maritime_sod.telemetry import read_srt, telemetry_at
     from maritime_sod.video import FrameSource
@@ -199,7 +199,7 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
     records = read_srt(folder / "flight.srt")
     frames = FrameSource(folder / "flight.mp4")
     setups = build_setups(detector, list(ROWS), device, camera_override=camera, verify=verify,
-                          max_tile_side=max_tile_side)
+                          max_tile_side=max_tile_side, rescorer=rescorer)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     alts = [r.rel_altitude_m for r in records]
     lo = math.floor(min(alts) / 10.0) * 10.0
@@ -443,7 +443,8 @@ def replay_thresholds(folder: Path, outputs: Sequence[list], camera, thresholds:
 
 def run_sweep(folder: Path, weights, device, camera, verify: object = True,
               track_threshold: Optional[float] = None, assignment: Optional[str] = None,
-              replay: Sequence[float] = (), max_tile_side: Optional[int] = None) -> dict:
+              replay: Sequence[float] = (), max_tile_side: Optional[int] = None,
+              rescorer: object = None) -> dict:
     """The sweep flight through `track`'s pipeline; `assignment`: the tracker's rule (None: `Tracker`'s default);
     `replay`: track thresholds at which the same detections are tracked again (`replay_thresholds`, in
     `"threshold_replay"`; the detector runs once)."""
@@ -453,7 +454,8 @@ def run_sweep(folder: Path, weights, device, camera, verify: object = True,
 
     gt, _, truth = _ground_truth(folder)
     detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device,
-                                               verifier=row_verifier(verify), max_tile_side=max_tile_side)
+                                               verifier=row_verifier(verify), max_tile_side=max_tile_side,
+                                               rescorer=rescorer)
     if track_threshold is not None:  # the score a detection needs to start or re-find a track (track's option)
         operating = float(track_threshold)
     raw: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
@@ -647,7 +649,7 @@ def default_out_dir(given: Optional[str], quick: bool, camera: str, seed: int,
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    from benchmarks.fps_vs_map import add_verify_args, check_verify_args, verifier_from_args
+    from benchmarks.fps_vs_map import add_rescorer_arg, add_verify_args, check_verify_args, verifier_from_args
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
@@ -677,6 +679,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--assignment", choices=ASSIGNMENTS, default=ASSIGNMENTS[0],
                    help=f"sweep: the tracker's assignment rule, Tracker(assignment=...) (default {ASSIGNMENTS[0]})")
     add_verify_args(p, "the dss_v2 rows and the sweep's tracker (the operating threshold stays the checkpoint's)")
+    add_rescorer_arg(p, "the dss_v2 rows and the sweep's tracker (the operating threshold: the rescorer's when it "
+                        "stores one)")
     p.add_argument("--max-tile-side", type=int, default=None, metavar="N",
                    help="the dss_v2 rows and the sweep cut their frames into the fewest tiles of at most N px a side "
                         "(maritime-sod track --max-tile-side N); default: 640 px tiles fitted as track fits them")
@@ -724,15 +728,20 @@ def main(argv: Optional[List[str]] = None) -> int:
     if run_d:
         _, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
         stored = stored_operating_threshold(ckpt)
+        if args.rescorer is not None:  # the rescorer's own calibrated threshold, as the pipelines use it
+            from maritime_sod.models.rescore import load_rescorer
+
+            stored = load_rescorer(args.rescorer).operating_threshold or stored
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
         detector = load_detector(args.weights, device=device).eval()
         descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args),
-                              max_tile_side=args.max_tile_side)
+                              max_tile_side=args.max_tile_side, rescorer=args.rescorer)
     t_descent = time.perf_counter()
     if run_s:
         sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
                           track_threshold=args.track_threshold, assignment=args.assignment,
-                          replay=args.replay_thresholds, max_tile_side=args.max_tile_side)
+                          replay=args.replay_thresholds, max_tile_side=args.max_tile_side,
+                          rescorer=args.rescorer)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -743,6 +752,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "zoom_magnify": args.zoom_magnify,
         "zoom_take_box": None if args.no_verify else args.zoom_take_box,
         "max_tile_side": args.max_tile_side,
+        "rescorer": args.rescorer,
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),

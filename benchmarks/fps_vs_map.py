@@ -189,13 +189,18 @@ def ensure_test_set(full: bool = False) -> tuple[Path, Path]:
 
 def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.device, camera_override=None,
                  merge: Optional[Dict[str, object]] = None, max_stretch: Optional[float] = None,
-                 verify: object = True, max_tile_side: Optional[int] = None) -> List[Setup]:
+                 verify: object = True, max_tile_side: Optional[int] = None,
+                 rescorer: object = None) -> List[Setup]:
     """The benchmark rows, all sharing one detector. `max_stretch`, `max_tile_side`: the tile fitting of the DSS
     and two-stage rows (`SlicedDetector(max_stretch=..., max_tile_side=...)`, resolved as `maritime-sod detect`
     resolves them, `maritime_sod.models.pipeline.tiling_options`: by default `STRETCH`). `verify`: the
     zoom verification of the DSS and two-stage rows (True: the pipelines' default, False: none, or a
-    `ZoomVerifier`; `row_verifier`)."""
+    `ZoomVerifier`; `row_verifier`). `rescorer`: the candidate re-scoring of the same rows (None: off; a
+    checkpoint path or a `maritime_sod.models.rescore.CandidateRescorer`)."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
+    from maritime_sod.models.rescore import resolve_rescorer
+
+    rescorer = resolve_rescorer(rescorer)
     from maritime_sod.models.sliced import prepare_images
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
@@ -217,7 +222,8 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
         policy = dss_policy(policy_name, **options)
         resize_only = policy_name == "longest_side"  # the resize baseline: one pass, nothing more
         det = AltitudeAwareDetector(whole if resize_only else sliced, policy=policy, camera=camera_override,
-                                    verifier=None if resize_only else row_verifier(verify))
+                                    verifier=None if resize_only else row_verifier(verify),
+                                    rescorer=None if resize_only else rescorer)
 
         def run(image, meta):
             return det([image], metas=[meta])[0]
@@ -243,7 +249,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
             out.append(Setup(name, *altitude_row("formula", tile_size=TILE, overlap=OVERLAP)))
         elif name in ("two_stage_vae", "two_stage_otsu"):
             setup = _two_stage_setup(name, detector, sliced, camera=camera_override,
-                                     verify=verify)  # None: skipped, says why
+                                     verify=verify, rescorer=rescorer)  # None: skipped, says why
             if setup is not None:
                 out.append(setup)
         else:
@@ -294,6 +300,13 @@ def check_zoom_magnify(p: argparse.ArgumentParser, args: argparse.Namespace) -> 
         p.error(f"--zoom-magnify: expected a finite number >= 1, got {args.zoom_magnify:g}")
 
 
+def add_rescorer_arg(p: argparse.ArgumentParser, rows: str) -> None:
+    """`--rescorer CKPT`, shared by this benchmark and `benchmarks.descent`."""
+    p.add_argument("--rescorer", default=None, metavar="CKPT",
+                   help=f"re-score the candidates of {rows} with this candidate classifier "
+                        "(maritime-sod train-rescorer; default: none)")
+
+
 def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
     """`--no-verify` and `add_zoom_args`'s options, shared by this benchmark and `benchmarks.descent`."""
     p.add_argument("--no-verify", action="store_true",
@@ -312,7 +325,8 @@ def check_verify_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> N
                 f"--zoom-take-box {args.zoom_take_box} with --no-verify)")
 
 
-def _two_stage_setup(name: str, detector, sliced, camera=None, verify: object = True) -> Optional[Setup]:
+def _two_stage_setup(name: str, detector, sliced, camera=None, verify: object = True,
+                     rescorer: object = None) -> Optional[Setup]:
     """The ``two_stage_vae`` / ``two_stage_otsu`` rows: :class:`maritime_sod.models.two_stage.TwoStageDetector`
     with the named proposer (``vae``: the shipped VAE) around the shared sliced detector, dss_v2 scaling.
 
@@ -330,7 +344,7 @@ def _two_stage_setup(name: str, detector, sliced, camera=None, verify: object = 
     proposer = name[len("two_stage_"):]
     try:
         det = TwoStageDetector.from_names(proposer=proposer, detector=sliced, camera=camera,
-                                          verifier=row_verifier(verify))
+                                          verifier=row_verifier(verify), rescorer=rescorer)
     except (FileNotFoundError, ValueError) as exc:
         print(f"skipping row {name}: {exc}", file=sys.stderr)
         return None
@@ -377,7 +391,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     merge = {"merge": args.merge, "match_metric": args.match_metric, "match_threshold": args.match_threshold}
     setups = build_setups(detector, args.rows, device, camera_override, merge,
                           max_stretch=getattr(args, "max_stretch", None), verify=verifier_from_args(args),
-                          max_tile_side=getattr(args, "max_tile_side", None))
+                          max_tile_side=getattr(args, "max_tile_side", None),
+                          rescorer=getattr(args, "rescorer", None))
 
     preds: Dict[str, list] = {s.name: [] for s in setups}
     times: Dict[str, List[float]] = {s.name: [] for s in setups}
@@ -475,6 +490,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "merge": merge_desc(args),
         **tiling_options(getattr(args, "max_stretch", None), getattr(args, "max_tile_side", None)),
         "zoom_verification": not getattr(args, "no_verify", False),
+        "rescorer": getattr(args, "rescorer", None),
         "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
         "zoom_take_box": None if getattr(args, "no_verify", False) else getattr(args, "zoom_take_box", "higher"),
         "machine": machine_summary(device),
@@ -659,6 +675,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                         "instead (SlicedDetector(max_tile_side=N), as maritime-sod detect --max-tile-side; "
                         "excludes --max-stretch)")
     add_verify_args(p, "the DSS and two-stage rows")
+    add_rescorer_arg(p, "the DSS and two-stage rows")
     p.add_argument("--out-dir", default=None,
                    help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "
                         "--coco runs/fps_vs_map_<annotation file stem> under the current directory, so a run on "

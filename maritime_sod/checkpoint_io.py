@@ -29,6 +29,10 @@ CHECKPOINT_KINDS: Dict[str, str] = {
     "maritime_sod.detector": "a 'maritime_sod.detector' checkpoint (a detector, written by maritime-sod "
                              "train-detector)",
     "maritime_sod.vae": "a 'maritime_sod.vae' checkpoint (a VAE, written by maritime-sod train-vae)",
+    "maritime_sod.rescorer": "a 'maritime_sod.rescorer' checkpoint (a candidate classifier, written by maritime-sod "
+                             "train-rescorer)",
+    "maritime_sod.mined_candidates": "a 'maritime_sod.mined_candidates' file (candidate crops, written by "
+                                     "maritime-sod train-rescorer --mined-out)",
 }
 
 

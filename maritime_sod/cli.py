@@ -22,6 +22,7 @@ COMMANDS: List[str] = [
     "train_detector",
     "average_weights",
     "calibrate_detector",
+    "train_rescorer",
     "detect",
     "train_vae",
     "anomaly",

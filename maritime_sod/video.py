@@ -317,20 +317,22 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
                          camera: Union[str, Camera, None] = None, device: Optional[Union[str, torch.device]] = None,
                          low_threshold: float = DEFAULT_LOW_THRESHOLD, tile_size: int = 640, overlap: float = 0.2,
                          batch_size: int = 8, max_stretch: Optional[float] = None,
-                         verifier: Any = "default", max_tile_side: Optional[int] = None
-                         ) -> Tuple[torch.nn.Module, float]:
+                         verifier: Any = "default", max_tile_side: Optional[int] = None,
+                         rescorer: Any = None) -> Tuple[torch.nn.Module, float]:
     """The detector of `maritime-sod track` and its operating threshold.
 
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
     tiles, 20 % overlap, fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`), or
     the fewest tiles of at most `max_tile_side` px when it is given: `maritime_sod.models.pipeline.tiling_options`),
-    NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`), class-agnostic merging
+    NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`, the candidate
+    classifier's re-scoring when `rescorer` is given, `maritime_sod.models.rescore`), class-agnostic merging
     (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's
     re-scoring).
 
     Returns:
-        (detector, operating threshold): the threshold stored in the checkpoint by `maritime-sod
-        calibrate-detector`, else `maritime_sod.models.pipeline.FALLBACK_THRESHOLD`; `VideoTracker` starts tracks
+        (detector, operating threshold): the rescorer's calibrated threshold when a rescorer is given and stores
+        one, else the threshold stored in the checkpoint by `maritime-sod calibrate-detector`, else
+        `maritime_sod.models.pipeline.FALLBACK_THRESHOLD`; `VideoTracker` starts tracks
         from detections above it.
     """
     from .models import AltitudeAwareDetector, SlicedDetector
@@ -339,8 +341,13 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
 
     if isinstance(low_threshold, bool) or not isinstance(low_threshold, (int, float)) or not 0 <= low_threshold <= 1:
         raise ValueError(f"low_threshold: expected a number in [0, 1], got {low_threshold!r}")
+    from .models.rescore import resolve_rescorer
+
+    rescorer = resolve_rescorer(rescorer)
     model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)
     stored = stored_operating_threshold(ckpt)
+    if rescorer is not None and rescorer.operating_threshold is not None:
+        stored = rescorer.operating_threshold
     operating = float(stored if stored is not None else FALLBACK_THRESHOLD)
     low = min(float(low_threshold), operating)
     if hasattr(model, "score_thresh"):
@@ -349,7 +356,8 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
                             match_metric="iou", match_threshold=DEFAULT_MERGE_IOU, class_agnostic=True,
                             score_threshold=low,
                             **tiling_options(max_stretch, max_tile_side))
-    return AltitudeAwareDetector(sliced, policy=policy, camera=camera, verifier=verifier), operating
+    return AltitudeAwareDetector(sliced, policy=policy, camera=camera, verifier=verifier,
+                                 rescorer=rescorer), operating
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -129,6 +129,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-verify", action="store_true",
                    help="skip the zoom verification (default: each frame's 16 best boxes are looked at again in "
                         "128 px windows of the original frame and re-scored, maritime_sod.models.verify)")
+    p.add_argument("--rescorer", default=None, metavar="CKPT",
+                   help="re-score each frame's best boxes with this candidate classifier (maritime-sod "
+                        "train-rescorer; maritime_sod.models.rescore), after the zoom verification; its calibrated "
+                        "threshold replaces the checkpoint's (default: none)")
     p.add_argument("--full-image-pass", action="store_true",
                    help="also run the model once on each whole (scaled) frame resized to the tile size, for "
                         "objects larger than a tile")
@@ -257,7 +261,7 @@ class DetectPipeline:
     Attributes:
         field: the maritime_sod.models.pipeline.FieldDetector (consensus + threshold around DSS + slicing).
         threshold, threshold_source: the operating threshold and where it came from ("--score-threshold",
-            "checkpoint" or "fallback").
+            "checkpoint", "rescorer" or "fallback").
         policy: the scale policy name; detect: the callable after the registered extensions wrapped it.
     """
 
@@ -328,6 +332,12 @@ def operating_threshold(args: argparse.Namespace) -> Tuple[float, str]:
 
     if args.score_threshold is not None:
         return float(args.score_threshold), "--score-threshold"
+    if getattr(args, "rescorer", None) is not None:
+        from ..models.rescore import load_rescorer
+
+        stored = load_rescorer(args.rescorer).operating_threshold
+        if stored is not None:
+            return stored, "rescorer"
     path = Path(args.weights) if args.weights else default_weights_path()
     label = f"--weights {str(path)!r}" if args.weights else None
     stored = stored_operating_threshold(read_checkpoint(path, CHECKPOINT_FORMAT, label=label))
@@ -365,6 +375,7 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
         **({} if args.match_threshold is None else {"match_threshold": args.match_threshold}),
         full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options,
         verifier=None if getattr(args, "no_verify", False) else "default",
+        rescorer=getattr(args, "rescorer", None),
         **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}),
         max_tile_side=getattr(args, "max_tile_side", None))
     return DetectPipeline(field_detector, threshold, source, args)
@@ -598,6 +609,7 @@ def _counts_text(counts: Mapping[int, int]) -> str:
 def _threshold_text(pipeline: DetectPipeline) -> str:
     source = {"--score-threshold": "--score-threshold",
               "checkpoint": "the operating threshold stored in the checkpoint",
+              "rescorer": "the operating threshold calibrated with the rescorer",
               "fallback": "the fallback: the checkpoint stores no operating threshold; maritime-sod "
                           "calibrate-detector chooses one"}[pipeline.threshold_source]
     return f"score >= {pipeline.threshold:.3f} ({source})"
@@ -777,6 +789,7 @@ def run(args: argparse.Namespace) -> int:
                 "score_threshold": {"value": pipeline.threshold, "source": pipeline.threshold_source},
                 "consensus_iou": None if args.no_consensus else args.consensus_iou,
                 "size_prior": not args.no_size_prior, "zoom_verification": not args.no_verify,
+                "rescorer": args.rescorer,
                 "policy": args.policy,
                 "altitude_sources": sources, "images_without_altitude": no_altitude, "counts": totals}
             if args.geojson:
@@ -790,7 +803,7 @@ def run(args: argparse.Namespace) -> int:
                                                             f"{args.consensus_iou:g})"
     print(f"shown: {_threshold_text(pipeline)}; {consensus}; size prior "
           f"{'off' if args.no_size_prior else 'on where the altitude is known'}; zoom verification "
-          f"{'off' if args.no_verify else 'on'}")
+          f"{'off' if args.no_verify else 'on'}" + (f"; rescorer {args.rescorer}" if args.rescorer else ""))
     print(counts_table(rows, f"all {_plural(batch.done, 'image')}"))
     if len(rows) > _TABLE_ROWS:
         print(f"(counts per image: {out_dir / 'images.json'})")

@@ -72,6 +72,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-verify", action="store_true",
                    help="skip the zoom verification of each frame's best boxes at native resolution (default: on, "
                         "as in maritime-sod detect)")
+    p.add_argument("--rescorer", default=None, metavar="CKPT",
+                   help="re-score each frame's best boxes with this candidate classifier (maritime-sod "
+                        "train-rescorer), after the zoom verification; its calibrated threshold becomes the track "
+                        "threshold (default: none)")
     p.add_argument("--max-tile-side", type=positive_int, default=None, metavar="N",
                    help="cut each (scaled) frame into the fewest tiles of at most N px a side instead of 640 px "
                         "tiles, the overlap in pixels kept, as maritime-sod detect --max-tile-side (faster on a "
@@ -424,7 +428,8 @@ def run(args: argparse.Namespace) -> int:
                     detectors[key] = build_video_detector(args.weights, policy=args.policy, camera=camera,
                                                           device=device, low_threshold=args.min_score,
                                                           verifier=None if args.no_verify else "default",
-                                                          max_tile_side=args.max_tile_side)
+                                                          max_tile_side=args.max_tile_side,
+                                                          rescorer=args.rescorer)
                 detector, operating = detectors[key]
                 if args.track_threshold is not None:
                     operating = args.track_threshold

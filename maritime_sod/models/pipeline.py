@@ -119,16 +119,18 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
                          full_image_pass: bool = False, two_stage: Optional[str] = None,
                          two_stage_options: Optional[Mapping[str, Any]] = None,
                          max_stretch: Optional[float] = None, verifier: Any = "default",
-                         max_tile_side: Optional[int] = None) -> FieldDetector:
+                         max_tile_side: Optional[int] = None, rescorer: Any = None) -> FieldDetector:
     """The pipeline of `maritime-sod detect` (its defaults are these defaults).
 
     Args:
         weights: a detector checkpoint path (None: the shipped weights) or an already built torchvision-style model
             (then "auto" thresholds fall back to `FALLBACK_THRESHOLD`).
-        policy, camera, size_prior, verifier: as in AltitudeAwareDetector (`verifier`: the zoom verification,
-            `maritime_sod.models.verify.ZoomVerifier`; None: off).
-        score_threshold: "auto" (the checkpoint's calibrated operating threshold, else `FALLBACK_THRESHOLD`), a
-            number, or None (keep every box the model returns).
+        policy, camera, size_prior, verifier, rescorer: as in AltitudeAwareDetector (`verifier`: the zoom
+            verification, `maritime_sod.models.verify.ZoomVerifier`; None: off; `rescorer`: the candidate
+            classifier, `maritime_sod.models.rescore.CandidateRescorer`; None: off).
+        score_threshold: "auto" (the calibrated operating threshold: the rescorer's when a rescorer is on and
+            stores one, else the checkpoint's, else `FALLBACK_THRESHOLD`), a number, or None (keep every box the
+            model returns).
         consensus_iou: as in FieldDetector.
         tile_size, overlap, batch_size, merge, match_metric, match_threshold, full_image_pass, max_stretch,
             max_tile_side: the SlicedDetector (`tiling_options`: by default tiles fitted with
@@ -138,14 +140,18 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
             `two_stage_options`: the proposer's keyword arguments.
     """
     from .checkpoint import default_weights_path, load_checkpoint
+    from .rescore import resolve_rescorer
     from .sliced import AltitudeAwareDetector, SlicedDetector
 
+    rescorer = resolve_rescorer(rescorer)
     stored = None
     if weights is None or not isinstance(weights, nn.Module):
         model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)
         stored = stored_operating_threshold(ckpt)
     else:
         model = weights if device is None else weights.to(device)
+    if rescorer is not None and rescorer.operating_threshold is not None:
+        stored = rescorer.operating_threshold
     if score_threshold == "auto":
         threshold: Optional[float] = stored if stored is not None else FALLBACK_THRESHOLD
     elif isinstance(score_threshold, str):
@@ -164,10 +170,10 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
 
         inner: nn.Module = TwoStageDetector.from_names(two_stage, sliced, proposer_options=two_stage_options,
                                                        policy=policy, camera=camera, size_prior=size_prior,
-                                                       verifier=verifier)
+                                                       verifier=verifier, rescorer=rescorer)
     else:
         inner = AltitudeAwareDetector(sliced, policy=policy, camera=camera, size_prior=size_prior,
-                                      verifier=verifier)
+                                      verifier=verifier, rescorer=rescorer)
     return FieldDetector(inner, score_threshold=threshold, consensus_iou=consensus_iou)
 
 

@@ -23,6 +23,7 @@ from ..validation import check_int, check_number
 from .core import (Detections, ImagesLike, MergeSpec, apply_size_prior, detect_resized, detect_tiles, image_sizes,
                    images_for_resize, merge_per_image, model_device, prepare_images, rescale, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, unscale_results)
+from .rescore import resolve_rescorer
 from .verify import first_look_scales, resolve_verifier
 
 __all__ = ["SlicedDetector", "AltitudeAwareDetector", "prepare_images", "images_for_resize", "model_device"]
@@ -195,6 +196,9 @@ class AltitudeAwareDetector(nn.Module):
         verifier: the second look at each frame's best boxes at the original resolution
             (`maritime_sod.models.verify.ZoomVerifier`, after the size prior): "default" (the default):
             `ZoomVerifier()`; a `ZoomVerifier` for other settings; None: off.
+        rescorer: the candidate classifier's re-scoring of every frame's best boxes, after the verifier
+            (`maritime_sod.models.rescore.CandidateRescorer`): "default": the shipped one; a
+            `CandidateRescorer` or a checkpoint path; None (the default): off.
 
     `forward(images, altitudes=None, metas=None)`: `images` as `prepare_images` takes them (uint8
     images are resized before their conversion to float, which is cheaper on CPU); `altitudes` is a list of
@@ -206,11 +210,15 @@ class AltitudeAwareDetector(nn.Module):
     """
 
     def __init__(self, sliced: nn.Module, policy: Any = None, camera: Any = None,
-                 size_prior: Any = "default", verifier: Any = "default") -> None:
+                 size_prior: Any = "default", verifier: Any = "default", rescorer: Any = None) -> None:
         super().__init__()
         self.size_prior = resolve_size_prior(size_prior)
         self.verifier = resolve_verifier(verifier)
+        self.rescorer = resolve_rescorer(rescorer)
         self.policy = resolve_policy(policy)
+        model = getattr(sliced, "model", sliced)
+        if self.rescorer is not None and isinstance(model, nn.Module):
+            self.rescorer.to(model_device(model))
         self.camera = resolve_camera_arg(camera)
         self.sliced = sliced
 
@@ -241,6 +249,8 @@ class AltitudeAwareDetector(nn.Module):
         scaled, scales = rescale(imgs, targets)
         results = sliced.detect(scaled) if sliced is not None else self.sliced(scaled)
         results = apply_size_prior(unscale_results(results, scales, sizes), geometry, sizes, self.size_prior)
-        if self.verifier is None:
-            return results
-        return self.verifier(model, imgs, results, first_scales=first_look_scales(sizes, targets))
+        if self.verifier is not None:
+            results = self.verifier(model, imgs, results, first_scales=first_look_scales(sizes, targets))
+        if self.rescorer is not None:
+            results = self.rescorer(imgs, results)
+        return results

@@ -41,6 +41,7 @@ from ..validation import check_choice, check_int, check_number, check_positive_i
 from .core import (Detections, ImagesLike, LazyFrames, StageTimer, apply_size_prior, detect_windows, image_sizes,
                    images_for_resize, iter_window_batches, merge_per_image, model_device, resolve_camera_arg,
                    resolve_policy, resolve_size_prior, size_scale, unscale_results)
+from .rescore import resolve_rescorer
 from .verify import first_look_scales, resolve_verifier
 from .sliced import SlicedDetector
 
@@ -87,6 +88,7 @@ class TwoStageDetector(nn.Module):
             known; None: off).
         verifier: as in AltitudeAwareDetector ("default": `ZoomVerifier()`, the second look at each frame's best
             boxes at the original resolution, after the size prior; None: off).
+        rescorer: as in AltitudeAwareDetector (the candidate classifier, after the verifier; None, the default: off).
 
     `forward(images, altitudes=None, cameras=None, metas=None) -> list[dict(boxes Tensor[K, 4], scores Tensor[K],
     labels LongTensor[K])]`, boxes in original pixels on the detector's device. `images`: a list of
@@ -129,7 +131,8 @@ class TwoStageDetector(nn.Module):
                  match_threshold: Optional[float] = None, batch_size: Optional[int] = None,
                  crop_overlap: Union[float, int] = 0.2, extract: str = "auto", cap_crops: bool = True,
                  proposer_input: str = "original", direct_max_tiles: int = 1, size_prior: Any = "default",
-                 max_rois: Optional[int] = 32, altitude_proposals: bool = False, verifier: Any = "default") -> None:
+                 max_rois: Optional[int] = 32, altitude_proposals: bool = False, verifier: Any = "default",
+                 rescorer: Any = None) -> None:
         super().__init__()
         if not callable(proposer):
             raise ValueError(f"proposer: expected a callable images -> list of dict(boxes, scores), "
@@ -169,6 +172,9 @@ class TwoStageDetector(nn.Module):
         self.camera = resolve_camera_arg(camera)
         self.size_prior = resolve_size_prior(size_prior)
         self.verifier = resolve_verifier(verifier)
+        self.rescorer = resolve_rescorer(rescorer)
+        if self.rescorer is not None:
+            self.rescorer.to(model_device(self.sliced.model))
         self.proposer = proposer
         self.crop_overlap = crop_overlap
         self.cap_crops = bool(cap_crops)
@@ -249,6 +255,9 @@ class TwoStageDetector(nn.Module):
                 with timer("model_s"):
                     results = self.verifier(self.sliced.model, imgs, results,
                                             first_scales=first_look_scales(sizes, targets))
+            if self.rescorer is not None:
+                with timer("model_s"):
+                    results = self.rescorer(imgs, results)
         sliced_tiles = sum(self._tiles(targets[i]) for i in full)
         n_crops = sum(p.shape[0] for p in plans.values())
         pass_pixels = sum(self._pass_pixels(targets[i]) for i in full)

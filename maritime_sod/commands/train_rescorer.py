@@ -1,0 +1,185 @@
+"""`maritime-sod train-rescorer`: train the candidate classifier that re-scores the detector's boxes.
+
+Example (two sets of training frames, mined side by side, then one training run):
+
+    maritime-sod train-rescorer --coco runs/synth_a/splits/train.json --images runs/synth_a/train_full/images \
+        --mined-out runs/mined_a.pt
+    maritime-sod train-rescorer --coco runs/synth_b/splits/train.json --images runs/synth_b/train_full/images \
+        --mined-out runs/mined_b.pt
+    maritime-sod train-rescorer --mined runs/mined_a.pt runs/mined_b.pt --out runs/rescorer.pt
+
+Mining runs the detector (`--weights`, default the shipped one) through the pipeline of the DSS v2 benchmark row
+(DSS v2, fitted 640 px tiles, NMS at IoU 0.3 per class, the size prior, the zoom verification; no rescorer) on
+each frame, keeps its candidates (score >= `--min-score`, the 150 best), adds two jittered copies of every
+ground-truth box and labels their crops by IoU with the ground truth (`maritime_sod.models.rescore_train`).
+Training needs no detector: `--mined` reads the sets written by `--mined-out`. Without `--out` the command only
+mines. The written checkpoint holds the classifier, its crop settings and the fusion `--weight`; the pipelines use
+the shipped one by default (`maritime_sod/weights/rescorer.pt`). Frames used here must not be the ones the
+operating threshold is calibrated on (`maritime-sod calibrate-detector`) or the benchmarks run on.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["register", "run", "mining_pipeline", "MINED_FORMAT"]
+
+#: `format` of the files of `--mined-out`.
+MINED_FORMAT = "maritime_sod.mined_candidates"
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    from ._common import nonnegative_float, positive_int
+
+    p = subparsers.add_parser("train-rescorer", help="train the candidate classifier that re-scores detections",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--coco", nargs="+", default=[], metavar="COCO", help="training frames (COCO JSON with altitude meta)")
+    p.add_argument("--images", nargs="+", default=[], metavar="DIR",
+                   help="the image folder of each --coco file, in the same order (default: images/ next to each "
+                        "JSON, else its folder)")
+    p.add_argument("--weights", default=None, metavar="CKPT", help="detector whose candidates are mined (default: shipped)")
+    p.add_argument("--max-images", type=positive_int, default=None, metavar="N", help="the first N frames of each set")
+    p.add_argument("--min-score", type=float, default=0.1, metavar="S", help="candidates kept: score >= S (default 0.1)")
+    p.add_argument("--mined-out", default=None, metavar="FILE", help="write the mined candidates here")
+    p.add_argument("--mined", nargs="+", default=[], metavar="FILE", help="mined sets to train on (from --mined-out)")
+    p.add_argument("--out", default=None, metavar="CKPT", help="rescorer checkpoint to write")
+    p.add_argument("--epochs", type=positive_int, default=6, metavar="N", help="passes over the crops (default 6)")
+    p.add_argument("--max-minutes", type=nonnegative_float, default=None, metavar="M", help="stop training after M minutes")
+    p.add_argument("--weight", type=float, default=0.5, metavar="W",
+                   help="the classifier's share of the fused score stored in the checkpoint, in [0, 1] (default 0.5)")
+    p.add_argument("--probability", choices=("class", "object"), default="class",
+                   help="fuse the probability of the candidate's class (default) or of any object (stored)")
+    p.add_argument("--val", default=None, metavar="COCO",
+                   help="calibrate the operating threshold of the detector with this rescorer on these frames and "
+                        "store it (maritime_sod.models.calibrate_operating_threshold)")
+    p.add_argument("--val-images", default=None, metavar="DIR", help="the image folder of --val")
+    p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="torch CPU threads")
+    p.add_argument("--seed", type=int, default=0, help="jitter, initialisation and shuffling (default 0)")
+    p.add_argument("--device", default=None, help="cpu | cuda | cuda:N for the mining's detector (default cpu)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def mining_pipeline(weights, device=None):
+    """`pipeline(image, meta) -> dict` of the candidates mined: the detector through DSS v2 with the benchmark
+    row's settings and no rescorer."""
+    import torch
+
+    from ..models import AltitudeAwareDetector, SlicedDetector, load_detector
+    from ..models.pipeline import DEFAULT_MERGE_IOU, tiling_options
+
+    model = load_detector(weights, device=device).eval()
+    sliced = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, merge="nms", match_metric="iou",
+                            match_threshold=DEFAULT_MERGE_IOU, **tiling_options(None, None))
+    det = AltitudeAwareDetector(sliced, policy="dss_v2", rescorer=None)
+
+    def run(image: torch.Tensor, meta):
+        return det([image], metas=[meta])[0]
+
+    return run
+
+
+def _frames(ann: Path, image_dir, max_images):
+    import torch
+
+    from ..data.coco import CocoDetection
+    from ..data.image import load_image
+
+    ds = CocoDetection(ann, image_dir=image_dir, load_images=False)
+    n = len(ds) if max_images is None else min(max_images, len(ds))
+    for i in range(n):
+        meta = ds.get_meta(i)
+        target = ds.get_target(i)
+        image = load_image(ds.image_path(i), dtype=torch.uint8)
+        yield image, meta, target["boxes"], target["labels"], int(ds.image_ids[i])
+
+
+def _ticker(name: str):
+    def tick(count: int) -> None:
+        print(f"\r{name}: {count} frames mined", end="", file=sys.stderr, flush=True)
+    return tick
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..checkpoint_io import write_checkpoint
+    from ..models.rescore import CandidateRescorer, RescorerConfig, save_rescorer
+    from ..models.rescore_train import MINED_KEYS, merge_mined, mine_candidates, train_classifier
+    from ..validation import check_fraction
+    from ._common import resolve_device
+
+    check_fraction("--weight", args.weight)
+    check_fraction("--min-score", args.min_score)
+    if not args.coco and not args.mined:
+        raise ValueError("--coco / --mined: expected training frames to mine or mined sets to train on, got neither")
+    if args.images and len(args.images) != len(args.coco):
+        raise ValueError(f"--images: expected one folder per --coco file ({len(args.coco)}), got {len(args.images)}")
+    if args.coco and args.out is None and args.mined_out is None:
+        raise ValueError("--out / --mined-out: expected somewhere to write the result, got neither")
+    if args.mined_out is not None and not args.coco:
+        raise ValueError("--mined-out: needs --coco frames to mine")
+    if args.coco and args.mined:
+        raise ValueError("--coco / --mined: give either frames to mine or mined sets, not both")
+    if args.val is not None and args.out is None:
+        raise ValueError("--val: calibrates the trained rescorer, which needs --out")
+    for option, paths in (("--coco", args.coco), ("--mined", args.mined), ("--val", [args.val] if args.val else [])):
+        for path in paths:
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"{option}: no such file {path!r}")
+    for option, path in (("--out", args.out), ("--mined-out", args.mined_out)):
+        if path is not None and Path(path).exists():
+            raise FileExistsError(f"{option}: {path!r} exists; remove it or choose another name")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    config = RescorerConfig()
+    if args.coco:
+        device = None if args.device is None else resolve_device(args.device)
+        pipeline = mining_pipeline(args.weights, device)
+        sets = []
+        for k, ann in enumerate(args.coco):
+            image_dir = Path(args.images[k]) if args.images else None  # None: the dataset's default
+            tick = None if args.no_progress else _ticker(Path(ann).name)
+            sets.append(mine_candidates(pipeline, _frames(Path(ann), image_dir, args.max_images), config,
+                                        min_score=args.min_score, seed=args.seed + k, on_frame=tick))
+            if tick is not None:
+                print(file=sys.stderr)
+        mined = merge_mined(sets)
+        if args.mined_out is not None:
+            write_checkpoint(Path(args.mined_out), {"format": MINED_FORMAT,
+                                                    "config": config.to_dict(), **mined})
+            print(f"mined {len(mined['labels'])} candidates ({int((mined['labels'] > 0).sum())} objects, "
+                  f"{int((mined['labels'] == 0).sum())} background) into {args.mined_out}")
+    else:
+        sets = []
+        for path in args.mined:
+            from ..checkpoint_io import read_checkpoint
+
+            blob = read_checkpoint(Path(path), MINED_FORMAT, label=f"--mined {str(path)!r}")
+            if RescorerConfig.from_dict(blob.get("config", {})) != config:
+                raise ValueError(f"--mined: {path!r} was mined with other crop settings {blob.get('config')}")
+            sets.append({k: blob[k] for k in MINED_KEYS})
+        mined = merge_mined(sets)
+    if args.out is None:
+        return 0
+    print(f"training on {int((mined['labels'] >= 0).sum())} labelled candidates", file=sys.stderr)
+    net = train_classifier(mined, config, epochs=args.epochs, max_minutes=args.max_minutes, seed=args.seed,
+                           log=lambda line: print(line, file=sys.stderr, flush=True))
+    rescorer = CandidateRescorer(net, weight=args.weight, probability=args.probability)
+    if args.val is not None:
+        from ..models.pipeline import calibrate_operating_threshold
+
+        result = calibrate_operating_threshold(args.weights, args.val, image_dir=args.val_images,
+                                               progress=not args.no_progress, rescorer=rescorer)
+        rescorer.operating_threshold = float(result["threshold"])
+        print(f"operating threshold with the rescorer {result['threshold']:.3f}: precision {result['precision']:.3f}, "
+              f"recall {result['recall']:.3f}, F1 {result['f1']:.3f} on {result['num_images']} frames",
+              file=sys.stderr)
+    save_rescorer(args.out, rescorer,
+                  meta={"command": "maritime-sod train-rescorer " + " ".join(sys.argv[2:]),
+                        "candidates": int((mined["labels"] >= 0).sum()), "epochs": args.epochs,
+                        "detector": str(args.weights) if args.weights else "shipped"})
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,332 @@
+"""Candidate re-scoring: a small classifier's look at each candidate box, trained on the detector's own mistakes.
+
+The shipped detector is a dense one-stage model small enough for a CPU (`fcos_tiny`: one 32-channel head conv per
+location), and what keeps the rescue metric and the video tracks down is how it *ranks* few-pixel swimmers against
+sea clutter ("What limits it" in `maritime_sod/weights/README.md`). The classic remedy of a cascade is a second,
+sparse stage with far more capacity per candidate than the dense stage can afford per location: here a conv net
+that sees a `crop_size` px crop of the frame around each candidate (`candidate_crops`: a square window of `context`
+times the box's long side, at least `min_window` px, at the frame's original resolution) and the box's size, and
+gives the probability of background and of each class. It is trained on the detector's own candidates on training
+frames (`maritime_sod.models.rescore_train`), labelled by their IoU with the ground truth, so its negatives are
+exactly the clutter the detector scores high. Each candidate's score becomes
+
+    score' = (1 - weight) * score + weight * p(label)
+
+(`fuse_class_probability`), where `p(label)` is the classifier's probability of the candidate's class. Boxes and
+labels are unchanged and nothing is dropped, so the merge, the size prior and the zoom verification work as before;
+the stage runs after them (`CandidateRescorer`, the `rescorer` of `AltitudeAwareDetector` and `TwoStageDetector`).
+
+Cost: `max_candidates` crops per frame (by descending score; the rest are scored as if the classifier gave them
+`p = 0`, so they keep their order below every looked-at box they were below), about 11 M multiply-adds each.
+
+The functions are pure tensor functions on any device (`candidate_crops`, `box_log_side`,
+`fuse_class_probability`); host copies: one read of the window corners per frame (Python slicing of the crops).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ..classes import NUM_CLASSES
+from ..data.image import to_float_image
+from ..validation import check_choice, check_fraction, check_int, check_number
+from .verify import zoom_windows
+
+__all__ = ["RescorerConfig", "CandidateClassifier", "CandidateRescorer", "candidate_crops", "box_log_side",
+           "fuse_class_probability", "resolve_rescorer", "default_rescorer_path", "save_rescorer", "load_rescorer",
+           "RESCORER_FORMAT", "PROBABILITIES"]
+
+#: `CandidateRescorer(probability=...)` choices.
+PROBABILITIES = ("class", "object")
+#: `format` of a rescorer checkpoint (`maritime_sod.checkpoint_io`).
+RESCORER_FORMAT = "maritime_sod.rescorer"
+_VERSION = 1
+
+Result = Dict[str, Tensor]
+
+
+@dataclass(frozen=True)
+class RescorerConfig:
+    """What a `CandidateClassifier` looks at and how it is built (stored in its checkpoint).
+
+    Attributes:
+        crop_size: side of the classifier's input in pixels (>= 8, a multiple of 4).
+        context: a candidate's window is `context` times its long side (>= 1).
+        min_window: the smallest window side in frame pixels (>= 1): few-pixel boxes keep some sea around them.
+        widths: channels of the three conv stages (two 3x3 convs each, 2x2 max-pool between stages).
+        hidden: width of the hidden layer of the head.
+        num_classes: outputs: background (index 0, the dataset's "ignored" id) and one per class id 1..
+    """
+
+    crop_size: int = 32
+    context: float = 2.0
+    min_window: int = 12
+    widths: Tuple[int, int, int] = (24, 48, 96)
+    hidden: int = 64
+    num_classes: int = NUM_CLASSES
+
+    def __post_init__(self) -> None:
+        check_int("crop_size", self.crop_size, minimum=8)
+        if self.crop_size % 4:
+            raise ValueError(f"crop_size: expected a multiple of 4, got {self.crop_size}")
+        check_number("context", self.context, 1.0)
+        check_int("min_window", self.min_window, minimum=1)
+        if len(self.widths) != 3:
+            raise ValueError(f"widths: expected 3 stage widths, got {list(self.widths)}")
+        for w in self.widths:
+            check_int("widths", w, minimum=1)
+        check_int("hidden", self.hidden, minimum=1)
+        check_int("num_classes", self.num_classes, minimum=2)
+
+    def to_dict(self) -> Dict[str, Any]:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "RescorerConfig":
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        if "widths" in known:
+            known["widths"] = tuple(known["widths"])
+        return cls(**known)
+
+
+def _check_boxes(boxes: Any, name: str = "boxes") -> Tensor:
+    if not isinstance(boxes, Tensor) or boxes.ndim != 2 or boxes.shape[-1] != 4:
+        raise ValueError(f"{name}: expected a Tensor[K, 4], got {getattr(boxes, 'shape', type(boxes).__name__)}")
+    return boxes
+
+
+def box_log_side(boxes: Tensor) -> Tensor:
+    """`log2` of each box's long side in pixels (at least 1 px, so at least 0).
+
+    Args:
+        boxes (Tensor[K, 4]): x1, y1, x2, y2 in pixels.
+
+    Returns:
+        Tensor[K] float32, on the boxes' device (empty for K = 0).
+    """
+    b = _check_boxes(boxes).float()
+    return torch.log2((b[:, 2:] - b[:, :2]).amax(dim=1).clamp(min=1.0))
+
+
+def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: float = 2.0,
+                    min_window: int = 12) -> Tensor:
+    """The classifier's view of each candidate: a square window around it, resized to `crop_size`.
+
+    Args:
+        image (Tensor[3, H, W]): the frame at its original resolution, uint8 or float in [0, 1].
+        boxes (Tensor[K, 4]): x1, y1, x2, y2 in pixels of that frame.
+        crop_size: the output side (>= 1).
+        context, min_window: the window side is `max(min_window, ceil(context * long side))` px, cut to the
+            frame where the frame is smaller, centred on the box where the frame allows, else moved inside it
+            (`maritime_sod.models.verify.zoom_windows`).
+
+    Returns:
+        Tensor[K, 3, crop_size, crop_size] float32 in [0, 1] on the image's device: bilinear with antialiasing
+        (an area average when the window is larger than the crop). K = 0 gives an empty tensor.
+    """
+    if not isinstance(image, Tensor) or image.ndim != 3 or image.shape[0] != 3:
+        raise ValueError(f"image: expected a Tensor[3, H, W], got {getattr(image, 'shape', type(image).__name__)}")
+    check_int("crop_size", crop_size, minimum=1)
+    _check_boxes(boxes)
+    h, w = int(image.shape[-2]), int(image.shape[-1])
+    if boxes.shape[0] == 0:
+        return torch.zeros((0, 3, crop_size, crop_size), dtype=torch.float32, device=image.device)
+    windows = zoom_windows(boxes, h, w, window=min_window, context=context)
+    out = []
+    for x1, y1, x2, y2 in windows.tolist():  # one host read per frame
+        crop = to_float_image(image[:, y1:y2, x1:x2]) if image.dtype == torch.uint8 else image[:, y1:y2, x1:x2]
+        out.append(F.interpolate(crop[None].float(), size=(crop_size, crop_size), mode="bilinear",
+                                 align_corners=False, antialias=True)[0])
+    return torch.stack(out).clamp_(0.0, 1.0)
+
+
+def fuse_class_probability(scores: Tensor, labels: Tensor, probs: Tensor, weight: float = 0.5) -> Tensor:
+    """`(1 - weight) * scores + weight * probs[i, labels[i]]`.
+
+    Args:
+        scores (Tensor[N]); labels (LongTensor[N]): class ids in [0, C).
+        probs (Tensor[N, C]): the classifier's probabilities (index 0: background).
+        weight: the classifier's share, in [0, 1].
+
+    Returns:
+        Tensor[N] of the scores' dtype.
+    """
+    weight = check_fraction("weight", weight)
+    if probs.ndim != 2 or probs.shape[0] != scores.shape[0] or labels.shape != scores.shape:
+        raise ValueError(f"probs: expected a Tensor[N, C] with N = len(scores) = len(labels) = {scores.shape[0]}, "
+                         f"got probs {tuple(probs.shape)}, labels {tuple(labels.shape)}")
+    if scores.numel() == 0:
+        return scores.clone()
+    lab = labels.long()
+    if int(lab.min()) < 0 or int(lab.max()) >= probs.shape[1]:
+        raise ValueError(f"labels: expected class ids in [0, {probs.shape[1]}), got {int(lab.min())}..{int(lab.max())}")
+    p = probs.gather(1, lab[:, None])[:, 0].to(scores.dtype)
+    return (1.0 - weight) * scores + weight * p
+
+
+def _stage(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, 1, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+                         nn.Conv2d(cout, cout, 3, 1, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class CandidateClassifier(nn.Module):
+    """A small conv net: a candidate's crop and size -> logits of background and each class.
+
+    `forward(crops (Tensor[K, 3, S, S] float in [0, 1]), log_side (Tensor[K]: `box_log_side`)) -> Tensor[K, C]`
+    logits (index 0: background). Three stages of two 3x3 conv-BN-ReLU (`config.widths`), 2x2 max-pooling between
+    them, global average pooling, the log side appended, a hidden layer, C outputs.
+    """
+
+    def __init__(self, config: Optional[RescorerConfig] = None) -> None:
+        super().__init__()
+        self.config = config or RescorerConfig()
+        w = self.config.widths
+        self.features = nn.Sequential(_stage(3, w[0]), nn.MaxPool2d(2), _stage(w[0], w[1]), nn.MaxPool2d(2),
+                                      _stage(w[1], w[2]), nn.AdaptiveAvgPool2d(1))
+        self.head = nn.Sequential(nn.Linear(w[2] + 1, self.config.hidden), nn.ReLU(inplace=True),
+                                  nn.Linear(self.config.hidden, self.config.num_classes))
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, crops: Tensor, log_side: Tensor) -> Tensor:
+        s = self.config.crop_size
+        if crops.ndim != 4 or tuple(crops.shape[1:]) != (3, s, s):
+            raise ValueError(f"crops: expected a Tensor[K, 3, {s}, {s}], got {tuple(crops.shape)}")
+        if log_side.shape != crops.shape[:1]:
+            raise ValueError(f"log_side: expected a Tensor[{crops.shape[0]}], got {tuple(log_side.shape)}")
+        x = (crops.float() - self.mean) / self.std
+        z = self.features(x).flatten(1)
+        return self.head(torch.cat([z, ((log_side.float() - 4.0) / 2.0)[:, None]], dim=1))
+
+
+class CandidateRescorer(nn.Module):
+    """The pipelines' re-scoring stage: `rescorer(images, results) -> results` with new scores.
+
+    Args:
+        classifier: a `CandidateClassifier` (in eval mode while it runs).
+        weight: the classifier's share of the fused score, in [0, 1] (`fuse_class_probability`).
+        max_candidates: the best boxes per frame looked at (by descending score); the others' scores become
+            `(1 - weight) * score`, as if the classifier gave them 0, so they stay below every box they were below.
+        batch_size: crops per classifier call (>= 1).
+        probability: "class" (the default): the fused score uses the probability of the candidate's class;
+            "object": of any object (1 - p(background)), for class-agnostic uses such as tracking.
+        operating_threshold: the score threshold calibrated for the detector with this rescorer
+            (`maritime-sod train-rescorer --val`), or None; the pipelines use it instead of the detector's own
+            when the rescorer is on.
+
+    `images`: the frames at their original resolution (Tensor[3, H, W], uint8 or float in [0, 1]); `results`:
+    one dict per frame with `boxes` (Tensor[N, 4] in that frame's pixels), `scores`, `labels`. Returns new dicts
+    (other keys kept) with `scores` replaced; boxes, labels and order unchanged. An `nn.Module`, so the pipeline
+    that holds it moves it with `.to(device)`; the crops are cut where the frames are and moved to the classifier.
+    """
+
+    def __init__(self, classifier: CandidateClassifier, weight: float = 0.5, max_candidates: int = 100,
+                 batch_size: int = 256, probability: str = "class",
+                 operating_threshold: Optional[float] = None) -> None:
+        super().__init__()
+        if not isinstance(classifier, CandidateClassifier):
+            raise ValueError(f"classifier: expected a CandidateClassifier, got {type(classifier).__name__}")
+        self.classifier = classifier
+        self.weight = check_fraction("weight", weight)
+        self.max_candidates = check_int("max_candidates", max_candidates, minimum=1)
+        self.batch_size = check_int("batch_size", batch_size, minimum=1)
+        self.probability = check_choice("probability", probability, PROBABILITIES)
+        self.operating_threshold = check_fraction("operating_threshold", operating_threshold, allow_none=True)
+
+    def extra_repr(self) -> str:
+        return f"weight={self.weight}, max_candidates={self.max_candidates}, probability={self.probability!r}"
+
+    def probabilities(self, images: Sequence[Tensor], boxes: Sequence[Tensor]) -> List[Tensor]:
+        """The classifier's probabilities (Tensor[K_i, C]) for `boxes[i]` (Tensor[K_i, 4]) of `images[i]`."""
+        cfg = self.classifier.config
+        device = next(self.classifier.parameters()).device
+        crops = [candidate_crops(im, b, cfg.crop_size, cfg.context, cfg.min_window).to(device)
+                 for im, b in zip(images, boxes)]
+        sides = [box_log_side(b).to(device) for b in boxes]
+        x, s = torch.cat(crops) if crops else torch.zeros(0), torch.cat(sides) if sides else torch.zeros(0)
+        was_training = self.classifier.training
+        self.classifier.eval()
+        try:
+            with torch.inference_mode():
+                parts = [self.classifier(x[i:i + self.batch_size], s[i:i + self.batch_size]).float().softmax(dim=1)
+                         for i in range(0, len(x), self.batch_size)]
+        finally:
+            self.classifier.train(was_training)
+        probs = torch.cat(parts) if parts else torch.zeros((0, cfg.num_classes), device=device)
+        return list(probs.split([len(b) for b in boxes]))
+
+    def forward(self, images: Sequence[Tensor], results: Sequence[Result]) -> List[Result]:
+        if len(images) != len(results):
+            raise ValueError(f"results: expected one dict per image ({len(images)}), got {len(results)}")
+        if self.weight == 0.0:
+            return [dict(r) for r in results]
+        picks = [torch.sort(r["scores"], descending=True, stable=True)[1][:self.max_candidates] for r in results]
+        probs = self.probabilities(images, [r["boxes"][p] for r, p in zip(results, picks)])
+        out = []
+        for r, pick, p in zip(results, picks, probs):
+            fused = r["scores"] * (1.0 - self.weight)
+            if len(pick):
+                p = p.to(r["scores"].device)
+                if self.probability == "object":  # any object: background's complement, as class 1's only column
+                    p = torch.stack([p[:, 0], 1.0 - p[:, 0]], dim=1)
+                    labels = torch.ones_like(r["labels"][pick])
+                else:
+                    labels = r["labels"][pick]
+                fused[pick] = fuse_class_probability(r["scores"][pick], labels, p, self.weight)
+            out.append({**r, "scores": fused})
+        return out
+
+
+def default_rescorer_path() -> Path:
+    """The shipped rescorer weights, `maritime_sod/weights/rescorer.pt`."""
+    return Path(__file__).resolve().parent.parent / "weights" / "rescorer.pt"
+
+
+def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
+                  meta: Optional[Mapping[str, Any]] = None) -> Path:
+    """Write `rescorer` (its classifier's config and weights, `weight`, `probability`, `operating_threshold`) to
+    `path` (temporary name, then rename)."""
+    from ..checkpoint_io import write_checkpoint
+
+    net = rescorer.classifier
+    blob = {"format": RESCORER_FORMAT, "version": _VERSION, "config": net.config.to_dict(),
+            "weight": float(rescorer.weight), "probability": rescorer.probability,
+            "operating_threshold": rescorer.operating_threshold,
+            "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}, "meta": dict(meta or {})}
+    return write_checkpoint(Path(path), blob)
+
+
+def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.device, None] = None,
+                  **overrides: Any) -> CandidateRescorer:
+    """A `CandidateRescorer` from a checkpoint of `save_rescorer` (None: the shipped one); `overrides`: the
+    rescorer's arguments (`weight`, `max_candidates`, `batch_size`, `probability`, `operating_threshold`) instead
+    of the stored ones."""
+    from ..checkpoint_io import read_checkpoint
+
+    path = default_rescorer_path() if path is None else Path(path)
+    blob = read_checkpoint(path, RESCORER_FORMAT, label=f"rescorer checkpoint {str(path)!r}")
+    classifier = CandidateClassifier(RescorerConfig.from_dict(blob["config"]))
+    classifier.load_state_dict(blob["state_dict"])
+    classifier.to(torch.device("cpu") if device is None else torch.device(device)).eval()
+    options = {"weight": float(blob.get("weight", 0.5)), "probability": blob.get("probability", "class"),
+               "operating_threshold": blob.get("operating_threshold"), **overrides}
+    return CandidateRescorer(classifier, **options)
+
+
+def resolve_rescorer(rescorer: object) -> Optional[CandidateRescorer]:
+    """The `rescorer` argument of the pipelines: "default" -> the shipped rescorer (`load_rescorer()`), None /
+    False -> off, a `CandidateRescorer` as it is, a path -> `load_rescorer(path)`."""
+    if rescorer is None or rescorer is False:
+        return None
+    if isinstance(rescorer, str) and rescorer == "default":
+        return load_rescorer()
+    if isinstance(rescorer, CandidateRescorer):
+        return rescorer
+    if isinstance(rescorer, (str, Path)):
+        return load_rescorer(rescorer)
+    raise ValueError(f"rescorer: expected 'default', None, a CandidateRescorer or a checkpoint path, got {rescorer!r}")

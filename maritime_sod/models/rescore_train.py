@@ -1,0 +1,223 @@
+"""Training the candidate classifier of `maritime_sod.models.rescore` on the detector's own candidates.
+
+1. `mine_candidates`: run a detection pipeline (the shipped detector's DSS v2 pipeline without the rescorer, as
+   `maritime-sod train-rescorer` builds it) on training frames, keep each frame's candidates (score >=
+   `min_score`, the `max_per_image` best), add `gt_copies` jittered copies of every ground-truth box (so objects
+   the detector scores low still teach the classifier), crop them all (`candidate_crops`) and label them by IoU with
+   the ground truth (`label_candidates`): the class of the best-matching object at IoU >= 0.5, background below 0.3,
+   ignored in between (part boxes of an object are neither).
+2. `train_classifier`: cross-entropy (label smoothing 0.05) with AdamW and a one-cycle schedule, flips and
+   quarter turns (a nadir view has no up) and a brightness jitter.
+
+The frames must not be those the fusion weight or the benchmarks are chosen on.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable, Dict, Iterable, Optional
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ..validation import check_fraction, check_int, check_number
+from .rescore import CandidateClassifier, RescorerConfig, box_log_side, candidate_crops
+
+__all__ = ["label_candidates", "jitter_boxes", "mine_candidates", "merge_mined", "train_classifier",
+           "MINED_KEYS"]
+
+#: Keys of a mined set (`mine_candidates`): crops uint8 [N, 3, S, S], log_side [N], labels [N] (-1 ignored),
+#: scores [N] (-1 for a jittered ground-truth box), image_ids [N].
+MINED_KEYS = ("crops", "log_side", "labels", "scores", "image_ids")
+
+
+def label_candidates(boxes: Tensor, gt_boxes: Tensor, gt_labels: Tensor, positive_iou: float = 0.5,
+                     negative_iou: float = 0.3) -> Tensor:
+    """The classifier's target of each candidate.
+
+    Args:
+        boxes (Tensor[K, 4]), gt_boxes (Tensor[G, 4]): x1, y1, x2, y2 in pixels of one frame.
+        gt_labels (LongTensor[G]): class ids; 0 marks an ignored region (its matches are ignored, not positive).
+        positive_iou: IoU with the best-matching object from which a candidate takes its class.
+        negative_iou: below this IoU with every object a candidate is background (0); in between: -1 (ignored).
+
+    Returns:
+        LongTensor[K] on the boxes' device: the class id, 0 (background) or -1 (ignored).
+    """
+    from torchvision.ops import box_iou
+
+    positive_iou = check_fraction("positive_iou", positive_iou)
+    negative_iou = check_fraction("negative_iou", negative_iou)
+    if negative_iou > positive_iou:
+        raise ValueError(f"negative_iou: expected <= positive_iou {positive_iou}, got {negative_iou}")
+    k = int(boxes.shape[0])
+    if k == 0 or gt_boxes.shape[0] == 0:
+        return torch.zeros(k, dtype=torch.long, device=boxes.device)
+    iou = box_iou(boxes.float(), gt_boxes.float().to(boxes.device))
+    best, arg = iou.max(dim=1)
+    cls = gt_labels.to(boxes.device).long()[arg]
+    out = torch.full((k,), -1, dtype=torch.long, device=boxes.device)
+    out[best < negative_iou] = 0
+    pos = (best >= positive_iou) & (cls > 0)
+    out[pos] = cls[pos]
+    return out
+
+
+def jitter_boxes(boxes: Tensor, copies: int = 2, scale_sigma: float = 0.15, shift_sigma: float = 0.1,
+                 generator: Optional[torch.Generator] = None) -> Tensor:
+    """`copies` randomly perturbed copies of each box, as a detector's boxes of it scatter.
+
+    Each copy keeps the box's centre moved by a normal offset of `shift_sigma` times its width / height and its
+    width and height scaled by `exp(N(0, scale_sigma))` each. Returns Tensor[K * copies, 4] (float32; copy j of
+    box i at row i * copies + j).
+    """
+    copies = check_int("copies", copies, minimum=0)
+    check_number("scale_sigma", scale_sigma, 0.0)
+    check_number("shift_sigma", shift_sigma, 0.0)
+    b = boxes.float().repeat_interleave(copies, dim=0)
+    if b.shape[0] == 0:
+        return b.reshape(0, 4)
+    wh = b[:, 2:] - b[:, :2]
+    noise = torch.randn((b.shape[0], 4), generator=generator).to(b.device)
+    centre = (b[:, :2] + b[:, 2:]) / 2 + noise[:, :2] * shift_sigma * wh
+    size = wh * torch.exp(noise[:, 2:] * scale_sigma)
+    return torch.cat([centre - size / 2, centre + size / 2], dim=1)
+
+
+def mine_candidates(pipeline: Callable, frames: Iterable, config: Optional[RescorerConfig] = None,
+                    min_score: float = 0.1, max_per_image: int = 150, gt_copies: int = 2, seed: int = 0,
+                    on_frame: Optional[Callable[[int], None]] = None) -> Dict[str, Tensor]:
+    """Labelled crops of a pipeline's candidates on training frames.
+
+    Args:
+        pipeline: `pipeline(image, meta) -> dict(boxes, scores, labels)` for one frame (boxes in its pixels).
+        frames: (image Tensor[3, H, W] uint8 or float, meta dict or None, gt_boxes Tensor[G, 4], gt_labels
+            LongTensor[G], image_id int) per frame.
+        config: the crop settings (`RescorerConfig`; default the default config).
+        min_score, max_per_image: which candidates are kept (score >= min_score, the best max_per_image).
+        gt_copies: jittered copies of every ground-truth box added (`jitter_boxes`).
+        seed: the jitter's generator seed.
+        on_frame: called with the running frame count after each frame (progress).
+
+    Returns:
+        dict of `MINED_KEYS` (CPU tensors).
+    """
+    config = config or RescorerConfig()
+    check_fraction("min_score", min_score)
+    check_int("max_per_image", max_per_image, minimum=1)
+    gen = torch.Generator().manual_seed(int(seed))
+    parts: Dict[str, list] = {k: [] for k in MINED_KEYS}
+    count = 0
+    for image, meta, gt_boxes, gt_labels, image_id in frames:
+        with torch.inference_mode():
+            out = pipeline(image, meta)
+        scores = out["scores"].float().cpu()
+        order = torch.sort(scores, descending=True, stable=True)[1]
+        order = order[scores[order] >= min_score][:max_per_image]
+        boxes = out["boxes"].float().cpu()[order]
+        targets = gt_boxes.float().cpu()[gt_labels.cpu() > 0]
+        jittered = jitter_boxes(targets, gt_copies, generator=gen)
+        allb = torch.cat([boxes, jittered])
+        crops = candidate_crops(image.cpu(), allb, config.crop_size, config.context, config.min_window)
+        parts["crops"].append((crops * 255.0).round().to(torch.uint8))
+        parts["log_side"].append(box_log_side(allb))
+        parts["labels"].append(label_candidates(allb, gt_boxes.cpu(), gt_labels.cpu()))
+        parts["scores"].append(torch.cat([scores[order], torch.full((len(jittered),), -1.0)]))
+        parts["image_ids"].append(torch.full((len(allb),), int(image_id), dtype=torch.long))
+        count += 1
+        if on_frame is not None:
+            on_frame(count)
+    s = config.crop_size
+    empty = {"crops": torch.zeros((0, 3, s, s), dtype=torch.uint8), "log_side": torch.zeros(0),
+             "labels": torch.zeros(0, dtype=torch.long), "scores": torch.zeros(0),
+             "image_ids": torch.zeros(0, dtype=torch.long)}
+    return {k: torch.cat(v) if v else empty[k] for k, v in parts.items()}
+
+
+def merge_mined(sets: Iterable[Dict[str, Tensor]]) -> Dict[str, Tensor]:
+    """One mined set from several (`mine_candidates`' dicts, concatenated key by key)."""
+    sets = list(sets)
+    if not sets:
+        raise ValueError("sets: expected at least one mined set, got none")
+    for i, d in enumerate(sets):
+        missing = [k for k in MINED_KEYS if k not in d]
+        if missing:
+            raise ValueError(f"sets[{i}]: expected the keys {list(MINED_KEYS)}, missing {missing}")
+    return {k: torch.cat([d[k] for d in sets]) for k in MINED_KEYS}
+
+
+def _augment(x: Tensor, gen: torch.Generator) -> Tensor:
+    if torch.rand((), generator=gen) < 0.5:
+        x = x.flip(3)
+    if torch.rand((), generator=gen) < 0.5:
+        x = x.flip(2)
+    x = torch.rot90(x, int(torch.randint(0, 4, (), generator=gen)), (2, 3))
+    gain = 0.85 + 0.3 * torch.rand((x.shape[0], 1, 1, 1), generator=gen)
+    return (x * gain).clamp(0.0, 1.0)
+
+
+def train_classifier(mined: Dict[str, Tensor], config: Optional[RescorerConfig] = None, epochs: int = 6,
+                     batch_size: int = 256, lr: float = 2e-3, weight_decay: float = 1e-4,
+                     max_minutes: Optional[float] = None, seed: int = 0,
+                     log: Optional[Callable[[str], None]] = None) -> CandidateClassifier:
+    """A `CandidateClassifier` trained on a mined set (ignored samples, label -1, left out).
+
+    Args:
+        mined: `mine_candidates` (or `merge_mined`) output.
+        config: the classifier's config; its `crop_size` must be the crops'.
+        epochs, batch_size, lr, weight_decay: AdamW with a one-cycle schedule over `epochs` passes.
+        max_minutes: stop after this much wall time (None: no limit); the schedule is not stretched.
+        seed: initialisation, shuffling and augmentation.
+        log: called with one line per epoch.
+
+    Returns:
+        the classifier, in eval mode.
+    """
+    config = config or RescorerConfig()
+    check_int("epochs", epochs, minimum=1)
+    check_int("batch_size", batch_size, minimum=1)
+    check_number("lr", lr, 0.0)
+    keep = mined["labels"] >= 0
+    x, s, y = mined["crops"][keep], mined["log_side"][keep].float(), mined["labels"][keep]
+    if tuple(x.shape[1:]) != (3, config.crop_size, config.crop_size):
+        raise ValueError(f"mined: expected crops of {config.crop_size} px (config.crop_size), got {tuple(x.shape[1:])}")
+    n = int(y.shape[0])
+    if n == 0:
+        raise ValueError("mined: no labelled candidates to train on")
+    if int(y.max()) >= config.num_classes:
+        raise ValueError(f"mined: labels up to {int(y.max())}, expected < num_classes {config.num_classes}")
+    torch.manual_seed(int(seed))
+    gen = torch.Generator().manual_seed(int(seed))
+    net = CandidateClassifier(config)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    bs = min(batch_size, n)
+    per_epoch = max(1, n // bs)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=epochs * per_epoch, pct_start=0.1)
+    t0 = time.perf_counter()
+    net.train()
+    stop = False
+    for epoch in range(epochs):
+        perm = torch.randperm(n, generator=gen)
+        total = correct = 0
+        loss_sum = 0.0
+        for i in range(per_epoch):
+            idx = perm[i * bs:(i + 1) * bs]
+            xb = _augment(x[idx].float() / 255.0, gen)
+            logits = net(xb, s[idx])
+            loss = F.cross_entropy(logits, y[idx], label_smoothing=0.05)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            loss_sum += float(loss.detach()) * len(idx)
+            total += len(idx)
+            correct += int((logits.detach().argmax(1) == y[idx]).sum())
+            if max_minutes is not None and (time.perf_counter() - t0) / 60.0 > max_minutes:
+                stop = True
+                break
+        if log is not None:
+            log(f"epoch {epoch + 1}/{epochs}: loss {loss_sum / max(total, 1):.4f}, accuracy "
+                f"{correct / max(total, 1):.4f}, {time.perf_counter() - t0:.0f} s")
+        if stop:
+            break
+    return net.eval()

@@ -1,0 +1,70 @@
+"""maritime-sod train-rescorer: mine the detector's candidates, train the classifier, calibrate, and use it."""
+import json
+
+import pytest
+import torch
+
+from maritime_sod.cli import main
+
+
+@pytest.fixture(scope="module")
+def quick_set(tmp_path_factory):
+    from maritime_sod.data.synthetic import generate_dataset
+
+    return generate_dataset(tmp_path_factory.mktemp("quick"), recipe="quick", seed=0, num_images=2)
+
+
+def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
+    from maritime_sod.models.rescore import load_rescorer
+
+    mined = tmp_path / "mined.pt"
+    assert main(["train-rescorer", "--coco", str(quick_set), "--mined-out", str(mined), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "candidates" in printed and str(mined) in printed
+    blob = torch.load(mined, weights_only=True)
+    assert blob["format"] == "maritime_sod.mined_candidates" and blob["crops"].dtype == torch.uint8
+    n = len(blob["labels"])
+    assert n > 0 and blob["crops"].shape == (n, 3, 32, 32)
+    # every ground-truth object is in the set twice as a jittered copy (score -1), mostly labelled as itself
+    gt = json.loads(quick_set.read_text())["annotations"]
+    jittered = blob["scores"] < 0
+    assert int(jittered.sum()) == 2 * sum(1 for a in gt if a["category_id"] > 0)
+
+    out = tmp_path / "rescorer.pt"
+    assert main(["train-rescorer", "--mined", str(mined), "--epochs", "1", "--weight", "0.4",
+                 "--probability", "object", "--val", str(quick_set), "--out", str(out), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "epoch 1/1" in err and "operating threshold with the rescorer" in err
+    r = load_rescorer(out)
+    assert r.weight == 0.4 and r.probability == "object" and 0.05 <= r.operating_threshold <= 1.0
+
+    det_out = tmp_path / "det"
+    assert main(["detect", str(quick_set.parent / "images"), "--meta", str(quick_set), "--rescorer", str(out),
+                 "--out", str(det_out)]) == 0
+    printed = capsys.readouterr().out
+    assert "the operating threshold calibrated with the rescorer" in printed and f"rescorer {out}" in printed
+    run = json.loads((det_out / "run.json").read_text())
+    assert run["score_threshold"] == {"value": pytest.approx(r.operating_threshold), "source": "rescorer"}
+
+
+def test_train_rescorer_errors(tmp_path, quick_set, capsys):
+    assert main(["train-rescorer", "--out", str(tmp_path / "o.pt")]) == 2
+    assert "expected training frames to mine or mined sets to train on" in capsys.readouterr().err
+    assert main(["train-rescorer", "--coco", str(quick_set)]) == 2
+    assert "--out / --mined-out: expected somewhere to write the result" in capsys.readouterr().err
+    assert main(["train-rescorer", "--coco", str(quick_set), "--images", "a", "b", "--out", "x.pt"]) == 2
+    assert "--images: expected one folder per --coco file (1), got 2" in capsys.readouterr().err
+    assert main(["train-rescorer", "--mined", str(tmp_path / "none.pt"), "--out", str(tmp_path / "o.pt")]) == 2
+    assert "--mined: no such file" in capsys.readouterr().err
+    existing = tmp_path / "exists.pt"
+    existing.write_bytes(b"x")
+    assert main(["train-rescorer", "--mined", str(existing), "--out", str(existing)]) == 2
+    assert "--out: " in capsys.readouterr().err
+    assert main(["train-rescorer", "--mined", str(existing), "--out", str(tmp_path / "o.pt")]) == 2
+    assert f"--mined {str(existing)!r}: cannot be read" in capsys.readouterr().err
+    other = tmp_path / "other.pt"
+    torch.save({"format": "maritime_sod.vae"}, other)
+    assert main(["train-rescorer", "--mined", str(other), "--out", str(tmp_path / "o.pt")]) == 2
+    assert "expected a 'maritime_sod.mined_candidates' file" in capsys.readouterr().err
+    assert main(["train-rescorer", "--mined", str(existing), "--weight", "2", "--out", str(tmp_path / "o.pt")]) == 2
+    assert "--weight" in capsys.readouterr().err
