@@ -729,9 +729,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         _, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
         stored = stored_operating_threshold(ckpt)
         if args.rescorer is not None:  # the rescorer's own calibrated threshold, as the pipelines use it
-            from maritime_sod.models.rescore import load_rescorer
+            from maritime_sod.models.rescore import resolve_rescorer
 
-            stored = load_rescorer(args.rescorer).operating_threshold or stored
+            stored = resolve_rescorer(args.rescorer).operating_threshold or stored
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
         detector = load_detector(args.weights, device=device).eval()
         descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args),

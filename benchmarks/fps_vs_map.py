@@ -303,8 +303,8 @@ def check_zoom_magnify(p: argparse.ArgumentParser, args: argparse.Namespace) -> 
 def add_rescorer_arg(p: argparse.ArgumentParser, rows: str) -> None:
     """`--rescorer CKPT`, shared by this benchmark and `benchmarks.descent`."""
     p.add_argument("--rescorer", default=None, metavar="CKPT",
-                   help=f"re-score the candidates of {rows} with this candidate classifier "
-                        "(maritime-sod train-rescorer; default: none)")
+                   help=f"re-score the candidates of {rows} with this candidate classifier ('default': the "
+                        "shipped one, or a checkpoint of maritime-sod train-rescorer; default: none)")
 
 
 def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:

@@ -130,9 +130,10 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="skip the zoom verification (default: each frame's 16 best boxes are looked at again in "
                         "128 px windows of the original frame and re-scored, maritime_sod.models.verify)")
     p.add_argument("--rescorer", default=None, metavar="CKPT",
-                   help="re-score each frame's best boxes with this candidate classifier (maritime-sod "
-                        "train-rescorer; maritime_sod.models.rescore), after the zoom verification; its calibrated "
-                        "threshold replaces the checkpoint's (default: none)")
+                   help="re-score each frame's best boxes with this candidate classifier ('default': the shipped "
+                        "maritime_sod/weights/rescorer.pt, or a checkpoint of maritime-sod train-rescorer; "
+                        "maritime_sod.models.rescore), after the zoom verification; its calibrated threshold "
+                        "replaces the checkpoint's (default: none)")
     p.add_argument("--full-image-pass", action="store_true",
                    help="also run the model once on each whole (scaled) frame resized to the tile size, for "
                         "objects larger than a tile")
@@ -333,9 +334,9 @@ def operating_threshold(args: argparse.Namespace) -> Tuple[float, str]:
     if args.score_threshold is not None:
         return float(args.score_threshold), "--score-threshold"
     if getattr(args, "rescorer", None) is not None:
-        from ..models.rescore import load_rescorer
+        from ..models.rescore import resolve_rescorer
 
-        stored = load_rescorer(args.rescorer).operating_threshold
+        stored = resolve_rescorer(args.rescorer).operating_threshold
         if stored is not None:
             return stored, "rescorer"
     path = Path(args.weights) if args.weights else default_weights_path()

@@ -73,9 +73,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="skip the zoom verification of each frame's best boxes at native resolution (default: on, "
                         "as in maritime-sod detect)")
     p.add_argument("--rescorer", default=None, metavar="CKPT",
-                   help="re-score each frame's best boxes with this candidate classifier (maritime-sod "
-                        "train-rescorer), after the zoom verification; its calibrated threshold becomes the track "
-                        "threshold (default: none)")
+                   help="re-score each frame's best boxes with this candidate classifier ('default': the shipped "
+                        "one, or a checkpoint of maritime-sod train-rescorer), after the zoom verification; its "
+                        "calibrated threshold becomes the track threshold (default: none)")
     p.add_argument("--max-tile-side", type=positive_int, default=None, metavar="N",
                    help="cut each (scaled) frame into the fewest tiles of at most N px a side instead of 640 px "
                         "tiles, the overlap in pixels kept, as maritime-sod detect --max-tile-side (faster on a "

@@ -333,3 +333,24 @@ def test_verifier_from_args_builds_the_verifier_the_flags_name():
         == ZoomVerifier(take_box="finer")
     assert fps_vs_map.verifier_from_args(ns(no_verify=False, zoom_magnify=2.0, zoom_take_box="higher")) \
         == ZoomVerifier(magnify=2.0)
+
+
+def test_a_rescorer_given_to_the_rows_rescores_the_dss_row_only():
+    from maritime_sod.models.rescore import CandidateClassifier, CandidateRescorer
+
+    class Recording(CandidateRescorer):
+        def forward(self, images, results):
+            self.calls = getattr(self, "calls", 0) + 1
+            return super().forward(images, results)
+
+    frame = torch.zeros(3, 1080, 1920)
+    frame[0, 500:508, 900:910] = 1.0
+    for row, rescored in (("dss_v2", True), ("resized_640", False), ("sliced", False)):
+        rescorer = Recording(CandidateClassifier(), weight=0.5)
+        (setup,) = fps_vs_map.build_setups(BrightBoxModel(), [row], torch.device("cpu"), rescorer=rescorer)
+        plain = fps_vs_map.build_setups(BrightBoxModel(), [row], torch.device("cpu"))[0].run(frame, {})
+        out = setup.run(frame, {})
+        assert getattr(rescorer, "calls", 0) == (1 if rescored else 0), row
+        # the stub detector's box keeps its place; its score is the fused one only in the rescored row
+        assert torch.equal(out["boxes"], plain["boxes"])
+        assert torch.equal(out["scores"], plain["scores"]) is not rescored, row

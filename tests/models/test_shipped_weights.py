@@ -56,3 +56,30 @@ def test_most_objects_are_found(frames_and_predictions):
         found += int((iou.max(1).values >= 0.5).sum()) if iou.shape[1] else 0
         total += len(anns)
     assert found / total >= RECALL_FLOOR, (found, total)
+
+
+def test_shipped_rescorer_tells_the_detectors_true_boxes_from_its_false_ones(frames_and_predictions):
+    """The shipped candidate classifier (maritime_sod/weights/rescorer.pt) on the detector's boxes of the same
+    frames: its probability of the box's class is higher on average for boxes that match an object of that class
+    (IoU >= 0.5) than for the others, and it loads with the settings it was shipped with."""
+    from maritime_sod.models.rescore import load_rescorer
+
+    rescorer = load_rescorer()
+    assert rescorer.weight == 0.25 and rescorer.probability == "class"
+    assert rescorer.operating_threshold is not None and 0.05 < rescorer.operating_threshold < 1.0
+    frames, outs = frames_and_predictions
+    true_p, false_p = [], []
+    for (image, anns), out in zip(frames, outs):
+        keep = out["scores"] >= 0.1
+        boxes, labels = out["boxes"][keep], out["labels"][keep]
+        (p,) = rescorer.probabilities([torch.from_numpy(image).permute(2, 0, 1).contiguous()], [boxes])
+        p_label = p.gather(1, labels[:, None].long())[:, 0]
+        gt = torch.tensor([a["bbox"] for a in anns])
+        gl = torch.tensor([a["category_id"] for a in anns])
+        iou = box_iou(boxes, gt)
+        hit = ((iou >= 0.5) & (labels[:, None] == gl[None, :])).any(dim=1)
+        true_p.append(p_label[hit])
+        false_p.append(p_label[~hit])
+    t, f = torch.cat(true_p), torch.cat(false_p)
+    assert len(t) >= 10 and len(f) >= 10
+    assert float(t.mean()) > float(f.mean()) + 0.2, (float(t.mean()), float(f.mean()))
