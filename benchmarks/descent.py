@@ -725,23 +725,24 @@ def main(argv: Optional[List[str]] = None) -> int:
     flight = json.loads(((descent_dir or sweep_dir) / "flight.json").read_text())
     camera = get_camera(args.camera).with_size(flight["width"], flight["height"])
     descent = sweep = None
+    from maritime_sod.models.rescore import resolve_rescorer
+
+    rescorer = resolve_rescorer(args.rescorer)  # read once, shared by the rows and the sweep
     if run_d:
         _, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
         stored = stored_operating_threshold(ckpt)
-        if args.rescorer is not None:  # the rescorer's own calibrated threshold, as the pipelines use it
-            from maritime_sod.models.rescore import resolve_rescorer
-
-            stored = resolve_rescorer(args.rescorer).operating_threshold or stored
+        if rescorer is not None and rescorer.operating_threshold is not None:  # as the pipelines use it
+            stored = rescorer.operating_threshold
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
         detector = load_detector(args.weights, device=device).eval()
         descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args),
-                              max_tile_side=args.max_tile_side, rescorer=args.rescorer)
+                              max_tile_side=args.max_tile_side, rescorer=rescorer)
     t_descent = time.perf_counter()
     if run_s:
         sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
                           track_threshold=args.track_threshold, assignment=args.assignment,
                           replay=args.replay_thresholds, max_tile_side=args.max_tile_side,
-                          rescorer=args.rescorer)
+                          rescorer=rescorer)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),

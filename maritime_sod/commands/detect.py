@@ -324,21 +324,18 @@ def field_detector_sliced(field_detector: Any) -> Any:
     return sliced if isinstance(sliced, SlicedDetector) else None
 
 
-def operating_threshold(args: argparse.Namespace) -> Tuple[float, str]:
-    """(threshold, source): `--score-threshold`, else the checkpoint's stored operating threshold, else the
-    fallback (maritime_sod.models.pipeline)."""
+def operating_threshold(args: argparse.Namespace, rescorer: Any = None) -> Tuple[float, str]:
+    """(threshold, source): `--score-threshold`, else the threshold calibrated with `rescorer` (the resolved
+    `--rescorer`, when it stores one), else the checkpoint's stored operating threshold, else the fallback
+    (maritime_sod.models.pipeline)."""
     from ..checkpoint_io import read_checkpoint
     from ..models.checkpoint import CHECKPOINT_FORMAT, default_weights_path
     from ..models.pipeline import FALLBACK_THRESHOLD, stored_operating_threshold
 
     if args.score_threshold is not None:
         return float(args.score_threshold), "--score-threshold"
-    if getattr(args, "rescorer", None) is not None:
-        from ..models.rescore import resolve_rescorer
-
-        stored = resolve_rescorer(args.rescorer).operating_threshold
-        if stored is not None:
-            return stored, "rescorer"
+    if rescorer is not None and rescorer.operating_threshold is not None:
+        return rescorer.operating_threshold, "rescorer"
     path = Path(args.weights) if args.weights else default_weights_path()
     label = f"--weights {str(path)!r}" if args.weights else None
     stored = stored_operating_threshold(read_checkpoint(path, CHECKPOINT_FORMAT, label=label))
@@ -352,11 +349,13 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
     wrapped by the registered extensions."""
     from ..models import load_detector
     from ..models.pipeline import build_field_detector
+    from ..models.rescore import resolve_rescorer
     from ._common import resolve_device
 
     check_options(args)
     device = resolve_device(args.device)
-    threshold, source = operating_threshold(args)
+    rescorer = resolve_rescorer(getattr(args, "rescorer", None))  # read once: its threshold and the stage
+    threshold, source = operating_threshold(args, rescorer)
     model = load_detector(args.weights, device=device)
     two_stage = args.proposer if getattr(args, "two_stage", False) else None
     two_stage_options = None
@@ -376,7 +375,7 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
         **({} if args.match_threshold is None else {"match_threshold": args.match_threshold}),
         full_image_pass=args.full_image_pass, two_stage=two_stage, two_stage_options=two_stage_options,
         verifier=None if getattr(args, "no_verify", False) else "default",
-        rescorer=getattr(args, "rescorer", None),
+        rescorer=rescorer,
         **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}),
         max_tile_side=getattr(args, "max_tile_side", None))
     return DetectPipeline(field_detector, threshold, source, args)

@@ -63,19 +63,14 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def mining_pipeline(weights, device=None):
-    """`pipeline(image, meta) -> dict` of the candidates mined: the detector through DSS v2 with the benchmark
-    row's settings and no rescorer."""
-    import torch
+    """`pipeline(image, meta) -> dict` of the candidates mined: `detect`'s pipeline (`build_field_detector`) with no
+    threshold, no class consensus and no rescorer, i.e. DSS v2 with the benchmark row's tiles, merge, size prior and
+    zoom verification."""
+    from ..models.pipeline import build_field_detector
 
-    from ..models import AltitudeAwareDetector, SlicedDetector, load_detector
-    from ..models.pipeline import DEFAULT_MERGE_IOU, tiling_options
+    det = build_field_detector(weights, device=device, score_threshold=None, consensus_iou=None, rescorer=None)
 
-    model = load_detector(weights, device=device).eval()
-    sliced = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, merge="nms", match_metric="iou",
-                            match_threshold=DEFAULT_MERGE_IOU, **tiling_options(None, None))
-    det = AltitudeAwareDetector(sliced, policy="dss_v2", rescorer=None)
-
-    def run(image: torch.Tensor, meta):
+    def run(image, meta):
         return det([image], metas=[meta])[0]
 
     return run

@@ -17,7 +17,8 @@ labels are unchanged and nothing is dropped, so the merge, the size prior and th
 the stage runs after them (`CandidateRescorer`, the `rescorer` of `AltitudeAwareDetector` and `TwoStageDetector`).
 
 Cost: `max_candidates` crops per frame (by descending score; the rest are scored as if the classifier gave them
-`p = 0`, so they keep their order below every looked-at box they were below), about 11 M multiply-adds each.
+`p = 0`, so they keep their order below every looked-at box they were below), about 22 M multiply-adds each
+(the six 3x3 convs at 32, 16 and 8 px).
 
 The functions are pure tensor functions on any device (`candidate_crops`, `box_log_side`,
 `fuse_class_probability`); host copies: one read of the window corners per frame (Python slicing of the crops).
@@ -34,7 +35,9 @@ from torch import Tensor, nn
 
 from ..classes import NUM_CLASSES
 from ..data.image import to_float_image
+from ..tiling.boxes import check_boxes
 from ..validation import check_choice, check_fraction, check_int, check_number
+from .factory import DetectorConfig
 from .verify import zoom_windows
 
 __all__ = ["RescorerConfig", "CandidateClassifier", "CandidateRescorer", "candidate_crops", "box_log_side",
@@ -94,12 +97,6 @@ class RescorerConfig:
         return cls(**known)
 
 
-def _check_boxes(boxes: Any, name: str = "boxes") -> Tensor:
-    if not isinstance(boxes, Tensor) or boxes.ndim != 2 or boxes.shape[-1] != 4:
-        raise ValueError(f"{name}: expected a Tensor[K, 4], got {getattr(boxes, 'shape', type(boxes).__name__)}")
-    return boxes
-
-
 def box_log_side(boxes: Tensor) -> Tensor:
     """`log2` of each box's long side in pixels (at least 1 px, so at least 0).
 
@@ -109,7 +106,7 @@ def box_log_side(boxes: Tensor) -> Tensor:
     Returns:
         Tensor[K] float32, on the boxes' device (empty for K = 0).
     """
-    b = _check_boxes(boxes).float()
+    b = check_boxes(boxes).float()
     return torch.log2((b[:, 2:] - b[:, :2]).amax(dim=1).clamp(min=1.0))
 
 
@@ -132,7 +129,7 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
     if not isinstance(image, Tensor) or image.ndim != 3 or image.shape[0] != 3:
         raise ValueError(f"image: expected a Tensor[3, H, W], got {getattr(image, 'shape', type(image).__name__)}")
     check_int("crop_size", crop_size, minimum=1)
-    _check_boxes(boxes)
+    check_boxes(boxes)
     h, w = int(image.shape[-2]), int(image.shape[-1])
     if boxes.shape[0] == 0:
         return torch.zeros((0, 3, crop_size, crop_size), dtype=torch.float32, device=image.device)
@@ -190,8 +187,9 @@ class CandidateClassifier(nn.Module):
                                       _stage(w[1], w[2]), nn.AdaptiveAvgPool2d(1))
         self.head = nn.Sequential(nn.Linear(w[2] + 1, self.config.hidden), nn.ReLU(inplace=True),
                                   nn.Linear(self.config.hidden, self.config.num_classes))
-        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+        norm = DetectorConfig()  # the detector's input normalisation (ImageNet statistics)
+        self.register_buffer("mean", torch.tensor(norm.image_mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(norm.image_std).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, crops: Tensor, log_side: Tensor) -> Tensor:
         s = self.config.crop_size
@@ -272,12 +270,10 @@ class CandidateRescorer(nn.Module):
             fused = r["scores"] * (1.0 - self.weight)
             if len(pick):
                 p = p.to(r["scores"].device)
-                if self.probability == "object":  # any object: background's complement, as class 1's only column
-                    p = torch.stack([p[:, 0], 1.0 - p[:, 0]], dim=1)
-                    labels = torch.ones_like(r["labels"][pick])
+                if self.probability == "object":  # any object: the complement of background
+                    fused[pick] = (1.0 - self.weight) * r["scores"][pick] + self.weight * (1.0 - p[:, 0])
                 else:
-                    labels = r["labels"][pick]
-                fused[pick] = fuse_class_probability(r["scores"][pick], labels, p, self.weight)
+                    fused[pick] = fuse_class_probability(r["scores"][pick], r["labels"][pick], p, self.weight)
             out.append({**r, "scores": fused})
         return out
 

@@ -80,7 +80,7 @@ def test_candidate_crops_empty_and_errors():
     assert candidate_crops(img, torch.zeros(0, 4), crop_size=16).shape == (0, 3, 16, 16)
     with pytest.raises(ValueError, match=r"image: expected a Tensor\[3, H, W\]"):
         candidate_crops(torch.zeros(20, 20), torch.zeros(0, 4))
-    with pytest.raises(ValueError, match=r"boxes: expected a Tensor\[K, 4\]"):
+    with pytest.raises(ValueError, match=r"boxes: expected a Tensor\[N, 4\], got shape \(3,\)"):
         candidate_crops(img, torch.zeros(3))
 
 
@@ -207,8 +207,6 @@ def test_jitter_boxes_keeps_boxes_near_and_zero_noise_is_identity():
 
 def test_mine_and_train_on_a_toy_task():
     """Bright squares are objects, dark squares clutter: mining labels them and a short training separates them."""
-    g = torch.Generator().manual_seed(0)
-
     def frame(k):
         img = torch.full((3, 96, 96), 0.3)
         gt, det = [], []
@@ -249,7 +247,6 @@ def test_mine_and_train_on_a_toy_task():
     truth = mined["labels"]
     accuracy = float((p.argmax(1) == truth).float().mean())
     assert accuracy >= 0.9, accuracy
-    del g
 
 
 def test_train_classifier_errors():
