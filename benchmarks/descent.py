@@ -190,7 +190,13 @@ def _bin_of(altitude: float, lo: float) -> str:
 
 
 def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True,
-                verify: object = True, max_tile_side: Optional[int] = None, rescorer: object = None) -> dict:
+                verify: object = True, max_tile_side: Optional[int] = None, rescorer: object = None,
+                rescored_threshold: Optional[float] = None) -> dict:
+    """Recall, precision, fps and tiles per altitude bin of each row on the descent flight in `folder`.
+
+    Each row's recall counts its boxes scoring >= its operating threshold: `rescored_threshold` (the rescorer's
+    calibrated one) for the rows the `rescorer` re-scores when it is given, else `threshold` (the detector
+    checkpoint's)."""
     from benchmarks.fps_vs_map import build_setups
     from maritime_sod.telemetry import read_srt, telemetry_at
     from maritime_sod.video import FrameSource
@@ -200,6 +206,8 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
     frames = FrameSource(folder / "flight.mp4")
     setups = build_setups(detector, list(ROWS), device, camera_override=camera, verify=verify,
                           max_tile_side=max_tile_side, rescorer=rescorer)
+    thresholds = {s.name: float(rescored_threshold) if s.rescored and rescored_threshold is not None
+                  else float(threshold) for s in setups}
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     alts = [r.rel_altitude_m for r in records]
     lo = math.floor(min(alts) / 10.0) * 10.0
@@ -226,7 +234,7 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
             dt = time.perf_counter() - t0
             all_boxes = out["boxes"].detach().cpu().double().numpy()
             all_scores = out["scores"].detach().cpu().double().numpy()
-            keep = all_scores >= threshold
+            keep = all_scores >= thresholds[s.name]
             boxes, scores = all_boxes[keep], all_scores[keep]
             labels = out["labels"].detach().cpu().numpy()[keep]
             found_mask, aware_mask = match_frame(g_boxes, g_labels, boxes, scores, labels)
@@ -252,9 +260,11 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
             for k in total:
                 total[k] += acc[k]
             out_bins[name] = _summary(acc)
-        rows[setup] = {"bins": out_bins, "overall": _summary(total), "misses": misses[setup]}
+        rows[setup] = {"bins": out_bins, "overall": _summary(total), "score_threshold": thresholds[setup],
+                       "misses": misses[setup]}
     return {"rows": rows, "frames": frames.num_frames, "width": frames.width, "height": frames.height,
-            "score_threshold": threshold, "iou": IOU, "bin_m": BIN_M}
+            "score_threshold": threshold, "rescored_threshold": rescored_threshold if any(
+                s.rescored for s in setups) else None, "iou": IOU, "bin_m": BIN_M}
 
 
 def _summary(acc: Dict[str, float]) -> Dict[str, float]:
@@ -551,13 +561,21 @@ def _sweep_targets(sweep: dict) -> Dict[str, dict]:
     return out
 
 
+def _thresholds_text(d: dict) -> str:
+    """The descent's operating threshold(s) for a title: "0.497", or "0.497 (re-scored rows 0.442)"."""
+    text = f"{d['score_threshold']:g}"
+    if d.get("rescored_threshold") is not None:
+        text += f" (re-scored rows {d['rescored_threshold']:g})"
+    return text
+
+
 def summary_text(result: dict) -> str:
     d = result.get("descent")
     lines: List[str] = []
     if d is not None:
         bins = list(d["rows"]["sliced"]["bins"])
         lines += [f"descent ({d['frames']} frames {d['width']}x{d['height']}, recall at score >= "
-                  f"{d['score_threshold']:g}, IoU {d['iou']:g}):", "",
+                  f"{_thresholds_text(d)}, IoU {d['iou']:g}):", "",
                   "| setup | " + " | ".join(f"{b} m" for b in bins) + " | all |", "|" + "---|" * (len(bins) + 2)]
         for name, row in d["rows"].items():
             cells = [f"{row['bins'][b]['recall']:.2f} / {row['bins'][b]['fps']:.2f}" for b in bins]
@@ -612,7 +630,7 @@ def plot(result: dict, path: Path) -> Optional[Path]:
         marker = "osD"[i % 3]
         axes[0].plot(x, [row["bins"][b]["recall"] for b in bins], marker=marker, label=name)
         axes[1].plot(x, [row["bins"][b]["fps"] for b in bins], marker=marker, label=name)
-    axes[0].set_title(f"descent: recall (score >= {d['score_threshold']:g}, IoU {d['iou']:g})")
+    axes[0].set_title(f"descent: recall (score >= {_thresholds_text(d)}, IoU {d['iou']:g})")
     axes[0].set_ylim(-0.02, 1.02)
     axes[1].set_title("descent: frames per second")
     axes[1].set_yscale("log")
@@ -649,7 +667,8 @@ def default_out_dir(given: Optional[str], quick: bool, camera: str, seed: int,
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    from benchmarks.fps_vs_map import add_rescorer_arg, add_verify_args, check_verify_args, verifier_from_args
+    from benchmarks.fps_vs_map import (add_rescorer_arg, add_verify_args, check_verify_args, rescorer_from_args,
+                                       verifier_from_args)
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
@@ -688,6 +707,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.max_tile_side is not None and args.max_tile_side < 640:
         p.error(f"--max-tile-side: expected an int >= the tile side 640, got {args.max_tile_side}")
     check_verify_args(p, args)
+    args.rescorer_module = rescorer_from_args(p, args)
     if args.threads < 1:
         p.error(f"--threads: expected an int >= 1, got {args.threads}")
     if args.track_threshold is not None and not 0.1 < args.track_threshold <= 1.0:
@@ -725,18 +745,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     flight = json.loads(((descent_dir or sweep_dir) / "flight.json").read_text())
     camera = get_camera(args.camera).with_size(flight["width"], flight["height"])
     descent = sweep = None
-    from maritime_sod.models.rescore import resolve_rescorer
+    from maritime_sod.models.rescore import describe_rescorer
 
-    rescorer = resolve_rescorer(args.rescorer)  # read once, shared by the rows and the sweep
+    rescorer = args.rescorer_module  # read once (main), shared by the rows and the sweep
     if run_d:
         _, ckpt = load_checkpoint(default_weights_path() if args.weights is None else args.weights)
         stored = stored_operating_threshold(ckpt)
-        if rescorer is not None and rescorer.operating_threshold is not None:  # as the pipelines use it
-            stored = rescorer.operating_threshold
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
+        # the re-scored rows' threshold: the rescorer's, as the pipelines use it
+        rescored = None if rescorer is None else rescorer.operating_threshold
         detector = load_detector(args.weights, device=device).eval()
         descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args),
-                              max_tile_side=args.max_tile_side, rescorer=rescorer)
+                              max_tile_side=args.max_tile_side, rescorer=rescorer, rescored_threshold=rescored)
     t_descent = time.perf_counter()
     if run_s:
         sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
@@ -753,7 +773,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "zoom_magnify": args.zoom_magnify,
         "zoom_take_box": None if args.no_verify else args.zoom_take_box,
         "max_tile_side": args.max_tile_side,
-        "rescorer": args.rescorer,
+        "rescorer": describe_rescorer(args.rescorer, rescorer),
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),

@@ -28,9 +28,12 @@ levers are replayed exactly on its outputs:
 * `+ zoom verification`: the pipeline's last stage (`maritime_sod.models.verify.ZoomVerifier()`, the
   AltitudeAwareDetector default) on the boxes of the row above: its best boxes looked at again at native
   resolution and re-scored;
-* `detect defaults`: `build_field_detector()`'s post-processing (one box per object, the checkpoint's operating
-  threshold) on `... + NMS IoU 0.3 + zoom verification`: boxes shown per ground-truth object and the AP50 of
-  exactly those boxes.
+* `+ rescorer`: the candidate classifier's re-scoring (`maritime_sod.models.rescore`) of the row above's boxes, as
+  the pipelines run it after the verification by default with the shipped detector (`rescorer="auto"`; no row for
+  other weights);
+* `detect defaults`: `build_field_detector()`'s post-processing (one box per object, the operating threshold: the
+  rescorer's when it is on, else the checkpoint's) on the last row: boxes shown per ground-truth object and the
+  AP50 of exactly those boxes.
 
 Every row reports AP, AP50, AP50_small (COCO, maritime_sod.eval.evaluate_coco) and, where the evaluation offers it,
 swimmer recall at <= 1 false alarm per image. JSON: benchmarks/results/detector_levers.json.
@@ -53,6 +56,7 @@ from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_chec
 from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, prepare_images
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD,
                                           FieldDetector, stored_operating_threshold)
+from maritime_sod.models.rescore import auto_rescorer, resolve_rescorer
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
 from maritime_sod.models.verify import ZoomVerifier, first_look_scales
 from maritime_sod.outputs import atomic_write_json
@@ -65,6 +69,7 @@ RESULTS = REPO / "benchmarks" / "results"
 #: The row of `detect`'s merge threshold (the name shows the value).
 IOU_ROW = f"dss_v2 + fragments + size_prior + fitted tiles + NMS IoU {DEFAULT_MERGE_IOU:g}"
 VERIFY_ROW = IOU_ROW + " + zoom verification"
+RESCORE_ROW = VERIFY_ROW + " + rescorer"
 
 
 def ensure_set(seed: int, num_images: Optional[int] = None) -> Path:
@@ -98,6 +103,9 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None,
     model, ckpt = load_checkpoint(weights)
     model.score_thresh = 0.05
     threshold = stored_operating_threshold(ckpt)
+    rescorer = resolve_rescorer(auto_rescorer("auto", weights))  # the pipelines' default for these weights
+    if rescorer is not None and rescorer.operating_threshold is not None:
+        threshold = rescorer.operating_threshold
     merge = dict(merge="nms", match_metric="iou", match_threshold=0.5)
     # one model run per frame: the tiles' and the full-frame pass's boxes with their windows, unmerged
     raw = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, full_image_pass=True, fragments=False,
@@ -125,7 +133,8 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None,
     rows: Dict[str, List[Dict[str, Any]]] = {k: [] for k in (
         "sliced", "sliced + full_image_pass", "sliced + full_image_pass + fragments",
         "sliced + full_image_pass + fragments + size_prior", "dss_v2", "dss_v2 + fragments",
-        "dss_v2 + fragments + size_prior", "dss_v2 + fragments + size_prior + fitted tiles", IOU_ROW, VERIFY_ROW, "detect defaults")}
+        "dss_v2 + fragments + size_prior", "dss_v2 + fragments + size_prior + fitted tiles", IOU_ROW, VERIFY_ROW,
+        *([RESCORE_ROW] if rescorer is not None else []), "detect defaults")}
     t0 = time.perf_counter()
     with torch.inference_mode():
         for i in range(n):
@@ -152,14 +161,17 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None,
             d_iou = dss_iou([image], metas=[meta])[0]
             scales = first_look_scales([(h, w)], dss_iou.target_sizes([image], metas=[meta]))
             d_ver = verifier(model, prepare_images([image], model_device(model)), [d_iou], first_scales=scales)[0]
-            shown = field.postprocess(d_ver)
+            last = {VERIFY_ROW: d_ver}
+            if rescorer is not None:
+                last = {RESCORE_ROW: rescorer([image], [d_ver])[0]}
+            shown = field.postprocess(list(last.values())[0])
             for key, p in (("sliced", sliced), ("sliced + full_image_pass", sliced_full),
                            ("sliced + full_image_pass + fragments", sliced_frag),
                            ("sliced + full_image_pass + fragments + size_prior", gated(sliced_frag)),
                            ("dss_v2", d), ("dss_v2 + fragments", d_frag),
                            ("dss_v2 + fragments + size_prior", d_prior),
                            ("dss_v2 + fragments + size_prior + fitted tiles", d_fit), (IOU_ROW, d_iou),
-                           (VERIFY_ROW, d_ver), ("detect defaults", shown)):
+                           (VERIFY_ROW, d_ver), *last.items(), ("detect defaults", shown)):
                 rows[key].append({"image_id": image_id, **{k: v.cpu() for k, v in p.items()
                                                             if k in ("boxes", "scores", "labels")}})
     seconds = time.perf_counter() - t0

@@ -131,6 +131,9 @@ class Setup:
     #: images and added to the row (e.g. the two-stage rows' ``detector_pixel_ratio``, ``proposer_ms``,
     #: ``detector_ms``).
     stats: Optional[Callable[[], Dict[str, float]]] = None
+    #: the row's boxes are re-scored by the candidate classifier (its calibrated threshold is the row's
+    #: operating threshold, `maritime_sod.models.rescore.CandidateRescorer.operating_threshold`)
+    rescored: bool = False
 
 
 class _PeakRss:
@@ -232,7 +235,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
             nh, nw = det.target_sizes([torch.empty(0, h, w)], metas=[meta])[0]
             return (whole if resize_only else sliced).count_tiles(nh, nw)
 
-        return run, tiles
+        return run, tiles, None, det.rescorer is not None
 
     out: List[Setup] = []
     for name in rows:
@@ -301,10 +304,24 @@ def check_zoom_magnify(p: argparse.ArgumentParser, args: argparse.Namespace) -> 
 
 
 def add_rescorer_arg(p: argparse.ArgumentParser, rows: str) -> None:
-    """`--rescorer CKPT`, shared by this benchmark and `benchmarks.descent`."""
-    p.add_argument("--rescorer", default=None, metavar="CKPT",
-                   help=f"re-score the candidates of {rows} with this candidate classifier ('default': the "
-                        "shipped one, or a checkpoint of maritime-sod train-rescorer; default: none)")
+    """`--rescorer auto|none|default|CKPT`, shared by this benchmark and `benchmarks.descent` (resolved by
+    `rescorer_from_args`)."""
+    p.add_argument("--rescorer", default="auto", metavar="auto|none|default|CKPT",
+                   help=f"re-score the candidates of {rows} with a candidate classifier, as maritime-sod detect "
+                        "does: 'auto' (the default) the shipped one with the shipped detector and none with other "
+                        "--weights, 'none' off, 'default' the shipped one, or a checkpoint of maritime-sod "
+                        "train-rescorer")
+
+
+def rescorer_from_args(p: argparse.ArgumentParser, args: argparse.Namespace):
+    """The rescorer of `--rescorer` with `--weights` (`maritime_sod.models.rescore.rescorer_from_name`), or
+    `p.error` (exit 2) naming the option before any work."""
+    from maritime_sod.models.rescore import rescorer_from_name
+
+    try:
+        return rescorer_from_name(args.rescorer, args.weights)
+    except (FileNotFoundError, ValueError) as exc:
+        p.error(f"--rescorer: {exc}")
 
 
 def add_verify_args(p: argparse.ArgumentParser, rows: str) -> None:
@@ -360,11 +377,14 @@ def _two_stage_setup(name: str, detector, sliced, camera=None, verify: object = 
         return {"detector_pixel_ratio": st["detector_pixel_ratio"], "proposer_ms": 1000.0 * st["proposer_s"],
                 "detector_ms": 1000.0 * st["detector_s"]}
 
-    return Setup(name, run, tiles, stats=stats)
+    return Setup(name, run, tiles, stats=stats, rescored=det.rescorer is not None)
 
 
 def run_benchmark(args: argparse.Namespace) -> dict:
+    """The rows on the images of `args` (as `main` parses them; `args.rescorer_module`: the resolved
+    `--rescorer`, None: off)."""
     from maritime_sod.models import load_detector
+    from maritime_sod.models.rescore import describe_rescorer
 
     device = torch.device(args.device)
     distributed = bool(getattr(args, "distributed", False))
@@ -392,7 +412,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     setups = build_setups(detector, args.rows, device, camera_override, merge,
                           max_stretch=getattr(args, "max_stretch", None), verify=verifier_from_args(args),
                           max_tile_side=getattr(args, "max_tile_side", None),
-                          rescorer=getattr(args, "rescorer", None))
+                          rescorer=getattr(args, "rescorer_module", None))
 
     preds: Dict[str, list] = {s.name: [] for s in setups}
     times: Dict[str, List[float]] = {s.name: [] for s in setups}
@@ -490,7 +510,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "merge": merge_desc(args),
         **tiling_options(getattr(args, "max_stretch", None), getattr(args, "max_tile_side", None)),
         "zoom_verification": not getattr(args, "no_verify", False),
-        "rescorer": getattr(args, "rescorer", None),
+        "rescorer": describe_rescorer(getattr(args, "rescorer", None), getattr(args, "rescorer_module", None)),
         "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
         "zoom_take_box": None if getattr(args, "no_verify", False) else getattr(args, "zoom_take_box", "higher"),
         "machine": machine_summary(device),
@@ -701,6 +721,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.max_tile_side < TILE:
             p.error(f"--max-tile-side: expected an int >= the tile side {TILE}, got {args.max_tile_side}")
     check_verify_args(p, args)
+    args.rescorer_module = rescorer_from_args(p, args)  # read once, shared by the rows
     if args.bootstrap < 0:
         p.error(f"--bootstrap: expected an int >= 0 (0 disables), got {args.bootstrap}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():

@@ -318,14 +318,15 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
                          low_threshold: float = DEFAULT_LOW_THRESHOLD, tile_size: int = 640, overlap: float = 0.2,
                          batch_size: int = 8, max_stretch: Optional[float] = None,
                          verifier: Any = "default", max_tile_side: Optional[int] = None,
-                         rescorer: Any = None) -> Tuple[torch.nn.Module, float]:
+                         rescorer: Any = "auto") -> Tuple[torch.nn.Module, float]:
     """The detector of `maritime-sod track` and its operating threshold.
 
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
     tiles, 20 % overlap, fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`), or
     the fewest tiles of at most `max_tile_side` px when it is given: `maritime_sod.models.pipeline.tiling_options`),
     NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`, the candidate
-    classifier's re-scoring when `rescorer` is given, `maritime_sod.models.rescore`), class-agnostic merging
+    classifier's re-scoring (`maritime_sod.models.rescore`; "auto", the default: the shipped rescorer when
+    `weights` is the shipped detector, else none; None: off), class-agnostic merging
     (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's
     re-scoring).
 
@@ -341,9 +342,9 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
 
     if isinstance(low_threshold, bool) or not isinstance(low_threshold, (int, float)) or not 0 <= low_threshold <= 1:
         raise ValueError(f"low_threshold: expected a number in [0, 1], got {low_threshold!r}")
-    from .models.rescore import resolve_rescorer
+    from .models.rescore import auto_rescorer, resolve_rescorer
 
-    rescorer = resolve_rescorer(rescorer)
+    rescorer = resolve_rescorer(auto_rescorer(rescorer, weights))
     model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)
     stored = stored_operating_threshold(ckpt)
     if rescorer is not None and rescorer.operating_threshold is not None:

@@ -200,3 +200,39 @@ def names_for(paths: Sequence[Path], suffix: str, tag: str = "") -> Dict[Path, s
     from ..outputs import output_names
 
     return output_names(paths, suffix, tag)
+
+
+def add_rescorer_arg(p: argparse.ArgumentParser, where: str, threshold: str) -> None:
+    """`--rescorer auto|none|default|CKPT` (the candidate classifier, `maritime_sod.models.rescore`), shared by
+    `detect`, `track` and the benchmarks; `where`: what it re-scores, `threshold`: what its calibrated threshold
+    replaces. Resolved by `rescorer_option`."""
+    p.add_argument("--rescorer", default="auto", metavar="auto|none|default|CKPT",
+                   help=f"re-score {where} with a candidate classifier (maritime_sod.models.rescore), after the "
+                        "zoom verification: 'auto' (the default) the shipped maritime_sod/weights/rescorer.pt "
+                        "with the shipped detector and none with other --weights, 'none' off, 'default' the "
+                        f"shipped one, or a checkpoint of maritime-sod train-rescorer; its calibrated threshold "
+                        f"replaces {threshold}")
+
+
+def check_rescorer_option(value: Optional[str]) -> None:
+    """`--rescorer VALUE` names a rescorer (`maritime_sod.models.rescore.check_rescorer_name`), else a
+    FileNotFoundError naming the option; run with the other option checks, before anything is written."""
+    from ..models.rescore import check_rescorer_name
+
+    try:
+        check_rescorer_name(value)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"--rescorer: {exc}") from exc
+
+
+def rescorer_option(value: Optional[str], weights: Optional[str]):
+    """The `CandidateRescorer` (or None) of `--rescorer VALUE` with `--weights WEIGHTS` (None: the shipped
+    detector; `maritime_sod.models.rescore.rescorer_from_name`); errors name the option."""
+    from ..models.rescore import rescorer_from_name
+
+    try:
+        return rescorer_from_name(value, weights)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"--rescorer: {exc}") from exc
+    except ValueError as exc:
+        raise ValueError(f"--rescorer: {exc}") from exc

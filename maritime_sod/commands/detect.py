@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
-from ._common import finite_float, positive_int
+from ._common import add_rescorer_arg, finite_float, positive_int
 
 __all__ = ["register", "run", "build_pipeline", "register_extension", "find_images", "DetectPipeline",
            "FramePlan", "coco_results", "georeference", "counts_table", "FALLBACK_THRESHOLD_TEXT"]
@@ -129,11 +129,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-verify", action="store_true",
                    help="skip the zoom verification (default: each frame's 16 best boxes are looked at again in "
                         "128 px windows of the original frame and re-scored, maritime_sod.models.verify)")
-    p.add_argument("--rescorer", default=None, metavar="CKPT",
-                   help="re-score each frame's best boxes with this candidate classifier ('default': the shipped "
-                        "maritime_sod/weights/rescorer.pt, or a checkpoint of maritime-sod train-rescorer; "
-                        "maritime_sod.models.rescore), after the zoom verification; its calibrated threshold "
-                        "replaces the checkpoint's (default: none)")
+    add_rescorer_arg(p, "each frame's best boxes", "the detector checkpoint's")
     p.add_argument("--full-image-pass", action="store_true",
                    help="also run the model once on each whole (scaled) frame resized to the tile size, for "
                         "objects larger than a tile")
@@ -202,9 +198,10 @@ def check_options(args: argparse.Namespace) -> None:
     """Option checks whose errors name the option as typed (run before anything is loaded or written)."""
     from ..meta import check_altitude
     from ..tiling.camera import CAMERAS
-    from ._common import check_tile_options, check_unit_interval
+    from ._common import check_rescorer_option, check_tile_options, check_unit_interval
 
     check_altitude(getattr(args, "altitude", None), "--altitude")
+    check_rescorer_option(getattr(args, "rescorer", None))
     if args.score_threshold is not None:
         check_unit_interval(args.score_threshold, "--score-threshold")
     check_unit_interval(getattr(args, "consensus_iou", 0.5), "--consensus-iou")
@@ -272,6 +269,8 @@ class DetectPipeline:
         from ..models import AltitudeAwareDetector
 
         self.field = field_detector
+        #: what `--rescorer` turned on ("off", "shipped" or a path; `_common.rescorer_label`)
+        self.rescorer = "off"
         self.threshold = float(threshold)
         self.threshold_source = threshold_source
         self.policy = args.policy
@@ -349,12 +348,13 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
     wrapped by the registered extensions."""
     from ..models import load_detector
     from ..models.pipeline import build_field_detector
-    from ..models.rescore import resolve_rescorer
-    from ._common import resolve_device
+    from ..models.rescore import describe_rescorer
+    from ._common import rescorer_option, resolve_device
 
     check_options(args)
     device = resolve_device(args.device)
-    rescorer = resolve_rescorer(getattr(args, "rescorer", None))  # read once: its threshold and the stage
+    # read once: its threshold and the stage
+    rescorer = rescorer_option(getattr(args, "rescorer", "none"), args.weights)
     threshold, source = operating_threshold(args, rescorer)
     model = load_detector(args.weights, device=device)
     two_stage = args.proposer if getattr(args, "two_stage", False) else None
@@ -378,7 +378,9 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
         rescorer=rescorer,
         **({} if getattr(args, "max_stretch", None) is None else {"max_stretch": args.max_stretch}),
         max_tile_side=getattr(args, "max_tile_side", None))
-    return DetectPipeline(field_detector, threshold, source, args)
+    pipeline = DetectPipeline(field_detector, threshold, source, args)
+    pipeline.rescorer = describe_rescorer(getattr(args, "rescorer", "none"), rescorer)
+    return pipeline
 
 
 # ---------------------------------------------------------------------------------------------------- inputs
@@ -789,7 +791,7 @@ def run(args: argparse.Namespace) -> int:
                 "score_threshold": {"value": pipeline.threshold, "source": pipeline.threshold_source},
                 "consensus_iou": None if args.no_consensus else args.consensus_iou,
                 "size_prior": not args.no_size_prior, "zoom_verification": not args.no_verify,
-                "rescorer": args.rescorer,
+                "rescorer": pipeline.rescorer,
                 "policy": args.policy,
                 "altitude_sources": sources, "images_without_altitude": no_altitude, "counts": totals}
             if args.geojson:
@@ -803,7 +805,7 @@ def run(args: argparse.Namespace) -> int:
                                                             f"{args.consensus_iou:g})"
     print(f"shown: {_threshold_text(pipeline)}; {consensus}; size prior "
           f"{'off' if args.no_size_prior else 'on where the altitude is known'}; zoom verification "
-          f"{'off' if args.no_verify else 'on'}" + (f"; rescorer {args.rescorer}" if args.rescorer else ""))
+          f"{'off' if args.no_verify else 'on'}; rescorer {pipeline.rescorer}")
     print(counts_table(rows, f"all {_plural(batch.done, 'image')}"))
     if len(rows) > _TABLE_ROWS:
         print(f"(counts per image: {out_dir / 'images.json'})")

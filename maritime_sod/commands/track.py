@@ -48,7 +48,9 @@ from pathlib import Path
 from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from ..distributed import ShardedCommand
-from ._common import finite_float, positive_int, resolve_device
+from ..models.rescore import describe_rescorer
+from ._common import (add_rescorer_arg, check_rescorer_option, finite_float, positive_int, rescorer_option,
+                      resolve_device)
 
 __all__ = ["register", "run", "TrackVideoWriter", "draw_tracks", "check_options", "list_inputs", "input_folders",
            "srt_candidates", "srt_beside", "gather_track_shards", "SHARDED_TRACK", "INDEX_NAME"]
@@ -72,10 +74,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-verify", action="store_true",
                    help="skip the zoom verification of each frame's best boxes at native resolution (default: on, "
                         "as in maritime-sod detect)")
-    p.add_argument("--rescorer", default=None, metavar="CKPT",
-                   help="re-score each frame's best boxes with this candidate classifier ('default': the shipped "
-                        "one, or a checkpoint of maritime-sod train-rescorer), after the zoom verification; its "
-                        "calibrated threshold becomes the track threshold (default: none)")
+    add_rescorer_arg(p, "each frame's best boxes", "the detector checkpoint's as the track threshold")
     p.add_argument("--max-tile-side", type=positive_int, default=None, metavar="N",
                    help="cut each (scaled) frame into the fewest tiles of at most N px a side instead of 640 px "
                         "tiles, the overlap in pixels kept, as maritime-sod detect --max-tile-side (faster on a "
@@ -242,6 +241,7 @@ def check_options(args: argparse.Namespace) -> None:
     """The checks of `track` that need no input read: thresholds, `--fps`, `--trail`, `--device`, the inputs (none
     given twice) and `--srt` (one input only, an existing file). Raises ValueError / FileNotFoundError naming the
     option."""
+    check_rescorer_option(args.rescorer)
     for name, value in (("--min-score", args.min_score), ("--track-threshold", args.track_threshold)):
         if value is not None and not 0.0 <= value <= 1.0:
             raise ValueError(f"{name}: expected a number in [0, 1], got {value:g}")
@@ -383,6 +383,7 @@ def run(args: argparse.Namespace) -> int:
     mine = list(args.files) if getattr(args, "files", None) is not None else inputs  # a torchrun shard: its inputs
     several = len(inputs) > 1
     device = resolve_device(args.device)
+    rescorer = rescorer_option(args.rescorer, args.weights)  # read once, shared by the cameras' detectors
     if args.threads is not None:
         import torch
 
@@ -429,7 +430,7 @@ def run(args: argparse.Namespace) -> int:
                                                           device=device, low_threshold=args.min_score,
                                                           verifier=None if args.no_verify else "default",
                                                           max_tile_side=args.max_tile_side,
-                                                          rescorer=args.rescorer)
+                                                          rescorer=rescorer)
                 detector, operating = detectors[key]
                 if args.track_threshold is not None:
                     operating = args.track_threshold
@@ -500,7 +501,8 @@ def run(args: argparse.Namespace) -> int:
                             for s in mine if str(s) not in listed]
                 out.write_json(INDEX_NAME, entries, indent=1)
             out.write_json("run.json", batch.record(len(mine), index=INDEX_NAME if batch.failed is None else None,
-                                                    tracks=total_tracks, modes=modes), indent=1)
+                                                    tracks=total_tracks, modes=modes,
+                                                    rescorer=describe_rescorer(args.rescorer, rescorer)), indent=1)
     if several:
         print(f"{batch.done} of {len(mine)} input(s) tracked, {total_tracks} track(s) -> {out_path / INDEX_NAME}")
     batch.report(len(mine), out_path)

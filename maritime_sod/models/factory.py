@@ -1,7 +1,8 @@
 """Detector factory: small-object FCOS detectors built from scratch, with a preset registry.
 
 Every model returned here is a :class:`SmallObjectFCOS`, a :class:`torchvision.models.detection.FCOS` whose
-only change is how a location's score combines its class and centerness outputs (the torchvision detection
+only changes are how a location's score combines its class and centerness outputs and a faster final NMS that
+keeps the same boxes (`maritime_sod.tiling.boxes.batched_nms_topk`; the torchvision detection
 interface: ``model(list of Tensor[3, h, w] in [0, 1])`` in eval mode returns a list of dicts with ``boxes``
 (Tensor[K, 4] x1, y1, x2, y2 in absolute pixels of the input), ``scores`` (Tensor[K]) and ``labels``
 (LongTensor[K])), set up for tiny objects:
@@ -31,6 +32,7 @@ from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork
 
 from ..classes import NUM_CLASSES
 from ..registry import Registry
+from ..tiling.boxes import batched_nms_topk, clip_boxes
 from ..validation import check_fraction
 
 __all__ = [
@@ -190,17 +192,38 @@ class SmallObjectFCOS(FCOS):
 
     def postprocess_detections(self, head_outputs: Dict[str, List[Tensor]], anchors: List[List[Tensor]],
                                image_shapes: List[Tuple[int, int]]) -> List[Dict[str, Tensor]]:
-        """torchvision's post-processing (score threshold, top-k per level, decoding, NMS) on the scores of
-        `fcos_scores`. torchvision scores ``sqrt(sigmoid(a) * sigmoid(b))``: with ``w != 0.5`` it is handed
-        ``a = logit(score ** 2)`` and ``b = +inf`` (probability 1), so its score is `fcos_scores`'s; ``w = 0.5``
-        hands the head's outputs over unchanged."""
+        """torchvision's FCOS post-processing, per image: the locations' `fcos_scores` above `score_thresh`, the
+        `topk_candidates` best per level, decoded and clipped to the image, then class-wise NMS at `nms_thresh`
+        keeping the `detections_per_img` best. The NMS is `maritime_sod.tiling.boxes.batched_nms_topk`, which
+        returns torchvision's first boxes from the best-scoring candidates only (the same boxes, several times
+        faster on thousands of candidates); with ``w = 0.5`` the scores are torchvision's to the bit.
+
+        Args:
+            head_outputs: "cls_logits" (Tensor[B, A_l, C] per level), "bbox_regression" (Tensor[B, A_l, 4]),
+                "bbox_ctrness" (Tensor[B, A_l, 1]), the head's outputs split by level.
+            anchors: per image, the anchors of each level (Tensor[A_l, 4]).
+            image_shapes: (h, w) of each image.
+        """
         w = self.centerness_weight
-        if w != 0.5:
-            scores = [fcos_scores(c, t, w) for c, t in zip(head_outputs["cls_logits"], head_outputs["bbox_ctrness"])]
-            head_outputs = dict(head_outputs)
-            head_outputs["cls_logits"] = [torch.logit(s.square()) for s in scores]
-            head_outputs["bbox_ctrness"] = [torch.full_like(t, float("inf")) for t in head_outputs["bbox_ctrness"]]
-        return super().postprocess_detections(head_outputs, anchors, image_shapes)
+        levels = list(zip(head_outputs["cls_logits"], head_outputs["bbox_regression"], head_outputs["bbox_ctrness"]))
+        detections: List[Dict[str, Tensor]] = []
+        for index, (height, width) in enumerate(image_shapes):
+            boxes, scores, labels = [], [], []
+            for (logits, regression, ctrness), level_anchors in zip(levels, anchors[index]):
+                num_classes = logits.shape[-1]
+                level_scores = fcos_scores(logits[index], ctrness[index], w).flatten()
+                candidates = torch.nonzero(level_scores > self.score_thresh).flatten()
+                top_scores, order = level_scores[candidates].topk(min(self.topk_candidates, candidates.numel()))
+                candidates = candidates[order]
+                location = torch.div(candidates, num_classes, rounding_mode="floor")
+                decoded = self.box_coder.decode(regression[index][location], level_anchors[location])
+                boxes.append(clip_boxes(decoded, int(height), int(width)))
+                scores.append(top_scores)
+                labels.append(candidates % num_classes)
+            boxes_i, scores_i, labels_i = torch.cat(boxes), torch.cat(scores), torch.cat(labels)
+            keep = batched_nms_topk(boxes_i, scores_i, labels_i, self.nms_thresh, int(self.detections_per_img))
+            detections.append({"boxes": boxes_i[keep], "scores": scores_i[keep], "labels": labels_i[keep]})
+        return detections
 
 
 class NativeScaleTransform(GeneralizedRCNNTransform):

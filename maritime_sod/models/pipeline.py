@@ -119,7 +119,7 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
                          full_image_pass: bool = False, two_stage: Optional[str] = None,
                          two_stage_options: Optional[Mapping[str, Any]] = None,
                          max_stretch: Optional[float] = None, verifier: Any = "default",
-                         max_tile_side: Optional[int] = None, rescorer: Any = None) -> FieldDetector:
+                         max_tile_side: Optional[int] = None, rescorer: Any = "auto") -> FieldDetector:
     """The pipeline of `maritime-sod detect` (its defaults are these defaults).
 
     Args:
@@ -127,7 +127,9 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
             (then "auto" thresholds fall back to `FALLBACK_THRESHOLD`).
         policy, camera, size_prior, verifier, rescorer: as in AltitudeAwareDetector (`verifier`: the zoom
             verification, `maritime_sod.models.verify.ZoomVerifier`; None: off; `rescorer`: the candidate
-            classifier, `maritime_sod.models.rescore.CandidateRescorer`; None: off).
+            classifier, `maritime_sod.models.rescore.CandidateRescorer`; "auto" (the default): the shipped one
+            when `weights` is the shipped detector, else off (`maritime_sod.models.rescore.auto_rescorer`);
+            None: off).
         score_threshold: "auto" (the calibrated operating threshold: the rescorer's when a rescorer is on and
             stores one, else the checkpoint's, else `FALLBACK_THRESHOLD`), a number, or None (keep every box the
             model returns).
@@ -140,10 +142,10 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
             `two_stage_options`: the proposer's keyword arguments.
     """
     from .checkpoint import default_weights_path, load_checkpoint
-    from .rescore import resolve_rescorer
+    from .rescore import auto_rescorer, resolve_rescorer
     from .sliced import AltitudeAwareDetector, SlicedDetector
 
-    rescorer = resolve_rescorer(rescorer)
+    rescorer = resolve_rescorer(auto_rescorer(rescorer, weights))
     stored = None
     if weights is None or not isinstance(weights, nn.Module):
         model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)

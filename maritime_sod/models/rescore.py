@@ -16,9 +16,16 @@ exactly the clutter the detector scores high. Each candidate's score becomes
 labels are unchanged and nothing is dropped, so the merge, the size prior and the zoom verification work as before;
 the stage runs after them (`CandidateRescorer`, the `rescorer` of `AltitudeAwareDetector` and `TwoStageDetector`).
 
-Cost: `max_candidates` crops per frame (by descending score; the rest are scored as if the classifier gave them
-`p = 0`, so they keep their order below every looked-at box they were below), about 22 M multiply-adds each
-(the six 3x3 convs at 32, 16 and 8 px).
+Cost: one crop per looked-at box, about 22 M multiply-adds each (the six 3x3 convs at 32, 16 and 8 px): the
+`max_candidates` best boxes of a frame scoring at least `min_score` (the rest are scored as if the classifier gave
+them `p = 0`, so they keep their order below every looked-at box they were below). With the shipped weight 0.25
+and threshold 0.442 any `min_score` up to 0.256 leaves the boxes above the threshold exactly as they are.
+
+The assembled pipelines (`maritime_sod.models.pipeline.build_field_detector`, `maritime_sod.video.
+build_video_detector`, `maritime-sod detect` and `track`, the benchmarks) take `rescorer="auto"` by default:
+the shipped rescorer with the shipped detector, none with any other (`auto_rescorer`), since it was trained on
+that detector's candidates and calibrated with it. The building blocks (`AltitudeAwareDetector`,
+`TwoStageDetector`) take it only when given.
 
 The functions are pure tensor functions on any device (`candidate_crops`, `box_log_side`,
 `fuse_class_probability`); host copies: one read of the window corners per frame (Python slicing of the crops).
@@ -41,13 +48,22 @@ from .factory import DetectorConfig
 from .verify import zoom_windows
 
 __all__ = ["RescorerConfig", "CandidateClassifier", "CandidateRescorer", "candidate_crops", "box_log_side",
-           "fuse_class_probability", "resolve_rescorer", "default_rescorer_path", "save_rescorer", "load_rescorer",
-           "RESCORER_FORMAT", "PROBABILITIES"]
+           "fuse_class_probability", "resolve_rescorer", "auto_rescorer", "is_shipped_detector", "rescorer_from_name",
+           "check_rescorer_name", "describe_rescorer", "RESCORER_NAMES",
+           "default_rescorer_path", "save_rescorer", "load_rescorer", "RESCORER_FORMAT", "PROBABILITIES",
+           "DEFAULT_MIN_SCORE"]
 
 #: `CandidateRescorer(probability=...)` choices.
 PROBABILITIES = ("class", "object")
 #: `format` of a rescorer checkpoint (`maritime_sod.checkpoint_io`).
 RESCORER_FORMAT = "maritime_sod.rescorer"
+#: the names a command-line `--rescorer` takes besides a checkpoint path (`rescorer_from_name`).
+RESCORER_NAMES = ("auto", "none", "default")
+#: `CandidateRescorer(min_score=...)` by default (and of checkpoints that store none): with the shipped weight
+#: 0.25 and threshold 0.442 the boxes above the threshold are those of 0 exactly (up to 0.256 they would be), at
+#: about a fifth of the crops (13 of 70 per frame on validation frames). Chosen on the validation frames and flights
+#: against 0 and 0.1 (`maritime_sod/weights/README.md`, "The rescorer by default").
+DEFAULT_MIN_SCORE = 0.2
 _VERSION = 1
 
 Result = Dict[str, Tensor]
@@ -210,6 +226,10 @@ class CandidateRescorer(nn.Module):
         weight: the classifier's share of the fused score, in [0, 1] (`fuse_class_probability`).
         max_candidates: the best boxes per frame looked at (by descending score); the others' scores become
             `(1 - weight) * score`, as if the classifier gave them 0, so they stay below every box they were below.
+        min_score: only boxes scoring at least this are looked at (in [0, 1]; the others as those beyond
+            `max_candidates`). Looked at, a box below it would end below `(1 - weight) * min_score + weight`, so with
+            `min_score <= (threshold - weight) / (1 - weight)` the boxes above an operating `threshold` are exactly
+            those of `min_score=0`; only the ranking below it changes.
         batch_size: crops per classifier call (>= 1).
         probability: "class" (the default): the fused score uses the probability of the candidate's class;
             "object": of any object (1 - p(background)), for class-agnostic uses such as tracking.
@@ -225,7 +245,7 @@ class CandidateRescorer(nn.Module):
 
     def __init__(self, classifier: CandidateClassifier, weight: float = 0.5, max_candidates: int = 100,
                  batch_size: int = 256, probability: str = "class",
-                 operating_threshold: Optional[float] = None) -> None:
+                 operating_threshold: Optional[float] = None, min_score: float = DEFAULT_MIN_SCORE) -> None:
         super().__init__()
         if not isinstance(classifier, CandidateClassifier):
             raise ValueError(f"classifier: expected a CandidateClassifier, got {type(classifier).__name__}")
@@ -235,9 +255,17 @@ class CandidateRescorer(nn.Module):
         self.batch_size = check_int("batch_size", batch_size, minimum=1)
         self.probability = check_choice("probability", probability, PROBABILITIES)
         self.operating_threshold = check_fraction("operating_threshold", operating_threshold, allow_none=True)
+        self.min_score = check_fraction("min_score", min_score)
 
     def extra_repr(self) -> str:
-        return f"weight={self.weight}, max_candidates={self.max_candidates}, probability={self.probability!r}"
+        return (f"weight={self.weight}, max_candidates={self.max_candidates}, min_score={self.min_score}, "
+                f"probability={self.probability!r}")
+
+    def candidates(self, scores: Tensor) -> Tensor:
+        """LongTensor[K]: indices of the boxes looked at (score >= `min_score`, the `max_candidates` best, by
+        descending score; ties in order of appearance)."""
+        order = torch.sort(scores, descending=True, stable=True)[1][:self.max_candidates]
+        return order[scores[order] >= self.min_score]
 
     def probabilities(self, images: Sequence[Tensor], boxes: Sequence[Tensor]) -> List[Tensor]:
         """The classifier's probabilities (Tensor[K_i, C]) for `boxes[i]` (Tensor[K_i, 4]) of `images[i]`."""
@@ -263,7 +291,7 @@ class CandidateRescorer(nn.Module):
             raise ValueError(f"results: expected one dict per image ({len(images)}), got {len(results)}")
         if self.weight == 0.0:
             return [dict(r) for r in results]
-        picks = [torch.sort(r["scores"], descending=True, stable=True)[1][:self.max_candidates] for r in results]
+        picks = [self.candidates(r["scores"]) for r in results]
         probs = self.probabilities(images, [r["boxes"][p] for r, p in zip(results, picks)])
         out = []
         for r, pick, p in zip(results, picks, probs):
@@ -285,14 +313,15 @@ def default_rescorer_path() -> Path:
 
 def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
                   meta: Optional[Mapping[str, Any]] = None) -> Path:
-    """Write `rescorer` (its classifier's config and weights, `weight`, `probability`, `operating_threshold`) to
+    """Write `rescorer` (its classifier's config and weights, `weight`, `probability`, `operating_threshold`,
+    `min_score`) to
     `path` (temporary name, then rename)."""
     from ..checkpoint_io import write_checkpoint
 
     net = rescorer.classifier
     blob = {"format": RESCORER_FORMAT, "version": _VERSION, "config": net.config.to_dict(),
             "weight": float(rescorer.weight), "probability": rescorer.probability,
-            "operating_threshold": rescorer.operating_threshold,
+            "operating_threshold": rescorer.operating_threshold, "min_score": float(rescorer.min_score),
             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}, "meta": dict(meta or {})}
     return write_checkpoint(Path(path), blob)
 
@@ -300,8 +329,8 @@ def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
 def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.device, None] = None,
                   **overrides: Any) -> CandidateRescorer:
     """A `CandidateRescorer` from a checkpoint of `save_rescorer` (None: the shipped one); `overrides`: the
-    rescorer's arguments (`weight`, `max_candidates`, `batch_size`, `probability`, `operating_threshold`) instead
-    of the stored ones."""
+    rescorer's arguments (`weight`, `max_candidates`, `min_score`, `batch_size`, `probability`,
+    `operating_threshold`) instead of the stored ones."""
     from ..checkpoint_io import read_checkpoint
 
     path = default_rescorer_path() if path is None else Path(path)
@@ -310,15 +339,73 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
     classifier.load_state_dict(blob["state_dict"])
     classifier.to(torch.device("cpu") if device is None else torch.device(device)).eval()
     options = {"weight": float(blob.get("weight", 0.5)), "probability": blob.get("probability", "class"),
-               "operating_threshold": blob.get("operating_threshold"), **overrides}
+               "operating_threshold": blob.get("operating_threshold"), "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)),
+               **overrides}
     return CandidateRescorer(classifier, **options)
+
+
+def is_shipped_detector(weights: object) -> bool:
+    """Whether `weights` (a detector checkpoint path, None for the shipped one, or a built model) is the shipped
+    detector `maritime_sod/weights/detector.pt`, the one the shipped rescorer was trained on (a built model: False,
+    it cannot be told)."""
+    from .checkpoint import default_weights_path
+
+    if weights is None:
+        return True
+    if not isinstance(weights, (str, Path)):
+        return False
+    try:
+        return Path(weights).resolve() == default_weights_path().resolve()
+    except OSError:
+        return False
+
+
+def auto_rescorer(rescorer: object, weights: object = None) -> object:
+    """The assembled pipelines' `rescorer` argument with "auto" (their default) resolved against the detector:
+    "auto" -> "default" (the shipped rescorer) when `weights` is the shipped detector (`is_shipped_detector`: it
+    was trained on that detector's candidates and calibrated with it), else None (off: it would be paired with a
+    detector it has never seen); any other value unchanged."""
+    if isinstance(rescorer, str) and rescorer == "auto":
+        return "default" if is_shipped_detector(weights) else None
+    return rescorer
+
+
+def rescorer_from_name(value: Optional[str], weights: object = None) -> Optional[CandidateRescorer]:
+    """The rescorer a command-line value names, for the detector `weights`: "none" (or None) -> off, "auto" ->
+    `auto_rescorer`, "default" -> the shipped one, else a checkpoint path (FileNotFoundError when there is no
+    such file)."""
+    check_rescorer_name(value)
+    if value is None or value == "none":
+        return None
+    return resolve_rescorer(auto_rescorer(value, weights))
+
+
+def check_rescorer_name(value: Optional[str]) -> None:
+    """FileNotFoundError unless `value` is None, "auto", "none", "default" or an existing file (checked before
+    any work by the commands)."""
+    if value is not None and value not in RESCORER_NAMES and not Path(value).is_file():
+        raise FileNotFoundError(f"no such file {value!r} (expected auto, none, default or a checkpoint of "
+                                "maritime-sod train-rescorer)")
+
+
+def describe_rescorer(value: Optional[str], rescorer: Optional[CandidateRescorer]) -> str:
+    """What a command-line `value` turned on, for run records and summaries: "off", "shipped" (the shipped
+    rescorer, by "auto" or "default") or the checkpoint path."""
+    if rescorer is None:
+        return "off"
+    return "shipped" if value in ("auto", "default") else str(value)
 
 
 def resolve_rescorer(rescorer: object) -> Optional[CandidateRescorer]:
     """The `rescorer` argument of the pipelines: "default" -> the shipped rescorer (`load_rescorer()`), None /
-    False -> off, a `CandidateRescorer` as it is, a path -> `load_rescorer(path)`."""
+    False -> off, a `CandidateRescorer` as it is, a path -> `load_rescorer(path)`. "auto" is resolved first
+    against the detector (`auto_rescorer`), by the functions that know it."""
     if rescorer is None or rescorer is False:
         return None
+    if isinstance(rescorer, str) and rescorer == "auto":
+        raise ValueError("rescorer: 'auto' depends on the detector; resolve it with auto_rescorer(rescorer, weights) "
+                         "(build_field_detector and build_video_detector do), or pass 'default', None, a "
+                         "CandidateRescorer or a checkpoint path")
     if isinstance(rescorer, str) and rescorer == "default":
         return load_rescorer()
     if isinstance(rescorer, CandidateRescorer):

@@ -14,6 +14,9 @@ path, so a value computed either way is bit-identical; the merging code in :mod:
 relies on that. For non-degenerate boxes :func:`box_iou` is bit-identical to :func:`torchvision.ops.box_iou`.
 
 COCO ``x, y, w, h`` conversion lives here only (:func:`xywh_to_xyxy`, :func:`xyxy_to_xywh`).
+
+:func:`batched_nms_topk` is :func:`torchvision.ops.batched_nms` cut to its first ``k`` boxes, computed on the
+best-scoring boxes only where that gives the same answer (a detector's final NMS over thousands of candidates).
 """
 from __future__ import annotations
 
@@ -34,6 +37,7 @@ __all__ = [
     "upcast_boxes",
     "xywh_to_xyxy",
     "xyxy_to_xywh",
+    "batched_nms_topk",
     "BOX_METRICS",
 ]
 
@@ -176,6 +180,45 @@ def box_pair_metric(boxes1: Tensor, boxes2: Tensor, metric: str = "iou") -> Tens
             f"boxes2: expected {boxes1.shape[0]} rows like boxes1, got {boxes2.shape[0]}"
         )
     return broadcast_metric(boxes1, boxes2, metric)
+
+
+def batched_nms_topk(boxes: Tensor, scores: Tensor, idxs: Tensor, iou_threshold: float, k: int,
+                     first: int = 400) -> Tensor:
+    """The first `k` indices `torchvision.ops.batched_nms(boxes, scores, idxs, iou_threshold)` keeps, found on the
+    `m` best-scoring boxes for `m = first, 4 * first, ...` until `k` of them survive (else on all).
+
+    Greedy NMS decides each box from the higher-scoring boxes of its group alone, so the boxes kept among the `m`
+    best are exactly the full run's kept boxes among them; once there are `k`, they are its first `k`. A
+    detector's candidates (thousands, most of them overlapping their neighbours) need a few hundred: on the
+    benchmarks' flight frames the 100th kept box ranks 290-470 by score among up to 4,000, and the NMS costs a
+    few ms instead of up to 40 ms per input. Boxes of exactly equal score at the cut may be ordered otherwise
+    than in the full run (torchvision's order among equal scores is not specified either).
+
+    Args:
+        boxes (Tensor[N, 4]): x1, y1, x2, y2.
+        scores (Tensor[N]), idxs (Tensor[N] int64): score and group (e.g. class) of each box; boxes of different
+            groups never suppress each other.
+        iou_threshold: boxes of a group overlapping a kept, higher-scoring one with IoU > this are dropped.
+        k: how many kept boxes are wanted (>= 1).
+        first: the first `m` (>= 1).
+
+    Returns:
+        LongTensor[min(k, kept)]: indices into `boxes`, by decreasing score.
+    """
+    from torchvision.ops import batched_nms
+
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"k: expected an int >= 1, got {k!r}")
+    if isinstance(first, bool) or not isinstance(first, int) or first < 1:
+        raise ValueError(f"first: expected an int >= 1, got {first!r}")
+    m = first
+    while m < scores.numel():
+        top = scores.topk(m).indices
+        keep = batched_nms(boxes[top], scores[top], idxs[top], iou_threshold)
+        if keep.numel() >= k:  # one count read per try
+            return top[keep[:k]]
+        m *= 4
+    return batched_nms(boxes, scores, idxs, iou_threshold)[:k]
 
 
 def clip_boxes(boxes: Tensor, height: int, width: int) -> Tensor:

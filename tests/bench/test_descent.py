@@ -125,6 +125,26 @@ def test_quick_sweep_only(tmp_path, capsys):
     assert "IDF1 ceiling" in capsys.readouterr().out
 
 
+def test_a_rescorer_sets_the_threshold_of_the_rescored_row_only(tmp_path):
+    import torch
+
+    from maritime_sod.models.checkpoint import default_weights_path, load_checkpoint
+    from maritime_sod.models.pipeline import stored_operating_threshold
+    from maritime_sod.models.rescore import CandidateClassifier, CandidateRescorer, RescorerConfig, save_rescorer
+
+    torch.manual_seed(0)
+    net = CandidateClassifier(RescorerConfig(widths=(4, 8, 8), hidden=8)).eval()
+    ckpt = save_rescorer(tmp_path / "r.pt", CandidateRescorer(net, weight=0.25, operating_threshold=0.9))
+    out = tmp_path / "results"
+    assert descent.main(["--quick", "--scenario", "descent", "--cache-dir", str(tmp_path / "cache"),
+                         "--out-dir", str(out), "--rescorer", str(ckpt)]) == 0
+    d = json.loads((out / "descent_descent.json").read_text())["descent"]
+    detector_threshold = stored_operating_threshold(load_checkpoint(default_weights_path())[1])
+    assert d["score_threshold"] == detector_threshold and d["rescored_threshold"] == 0.9
+    assert {name: row["score_threshold"] for name, row in d["rows"].items()} == {
+        "sliced": detector_threshold, "dss_v2": 0.9, "resized_640": detector_threshold}
+
+
 def test_track_threshold_is_checked(tmp_path, capsys):
     import pytest
 

@@ -351,6 +351,7 @@ def test_a_rescorer_given_to_the_rows_rescores_the_dss_row_only():
         plain = fps_vs_map.build_setups(BrightBoxModel(), [row], torch.device("cpu"))[0].run(frame, {})
         out = setup.run(frame, {})
         assert getattr(rescorer, "calls", 0) == (1 if rescored else 0), row
+        assert setup.rescored is rescored, row
         # the stub detector's box keeps its place; its score is the fused one only in the rescored row
         assert torch.equal(out["boxes"], plain["boxes"])
         assert torch.equal(out["scores"], plain["scores"]) is not rescored, row

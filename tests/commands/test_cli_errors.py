@@ -79,6 +79,9 @@ def stub(monkeypatch):
     (["detect", "IMG", "--out", "OUT", "--match-threshold", "1.5"], "detect",
      "--match-threshold: expected a number in [0, 1], got 1.5"),
     (["detect", "IMG", "--out", "OUT", "--camera", "gopro"], "detect", "--camera: expected one of ["),
+    (["detect", "IMG", "--out", "OUT", "--rescorer", "nope.pt"], "detect",
+     "--rescorer: no such file 'nope.pt' (expected auto, none, default or a checkpoint of maritime-sod "
+     "train-rescorer)"),
     (["anomaly", "IMG", "--out", "OUT", "--threshold", "nan"], "anomaly",
      "argument --threshold: expected a finite absolute score >= 0, got 'nan' (see maritime-sod anomaly --help)"),
     (["anomaly", "IMG", "--out", "OUT", "--threshold", "yenn"], "anomaly",

@@ -36,11 +36,13 @@ def cli(capsys):
 @pytest.fixture
 def use_model(monkeypatch):
     """`use_model(model)`: `maritime_sod.models.load_detector` returns `model` (the checkpoint file is still read
-    for its operating threshold)."""
+    for its operating threshold); `model` is not the shipped detector, so `--rescorer auto` leaves it off."""
     import maritime_sod.models as models
+    import maritime_sod.models.rescore as rescore
 
     def install(model):
         monkeypatch.setattr(models, "load_detector", lambda *a, **k: model)
+        monkeypatch.setattr(rescore, "is_shipped_detector", lambda weights: False)
         return model
 
     return install
@@ -421,6 +423,7 @@ def test_evaluate_reads_detections_with_class_scores(tmp_path, cli, use_model):
 def test_shipped_weights_defaults(tmp_path, cli):
     from maritime_sod.models import default_weights_path
     from maritime_sod.models.pipeline import FALLBACK_THRESHOLD, stored_operating_threshold
+    from maritime_sod.models.rescore import load_rescorer
 
     rng = np.random.default_rng(0)
     img = (rng.random((160, 160, 3)) * 60 + 40).astype(np.uint8)
@@ -444,11 +447,18 @@ def test_shipped_weights_defaults(tmp_path, cli):
         assert r["class_scores"][best] == pytest.approx(r["score"], abs=1e-4)
     ckpt = torch.load(default_weights_path(), map_location="cpu", weights_only=True)
     stored = stored_operating_threshold(ckpt)
+    # the shipped detector: the shipped rescorer is on by default, and its calibrated threshold is used
     rc, _, _ = cli("detect", path, "--out", tmp_path / "o2", "--no-progress", "--no-draw", "--altitude", "20")
-    used = json.loads((tmp_path / "o2" / "run.json").read_text())["score_threshold"]
+    run = json.loads((tmp_path / "o2" / "run.json").read_text())
+    assert rc == 0 and run["rescorer"] == "shipped"
+    assert run["score_threshold"] == {"value": load_rescorer().operating_threshold, "source": "rescorer"}
+    # without it: the checkpoint's
+    rc, _, _ = cli("detect", path, "--out", tmp_path / "o3", "--no-progress", "--no-draw", "--altitude", "20",
+                   "--rescorer", "none")
+    run = json.loads((tmp_path / "o3" / "run.json").read_text())
     expected = {"value": stored, "source": "checkpoint"} if stored is not None else \
         {"value": FALLBACK_THRESHOLD, "source": "fallback"}
-    assert rc == 0 and used == expected
+    assert rc == 0 and run["score_threshold"] == expected and run["rescorer"] == "off"
     assert all(r["score"] >= used["value"] for r in json.loads((tmp_path / "o2" / "detections.json").read_text()))
 
 

@@ -70,7 +70,7 @@ def test_detect_class_agnostic_merges_across_classes(monkeypatch, tmp_path, flag
     save_image(tmp_path / "a.png", np.zeros((64, 64, 3), np.uint8))
     out = tmp_path / "out"
     rc = main(["detect", str(tmp_path / "a.png"), "--policy", "none", "--tile-size", "64", "--out", str(out),
-               "--no-progress", "--no-draw", *flag])
+               "--no-progress", "--no-draw", "--rescorer", "none", *flag])  # the stub is not the shipped detector
     assert rc == 0
     results = json.loads((out / "detections.json").read_text())
     assert len(results) == expected

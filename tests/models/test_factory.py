@@ -180,3 +180,30 @@ def test_centerness_weight_checks():
     assert model.centerness_weight == 0.5
     with pytest.raises(ValueError, match=r"centerness_weight: expected a number in \[0, 1\], got 1.5"):
         get_detector_config("fcos_tiny", centerness_weight=1.5)
+
+
+def test_postprocessing_gives_torchvisions_boxes_on_thousands_of_candidates():
+    # two images, three levels of random head outputs (distinct scores, so no ties), many above score_thresh:
+    # the faster NMS must keep exactly torchvision's boxes, scores and labels, in its order
+    g = torch.Generator().manual_seed(5)
+    model = build_detector("fcos_tiny").eval()
+    model.score_thresh, model.detections_per_img = 0.05, 100
+    sizes = [(40, 40), (20, 20), (10, 10)]
+    outputs = {"cls_logits": [], "bbox_regression": [], "bbox_ctrness": []}
+    anchors = [[], []]
+    for h, w in sizes:
+        n = h * w
+        outputs["cls_logits"].append(torch.randn(2, n, NUM_CLASSES, generator=g) - 1.0)
+        outputs["bbox_regression"].append(torch.rand(2, n, 4, generator=g) * 3)
+        outputs["bbox_ctrness"].append(torch.randn(2, n, 1, generator=g))
+        stride = 160 / h
+        ys, xs = torch.meshgrid(torch.arange(h) * stride, torch.arange(w) * stride, indexing="ij")
+        level = torch.stack([xs, ys, xs + stride, ys + stride], dim=-1).reshape(-1, 4)
+        for a in anchors:
+            a.append(level)
+    ours = model.postprocess_detections(outputs, anchors, [(160, 160), (150, 120)])
+    ref = FCOS.postprocess_detections(model, outputs, anchors, [(160, 160), (150, 120)])
+    for o, r in zip(ours, ref):
+        assert len(o["scores"]) == 100
+        for key in ("boxes", "scores", "labels"):
+            assert torch.equal(o[key], r[key]), key

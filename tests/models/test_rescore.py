@@ -119,6 +119,32 @@ def test_rescorer_rescores_the_best_and_halves_the_rest():
     assert empty["scores"].shape == (0,)
 
 
+def test_rescorer_min_score_looks_only_at_boxes_above_it():
+    rescorer = CandidateRescorer(_Fixed([0.2, 0.6, 0.2, 0, 0, 0]), weight=0.5, min_score=0.4)
+    img = torch.zeros(3, 64, 64)
+    res = _res([[0, 0, 8, 8], [10, 10, 20, 20], [30, 30, 40, 40]], [0.3, 0.9, 0.4], [1, 1, 2])
+    (out,) = rescorer([img], [res])
+    # 0.9 and 0.4 (>= 0.4) looked at: (0.9 + 0.6) / 2, (0.4 + 0.2) / 2; 0.3 is below: 0.3 / 2
+    assert out["scores"].tolist() == pytest.approx([0.15, 0.75, 0.3], abs=1e-5)
+    assert rescorer.candidates(res["scores"]).tolist() == [1, 2]
+    (none,) = CandidateRescorer(_Fixed([0.2, 0.6, 0.2, 0, 0, 0]), weight=0.5, min_score=0.95)([img], [res])
+    assert none["scores"].tolist() == pytest.approx([0.15, 0.45, 0.2], abs=1e-5)
+
+
+def test_rescorer_min_score_keeps_the_boxes_above_a_threshold_exactly():
+    # weight 0.25, threshold 0.442: any min_score <= (0.442 - 0.25) / 0.75 = 0.256 keeps the same boxes >= 0.442,
+    # whatever the classifier says (here: p(class) = the crop's brightness, random frames and scores)
+    torch.manual_seed(3)
+    img = torch.rand(3, 96, 96)
+    xy = torch.randint(0, 80, (40, 2)).float()
+    res = {"boxes": torch.cat([xy, xy + torch.randint(2, 16, (40, 2))], dim=1), "scores": torch.rand(40),
+           "labels": torch.ones(40, dtype=torch.int64)}
+    full = CandidateRescorer(_Fixed([0] * 6, bright=True), weight=0.25, min_score=0.0)([img], [res])[0]["scores"]
+    floor = CandidateRescorer(_Fixed([0] * 6, bright=True), weight=0.25, min_score=0.256)([img], [res])[0]["scores"]
+    assert torch.equal(full >= 0.442, floor >= 0.442)
+    assert torch.equal(full[res["scores"] >= 0.256], floor[res["scores"] >= 0.256])
+
+
 def test_rescorer_object_probability_ignores_the_class():
     # p(background) 0.2: any object 0.8, whatever the label; the class's own probabilities would differ
     rescorer = CandidateRescorer(_Fixed([0.2, 0.1, 0.7, 0, 0, 0]), weight=0.5, probability="object")
@@ -144,6 +170,8 @@ def test_rescorer_errors():
         CandidateRescorer(CandidateClassifier(), weight=-0.1)
     with pytest.raises(ValueError, match="max_candidates"):
         CandidateRescorer(CandidateClassifier(), max_candidates=0)
+    with pytest.raises(ValueError, match="min_score"):
+        CandidateRescorer(CandidateClassifier(), min_score=1.5)
     with pytest.raises(ValueError, match=r"results: expected one dict per image \(1\), got 0"):
         CandidateRescorer(CandidateClassifier())([torch.zeros(3, 8, 8)], [])
     with pytest.raises(ValueError, match="rescorer: expected 'default', None"):
@@ -166,16 +194,55 @@ def test_checkpoint_round_trip(tmp_path):
     torch.manual_seed(0)
     net = CandidateClassifier(RescorerConfig(widths=(4, 8, 8), hidden=8)).eval()
     path = save_rescorer(tmp_path / "r.pt", CandidateRescorer(net, weight=0.3, probability="object",
-                                                              operating_threshold=0.45), meta={"note": "test"})
+                                                              operating_threshold=0.45, min_score=0.15),
+                        meta={"note": "test"})
     r = load_rescorer(path)
     assert r.weight == 0.3 and r.classifier.config == net.config
-    assert r.probability == "object" and r.operating_threshold == 0.45
+    assert r.probability == "object" and r.operating_threshold == 0.45 and r.min_score == 0.15
     x, s = torch.rand(3, 3, 32, 32), torch.rand(3)
     assert torch.allclose(r.classifier(x, s), net(x, s))
     assert load_rescorer(path, weight=0.7).weight == 0.7
     assert isinstance(resolve_rescorer(str(path)), CandidateRescorer)
     with pytest.raises(FileNotFoundError):
         load_rescorer(tmp_path / "missing.pt")
+
+
+def test_auto_is_the_shipped_rescorer_only_with_the_shipped_detector(tmp_path):
+    from maritime_sod.models.checkpoint import default_weights_path
+    from maritime_sod.models.rescore import (auto_rescorer, describe_rescorer, is_shipped_detector,
+                                             rescorer_from_name)
+
+    assert is_shipped_detector(None) and is_shipped_detector(str(default_weights_path()))
+    assert not is_shipped_detector(tmp_path / "mine.pt") and not is_shipped_detector(torch.nn.Linear(1, 1))
+    assert auto_rescorer("auto", None) == "default" and auto_rescorer("auto", tmp_path / "mine.pt") is None
+    assert auto_rescorer(None, None) is None and auto_rescorer("x.pt", tmp_path / "mine.pt") == "x.pt"
+    shipped = rescorer_from_name("auto", None)
+    assert isinstance(shipped, CandidateRescorer) and describe_rescorer("auto", shipped) == "shipped"
+    # the shipped file stores no min_score: the documented default 0.2 (<= 0.256: its threshold's boxes exact)
+    assert shipped.min_score == 0.2 and shipped.weight == 0.25
+    assert rescorer_from_name("auto", str(tmp_path / "mine.pt")) is None
+    assert rescorer_from_name("none", None) is None and describe_rescorer("none", None) == "off"
+    with pytest.raises(FileNotFoundError, match="no such file 'nope.pt' \\(expected auto, none, default or a"):
+        rescorer_from_name("nope.pt", None)
+    with pytest.raises(ValueError, match="'auto' depends on the detector"):
+        resolve_rescorer("auto")
+
+
+def test_assembled_pipelines_turn_the_shipped_rescorer_on_for_the_shipped_detector_only(tmp_path):
+    from maritime_sod.models import build_detector, save_checkpoint
+    from maritime_sod.models.pipeline import build_field_detector
+    from maritime_sod.video import build_video_detector
+
+    tiny_checkpoint = save_checkpoint(tmp_path / "mine.pt", build_detector("fcos_tiny"))
+
+    field = build_field_detector()
+    assert isinstance(field.detector.rescorer, CandidateRescorer)
+    assert field.score_threshold == field.detector.rescorer.operating_threshold
+    assert build_field_detector(rescorer=None).detector.rescorer is None
+    assert build_field_detector(tiny_checkpoint).detector.rescorer is None  # another detector: off
+    video, operating = build_video_detector()
+    assert isinstance(video.rescorer, CandidateRescorer) and operating == video.rescorer.operating_threshold
+    assert build_video_detector(tiny_checkpoint)[0].rescorer is None
 
 
 # ------------------------------------------------------------------------------------------------- labels, mining

@@ -168,3 +168,48 @@ def test_clip_to_windows(float_dtype):
     one = clip_to_windows(boxes, torch.tensor([0, 0, 40, 40]))
     assert one.tolist() == [[0.0, 3.0, 40.0, 40.0], [10.0, 10.0, 20.0, 20.0]]
     assert clip_to_windows(torch.zeros(0, 4), torch.zeros(0, 4)).shape == (0, 4)
+
+
+# ---------------------------------------------------------------------------------------------- batched_nms_topk
+def clustered_candidates(n, seed, clusters=30):
+    """A detector's candidates: `n` jittered copies of `clusters` objects, 5 classes, distinct random scores."""
+    g = torch.Generator().manual_seed(seed)
+    centres = random_boxes(clusters, seed, size=600.0, max_side=30.0)
+    pick = torch.randint(0, clusters, (n,), generator=g)
+    boxes = centres[pick] + torch.randn(n, 4, generator=g) * 2.0
+    boxes[:, 2:] = torch.maximum(boxes[:, 2:], boxes[:, :2] + 0.5)
+    return boxes, torch.rand(n, generator=g), torch.randint(0, 5, (n,), generator=g)
+
+
+@pytest.mark.parametrize("n, k, first", [(3000, 100, 400), (3000, 100, 1), (500, 100, 400), (50, 100, 10),
+                                         (2000, 1, 16), (4000, 300, 400)])
+def test_batched_nms_topk_equals_torchvision_cut_to_k(n, k, first):
+    from maritime_sod.tiling.boxes import batched_nms_topk
+
+    for seed in range(3):
+        boxes, scores, labels = clustered_candidates(n, seed)
+        expected = torchvision.ops.batched_nms(boxes, scores, labels, 0.6)[:k]
+        assert torch.equal(batched_nms_topk(boxes, scores, labels, 0.6, k, first=first), expected)
+
+
+def test_batched_nms_topk_empty_and_errors():
+    from maritime_sod.tiling.boxes import batched_nms_topk
+
+    out = batched_nms_topk(torch.zeros(0, 4), torch.zeros(0), torch.zeros(0, dtype=torch.int64), 0.5, 10)
+    assert out.shape == (0,) and out.dtype == torch.int64
+    # one box per group: all kept whatever they overlap; by decreasing score
+    boxes = torch.tensor([[0.0, 0.0, 10.0, 10.0]] * 3)
+    out = batched_nms_topk(boxes, torch.tensor([0.2, 0.9, 0.5]), torch.tensor([0, 1, 2]), 0.5, 10, first=1)
+    assert out.tolist() == [1, 2, 0]
+    for name, kwargs in (("k", {"k": 0}), ("first", {"k": 3, "first": 0}), ("k", {"k": True})):
+        with pytest.raises(ValueError, match=f"{name}: expected an int >= 1"):
+            batched_nms_topk(boxes, torch.rand(3), torch.zeros(3, dtype=torch.int64), 0.5, **kwargs)
+
+
+def test_batched_nms_topk_on_the_device(device):
+    from maritime_sod.tiling.boxes import batched_nms_topk
+
+    boxes, scores, labels = clustered_candidates(1000, 4)
+    out = batched_nms_topk(boxes.to(device), scores.to(device), labels.to(device), 0.6, 50)
+    assert out.device.type == device.type
+    assert torch.equal(out.cpu(), torchvision.ops.batched_nms(boxes, scores, labels, 0.6)[:50])
