@@ -162,7 +162,7 @@ class FrameSource:
     """
 
     def __init__(self, path: PathLike, every: int = 1, fps: Optional[float] = None, option: str = "source") -> None:
-        from .data.image import IMAGE_EXTENSIONS, load_image
+        from .data.image import IMAGE_EXTENSIONS, load_image, rgb_hwc_to_chw
 
         self.path = Path(path)
         self.every = int(check_int("every", every, 1, what="a positive integer"))
@@ -200,7 +200,7 @@ class FrameSource:
             count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
             self.num_frames = count if count > 0 else None
             cap.release()
-            self._first = torch.from_numpy(np.ascontiguousarray(bgr[..., ::-1])).permute(2, 0, 1).contiguous()
+            self._first = rgb_hwc_to_chw(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
         self.height, self.width = int(self._first.shape[-2]), int(self._first.shape[-1])
 
     def __len__(self) -> int:
@@ -215,7 +215,7 @@ class FrameSource:
                              f"{self.width}x{self.height} (every frame must have the same size)")
 
     def __iter__(self) -> Iterator[VideoFrame]:
-        from .data.image import load_image
+        from .data.image import load_image, rgb_hwc_to_chw
 
         if self.kind == "folder":
             for i in range(0, len(self.files), self.every):
@@ -235,7 +235,7 @@ class FrameSource:
                     ok, bgr = cap.read()
                     if not ok or bgr is None:
                         return
-                    image = torch.from_numpy(np.ascontiguousarray(bgr[..., ::-1])).permute(2, 0, 1).contiguous()
+                    image = rgb_hwc_to_chw(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
                     self._check_size(image, f"frame {number}")
                     yield VideoFrame(number, (number - 1) / self.fps, image)
                 elif not cap.grab():

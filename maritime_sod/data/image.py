@@ -47,7 +47,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["load_image", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "SAMPLE_ROWS", "COLUMN_STRIDE",
+__all__ = ["load_image", "rgb_hwc_to_chw", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "SAMPLE_ROWS", "COLUMN_STRIDE",
            "check_validate", "image_to_uint8_hwc", "save_image", "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
 
 PathLike = Union[str, os.PathLike]
@@ -142,6 +142,14 @@ def _read_raw(path: PathLike) -> np.ndarray:
     return array
 
 
+def rgb_hwc_to_chw(array: np.ndarray) -> Tensor:
+    """``ndarray[H, W, 3]`` uint8 RGB -> ``Tensor[3, H, W]`` uint8 sharing its memory (channels-last strides;
+    copied only when the array itself is not C-contiguous, e.g. a reversed-channel view)."""
+    if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
+        raise ValueError(f"array: expected a uint8 ndarray[H, W, 3], got {_describe(array)}")
+    return torch.from_numpy(np.ascontiguousarray(array)).permute(2, 0, 1)
+
+
 def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
     """Read an image file as ``Tensor[3, H, W]`` RGB: float32 in [0, 1] (default), or uint8.
 
@@ -152,6 +160,10 @@ def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
         dtype: ``torch.float32`` (:func:`to_float_image`) or ``torch.uint8`` (the decoded 8-bit pixels as they
             are; 16-bit files are rounded to 8 bits, :func:`to_uint8_image`). uint8 is a quarter of the memory
             and lets :class:`maritime_sod.models.AltitudeAwareDetector` downscale before converting to float.
+            A colour 8-bit file comes back as a channels-first view of the decoded channels-last pixels (no
+            copy; ``image.unsqueeze(0)`` is ``torch.channels_last``), on which torch's uint8 resize kernels run
+            about 3x faster (:func:`maritime_sod.tiling.scaling.resize_image`); call ``.contiguous()`` for
+            channels-first memory. The values are the same either way.
 
     Raises:
         FileNotFoundError: the file does not exist (the path is in the message).
@@ -165,6 +177,8 @@ def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
         array = cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
     elif array.ndim == 3 and array.shape[2] == 4:
         array = cv2.cvtColor(array, cv2.COLOR_BGRA2RGBA)
+    if dtype == torch.uint8 and array.dtype == np.uint8 and array.ndim == 3 and array.shape[2] == 3:
+        return rgb_hwc_to_chw(array)
     try:
         # a float file (e.g. 32-bit TIFF) is checked value by value: decoding costs far more than the scan
         return to_float_image(array, validate="full") if dtype == torch.float32 else to_uint8_image(array)

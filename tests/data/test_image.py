@@ -8,6 +8,7 @@ from maritime_sod.data.image import (
     image_size,
     image_to_uint8_hwc,
     load_image,
+    rgb_hwc_to_chw,
     save_image,
     to_float_image,
     to_uint8_image,
@@ -157,8 +158,11 @@ def test_load_as_uint8_keeps_the_decoded_pixels(tmp_path):
     a = _rgb(6, 9, seed=2)
     path = save_image(tmp_path / "x.png", a)
     u8 = load_image(path, dtype=torch.uint8)
-    assert u8.dtype == torch.uint8 and u8.shape == (3, 6, 9) and u8.is_contiguous()
+    assert u8.dtype == torch.uint8 and u8.shape == (3, 6, 9)
+    # a view of the decoded channels-last pixels: strides (1, W * 3, 3), no channels-first copy
+    assert u8.stride() == (1, 27, 3) and u8.unsqueeze(0).is_contiguous(memory_format=torch.channels_last)
     assert np.array_equal(u8.permute(1, 2, 0).numpy(), a)
+    assert torch.equal(u8.contiguous(), torch.from_numpy(a).permute(2, 0, 1).contiguous())
     assert torch.equal(u8.float() / 255, load_image(path))
     gray16 = (np.arange(12, dtype=np.uint16).reshape(3, 4) * 5000)
     cv2.imwrite(str(tmp_path / "g16.png"), gray16)
@@ -166,6 +170,18 @@ def test_load_as_uint8_keeps_the_decoded_pixels(tmp_path):
     assert g.shape == (3, 3, 4) and int(g[1, 2, 3]) == round(11 * 5000 / 65535 * 255)
     with pytest.raises(ValueError, match=r"dtype: expected torch.float32 or torch.uint8, got torch.float16"):
         load_image(path, dtype=torch.float16)
+
+
+def test_rgb_hwc_to_chw_shares_memory_and_checks_its_input():
+    a = _rgb(4, 5, seed=3)
+    t = rgb_hwc_to_chw(a)
+    assert t.shape == (3, 4, 5) and t.data_ptr() == a.ctypes.data  # no copy
+    assert int(t[2, 3, 1]) == int(a[3, 1, 2])
+    flipped = a[..., ::-1]  # a reversed-channel view is copied once, then shared
+    assert torch.equal(rgb_hwc_to_chw(flipped), torch.from_numpy(flipped.copy()).permute(2, 0, 1))
+    for bad in (a[..., :2], a.astype(np.uint16), a[:, :, 0]):
+        with pytest.raises(ValueError, match=r"array: expected a uint8 ndarray\[H, W, 3\], got"):
+            rgb_hwc_to_chw(bad)
 
 
 def test_to_uint8_image_conversions_and_errors():

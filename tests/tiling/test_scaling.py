@@ -464,6 +464,17 @@ def test_resize_uint8_matches_float_within_one_level(size):
     assert same is img
 
 
+@pytest.mark.parametrize("size", [(23, 41), (60, 80), (90, 150)])  # shrink, same, grow
+def test_resize_uint8_is_the_same_on_channels_last_memory(size):
+    g = torch.Generator().manual_seed(11)
+    img = (torch.rand(3, 60, 80, generator=g) * 255).round().to(torch.uint8)
+    cl = img.permute(1, 2, 0).contiguous().permute(2, 0, 1)  # as load_image returns a colour file
+    assert not cl.is_contiguous()
+    out, scale = resize_image(cl, size)
+    ref, ref_scale = resize_image(img, size)
+    assert torch.equal(out, ref) and torch.equal(scale, ref_scale)
+
+
 def test_bad_resize_and_boxes():
     img = torch.rand(3, 10, 10)
     with pytest.raises(ValueError, match=r"image: expected a floating-point or uint8 tensor .*int16"):
