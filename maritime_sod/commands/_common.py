@@ -209,7 +209,7 @@ def add_rescorer_arg(p: argparse.ArgumentParser, where: str, threshold: str) -> 
     p.add_argument("--rescorer", default="auto", metavar="auto|none|default|CKPT",
                    help=f"re-score {where} with a candidate classifier (maritime_sod.models.rescore), after the "
                         "zoom verification: 'auto' (the default) the shipped maritime_sod/weights/rescorer.pt "
-                        "with the shipped detector and none with other --weights, 'none' off, 'default' the "
+                        "with the shipped detector (or a byte-identical copy) and none with other --weights, 'none' off, 'default' the "
                         f"shipped one, or a checkpoint of maritime-sod train-rescorer; its calibrated threshold "
                         f"replaces {threshold}")
 

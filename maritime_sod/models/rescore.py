@@ -346,16 +346,23 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
 
 def is_shipped_detector(weights: object) -> bool:
     """Whether `weights` (a detector checkpoint path, None for the shipped one, or a built model) is the shipped
-    detector `maritime_sod/weights/detector.pt`, the one the shipped rescorer was trained on (a built model: False,
-    it cannot be told)."""
+    detector `maritime_sod/weights/detector.pt`, the one the shipped rescorer was trained on: that file, or a
+    byte-identical copy of it (compared only when the sizes match; a fine-tuned or re-saved checkpoint is another
+    detector). A built model: False, it cannot be told."""
+    import filecmp
+
     from .checkpoint import default_weights_path
 
     if weights is None:
         return True
     if not isinstance(weights, (str, Path)):
         return False
+    path, shipped = Path(weights), default_weights_path()
     try:
-        return Path(weights).resolve() == default_weights_path().resolve()
+        if path.resolve() == shipped.resolve():
+            return True
+        return (path.is_file() and path.stat().st_size == shipped.stat().st_size
+                and filecmp.cmp(path, shipped, shallow=False))
     except OSError:
         return False
 

@@ -228,6 +228,25 @@ def test_auto_is_the_shipped_rescorer_only_with_the_shipped_detector(tmp_path):
         resolve_rescorer("auto")
 
 
+def test_a_byte_identical_copy_of_the_shipped_detector_is_the_shipped_detector(tmp_path):
+    import shutil
+
+    from maritime_sod.models.checkpoint import default_weights_path
+    from maritime_sod.models.rescore import auto_rescorer, is_shipped_detector
+
+    copy = tmp_path / "copy.pt"
+    shutil.copyfile(default_weights_path(), copy)
+    assert is_shipped_detector(copy) and auto_rescorer("auto", str(copy)) == "default"
+    # one byte changed (same size): another detector, so no rescorer
+    data = bytearray(copy.read_bytes())
+    data[-1] ^= 0xFF
+    changed = tmp_path / "changed.pt"
+    changed.write_bytes(bytes(data))
+    assert not is_shipped_detector(changed) and auto_rescorer("auto", changed) is None
+    # a folder or a missing file is not the shipped detector either
+    assert not is_shipped_detector(tmp_path) and not is_shipped_detector(tmp_path / "missing.pt")
+
+
 def test_assembled_pipelines_turn_the_shipped_rescorer_on_for_the_shipped_detector_only(tmp_path):
     from maritime_sod.models import build_detector, save_checkpoint
     from maritime_sod.models.pipeline import build_field_detector
