@@ -395,11 +395,16 @@ def check_rescorer_name(value: Optional[str]) -> None:
                                 "maritime-sod train-rescorer)")
 
 
+#: `describe_rescorer`'s record of "auto" with a detector other than the shipped one
+AUTO_OFF = "off (auto: the detector is not the shipped one)"
+
+
 def describe_rescorer(value: Optional[str], rescorer: Optional[CandidateRescorer]) -> str:
-    """What a command-line `value` turned on, for run records and summaries: "off", "shipped" (the shipped
-    rescorer, by "auto" or "default") or the checkpoint path."""
+    """What a command-line `value` turned on, for run records and summaries: "off" ("off (auto: ...)" when "auto"
+    turned it off because the detector is not the shipped one), "shipped" (the shipped rescorer, by "auto" or
+    "default") or the checkpoint path."""
     if rescorer is None:
-        return "off"
+        return AUTO_OFF if value == "auto" else "off"
     return "shipped" if value in ("auto", "default") else str(value)
 
 

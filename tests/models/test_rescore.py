@@ -221,6 +221,8 @@ def test_auto_is_the_shipped_rescorer_only_with_the_shipped_detector(tmp_path):
     # the shipped file stores no min_score: the documented default 0.2 (<= 0.256: its threshold's boxes exact)
     assert shipped.min_score == 0.2 and shipped.weight == 0.25
     assert rescorer_from_name("auto", str(tmp_path / "mine.pt")) is None
+    # the record says why "auto" is off with another detector
+    assert describe_rescorer("auto", None) == "off (auto: the detector is not the shipped one)"
     assert rescorer_from_name("none", None) is None and describe_rescorer("none", None) == "off"
     with pytest.raises(FileNotFoundError, match="no such file 'nope.pt' \\(expected auto, none, default or a"):
         rescorer_from_name("nope.pt", None)
