@@ -161,17 +161,17 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None,
             d_iou = dss_iou([image], metas=[meta])[0]
             scales = first_look_scales([(h, w)], dss_iou.target_sizes([image], metas=[meta]))
             d_ver = verifier(model, prepare_images([image], model_device(model)), [d_iou], first_scales=scales)[0]
-            last = {VERIFY_ROW: d_ver}
-            if rescorer is not None:
-                last = {RESCORE_ROW: rescorer([image], [d_ver])[0]}
-            shown = field.postprocess(list(last.values())[0])
+            # the pipeline's last stage: the rescorer's row where it is on, else the verified row itself
+            last = rescorer([image], [d_ver])[0] if rescorer is not None else d_ver
+            rescored = [(RESCORE_ROW, last)] if rescorer is not None else []
+            shown = field.postprocess(last)
             for key, p in (("sliced", sliced), ("sliced + full_image_pass", sliced_full),
                            ("sliced + full_image_pass + fragments", sliced_frag),
                            ("sliced + full_image_pass + fragments + size_prior", gated(sliced_frag)),
                            ("dss_v2", d), ("dss_v2 + fragments", d_frag),
                            ("dss_v2 + fragments + size_prior", d_prior),
                            ("dss_v2 + fragments + size_prior + fitted tiles", d_fit), (IOU_ROW, d_iou),
-                           (VERIFY_ROW, d_ver), *last.items(), ("detect defaults", shown)):
+                           (VERIFY_ROW, d_ver), *rescored, ("detect defaults", shown)):
                 rows[key].append({"image_id": image_id, **{k: v.cpu() for k, v in p.items()
                                                             if k in ("boxes", "scores", "labels")}})
     seconds = time.perf_counter() - t0

@@ -308,8 +308,8 @@ def add_rescorer_arg(p: argparse.ArgumentParser, rows: str) -> None:
     `rescorer_from_args`)."""
     p.add_argument("--rescorer", default="auto", metavar="auto|none|default|CKPT",
                    help=f"re-score the candidates of {rows} with a candidate classifier, as maritime-sod detect "
-                        "does: 'auto' (the default) the shipped one with the shipped detector and none with other "
-                        "--weights, 'none' off, 'default' the shipped one, or a checkpoint of maritime-sod "
+                        "does: 'auto' (the default) the shipped one with the shipped detector (or a byte-identical copy) "
+                        "and none with other --weights, 'none' off, 'default' the shipped one, or a checkpoint of maritime-sod "
                         "train-rescorer")
 
 

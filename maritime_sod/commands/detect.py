@@ -269,7 +269,7 @@ class DetectPipeline:
         from ..models import AltitudeAwareDetector
 
         self.field = field_detector
-        #: what `--rescorer` turned on ("off", "shipped" or a path; `_common.rescorer_label`)
+        #: what `--rescorer` turned on (`maritime_sod.models.rescore.describe_rescorer`)
         self.rescorer = "off"
         self.threshold = float(threshold)
         self.threshold_source = threshold_source

@@ -42,7 +42,7 @@ from torch import Tensor, nn
 
 from ..classes import NUM_CLASSES
 from ..data.image import to_float_image
-from ..tiling.boxes import check_boxes
+from ..tiling.boxes import check_boxes, top_score_indices
 from ..validation import check_choice, check_fraction, check_int, check_number
 from .factory import DetectorConfig
 from .verify import zoom_windows
@@ -264,8 +264,7 @@ class CandidateRescorer(nn.Module):
     def candidates(self, scores: Tensor) -> Tensor:
         """LongTensor[K]: indices of the boxes looked at (score >= `min_score`, the `max_candidates` best, by
         descending score; ties in order of appearance)."""
-        order = torch.sort(scores, descending=True, stable=True)[1][:self.max_candidates]
-        return order[scores[order] >= self.min_score]
+        return top_score_indices(scores, self.max_candidates, self.min_score)
 
     def probabilities(self, images: Sequence[Tensor], boxes: Sequence[Tensor]) -> List[Tensor]:
         """The classifier's probabilities (Tensor[K_i, C]) for `boxes[i]` (Tensor[K_i, 4]) of `images[i]`."""
@@ -339,8 +338,8 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
     classifier.load_state_dict(blob["state_dict"])
     classifier.to(torch.device("cpu") if device is None else torch.device(device)).eval()
     options = {"weight": float(blob.get("weight", 0.5)), "probability": blob.get("probability", "class"),
-               "operating_threshold": blob.get("operating_threshold"), "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)),
-               **overrides}
+               "operating_threshold": blob.get("operating_threshold"),
+               "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)), **overrides}
     return CandidateRescorer(classifier, **options)
 
 

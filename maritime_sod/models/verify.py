@@ -42,6 +42,7 @@ import torch
 from torch import Tensor
 
 from ..data.image import to_float_image
+from ..tiling.boxes import top_score_indices
 from ..tiling.scaling import resize_image
 from ..validation import check_choice, check_fraction, check_int, check_number
 from .core import Detections, run_model, size_scale
@@ -203,8 +204,7 @@ class ZoomVerifier:
     def candidates(self, scores: Tensor) -> Tensor:
         """LongTensor[K]: indices of the boxes looked at again (score >= `min_score`, the `max_candidates` best,
         by descending score; ties in order of appearance)."""
-        order = torch.sort(scores, descending=True, stable=True)[1][:self.max_candidates]
-        return order[scores[order] >= self.min_score]
+        return top_score_indices(scores, self.max_candidates, self.min_score)
 
     def crops(self, image: Tensor, windows: Tensor) -> Tuple[List[Tensor], Tensor]:
         """The window pixels of one frame, each resized by `min(magnify, window / longer side)` (with the default

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from ..registry import Registry
+from ..validation import check_int
 
 __all__ = [
     "box_area",
@@ -38,6 +39,7 @@ __all__ = [
     "xywh_to_xyxy",
     "xyxy_to_xywh",
     "batched_nms_topk",
+    "top_score_indices",
     "BOX_METRICS",
 ]
 
@@ -207,10 +209,8 @@ def batched_nms_topk(boxes: Tensor, scores: Tensor, idxs: Tensor, iou_threshold:
     """
     from torchvision.ops import batched_nms
 
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-        raise ValueError(f"k: expected an int >= 1, got {k!r}")
-    if isinstance(first, bool) or not isinstance(first, int) or first < 1:
-        raise ValueError(f"first: expected an int >= 1, got {first!r}")
+    check_int("k", k, minimum=1)
+    check_int("first", first, minimum=1)
     m = first
     while m < scores.numel():
         top = scores.topk(m).indices
@@ -219,6 +219,23 @@ def batched_nms_topk(boxes: Tensor, scores: Tensor, idxs: Tensor, iou_threshold:
             return top[keep[:k]]
         m *= 4
     return batched_nms(boxes, scores, idxs, iou_threshold)[:k]
+
+
+def top_score_indices(scores: Tensor, k: int, min_score: float = 0.0) -> Tensor:
+    """Indices of the `k` best scores that are at least `min_score`, by descending score (ties in order of
+    appearance): the boxes a second stage looks at (`ZoomVerifier`, `CandidateRescorer`).
+
+    Args:
+        scores (Tensor[N]): any device.
+        k: at most this many (>= 1).
+        min_score: scores below it are never picked.
+
+    Returns:
+        LongTensor[min(k, N')] on the scores' device, N' the scores >= `min_score` (empty for N = 0).
+    """
+    check_int("k", k, minimum=1)
+    order = torch.sort(scores, descending=True, stable=True)[1][:k]
+    return order[scores[order] >= min_score]
 
 
 def clip_boxes(boxes: Tensor, height: int, width: int) -> Tensor:

@@ -29,3 +29,21 @@ def test_zoom_magnify_reaches_the_verification_row_and_the_json(tmp_path, monkey
     assert detector_levers.main(["--seeds", "7", "--zoom-magnify", "1.25", "--out", str(out)]) == 0
     assert seen == [("7.json", 1.25, "higher")]
     assert json.loads(out.read_text())["zoom_magnify"] == 1.25
+
+
+def test_levers_of_other_weights_have_no_rescorer_row_and_each_frame_once(tmp_path):
+    # an untrained checkpoint is not the shipped detector: no rescorer row, and the verified row is the last
+    # stage; the verification keeps every box, so it holds exactly the boxes of the row before it (a frame's
+    # boxes counted twice would double them)
+    import torch
+
+    from maritime_sod.data.synthetic import generate_dataset
+    from maritime_sod.models import build_detector, save_checkpoint
+
+    ann = generate_dataset(tmp_path / "quick", recipe="quick", seed=3, num_images=2)
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "tiny.pt", build_detector("fcos_tiny").eval())
+    rows = detector_levers.run_levers(ckpt, ann)["rows"]
+    assert detector_levers.RESCORE_ROW not in rows
+    assert list(rows)[-2:] == [detector_levers.VERIFY_ROW, "detect defaults"]
+    assert rows[detector_levers.VERIFY_ROW]["boxes"] == rows[detector_levers.IOU_ROW]["boxes"] > 0

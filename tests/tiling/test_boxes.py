@@ -213,3 +213,18 @@ def test_batched_nms_topk_on_the_device(device):
     out = batched_nms_topk(boxes.to(device), scores.to(device), labels.to(device), 0.6, 50)
     assert out.device.type == device.type
     assert torch.equal(out.cpu(), torchvision.ops.batched_nms(boxes, scores, labels, 0.6)[:50])
+
+
+def test_top_score_indices_by_hand(device):
+    from maritime_sod.tiling.boxes import top_score_indices
+
+    scores = torch.tensor([0.3, 0.9, 0.5, 0.9, 0.1], device=device)
+    # by descending score, the tie (0.9 at 1 and 3) in order of appearance
+    assert top_score_indices(scores, 10).tolist() == [1, 3, 2, 0, 4]
+    assert top_score_indices(scores, 3).tolist() == [1, 3, 2]
+    assert top_score_indices(scores, 10, min_score=0.3).tolist() == [1, 3, 2, 0]  # 0.3 is kept, 0.1 is not
+    assert top_score_indices(scores, 2, min_score=0.95).tolist() == []
+    out = top_score_indices(scores.new_zeros(0), 5)
+    assert out.shape == (0,) and out.dtype == torch.int64 and out.device.type == device.type
+    with pytest.raises(ValueError, match="k: expected an int >= 1"):
+        top_score_indices(scores, 0)
