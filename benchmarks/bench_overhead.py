@@ -22,7 +22,8 @@ one process so that background load hits them alike:
 `ratio_naive` in the JSON is the naive time over each SlicedDetector variant's at K = 100.
 
 Also timed (``conversions`` in the JSON): ``resize_image`` of the 3840x2160 frame to 2304x1296 (a DSS size) in
-float32 and in uint8, and ``to_float_image`` of the uint8 frame.
+float32, in uint8 (channels-first memory) and in uint8 as ``load_image`` returns a colour file (a channels-first
+view of channels-last memory), and ``to_float_image`` of the uint8 frame.
 
 Run: ``python -m benchmarks.bench_overhead [--k 20 100 300] [--device cpu] [--repeat 15] [--naive-repeat 3]
 [--threads N]``. Other CPU jobs on the machine inflate every figure: check the load averages stored in the JSON.
@@ -321,8 +322,12 @@ def time_conversions(device: torch.device, repeat: int) -> Dict[str, float]:
     g = torch.Generator().manual_seed(1)
     image_u8 = (torch.rand(3, HEIGHT, WIDTH, generator=g) * 255).to(torch.uint8).to(device)
     image_f = to_float_image(image_u8)
+    # the memory `load_image(dtype=uint8)` and the video reader give a colour frame: a channels-first view of the
+    # decoded channels-last pixels (`maritime_sod.data.image.rgb_hwc_to_chw`)
+    image_cl = image_u8.permute(1, 2, 0).contiguous().permute(2, 0, 1)
     jobs = {"resize_float32": lambda: resize_image(image_f, (1296, 2304)),
             "resize_uint8": lambda: resize_image(image_u8, (1296, 2304)),
+            "resize_uint8_channels_last": lambda: resize_image(image_cl, (1296, 2304)),
             "to_float_image_uint8": lambda: to_float_image(image_u8)}
     return {name: round(1000 * median_seconds(job, device, repeat, warmup=1), 1) for name, job in jobs.items()}
 

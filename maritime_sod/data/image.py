@@ -162,7 +162,7 @@ def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
             and lets :class:`maritime_sod.models.AltitudeAwareDetector` downscale before converting to float.
             A colour 8-bit file comes back as a channels-first view of the decoded channels-last pixels (no
             copy; ``image.unsqueeze(0)`` is ``torch.channels_last``), on which torch's uint8 resize kernels run
-            about 3x faster (:func:`maritime_sod.tiling.scaling.resize_image`); call ``.contiguous()`` for
+            about 1.5x faster (`python -m benchmarks.bench_overhead`'s conversions) (:func:`maritime_sod.tiling.scaling.resize_image`); call ``.contiguous()`` for
             channels-first memory. The values are the same either way.
 
     Raises:

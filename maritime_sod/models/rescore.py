@@ -61,7 +61,7 @@ RESCORER_FORMAT = "maritime_sod.rescorer"
 RESCORER_NAMES = ("auto", "none", "default")
 #: `CandidateRescorer(min_score=...)` by default (and of checkpoints that store none): with the shipped weight
 #: 0.25 and threshold 0.442 the boxes above the threshold are those of 0 exactly (up to 0.256 they would be), at
-#: about a fifth of the crops (13 of 70 per frame on validation frames). Chosen on the validation frames and flights
+#: a fraction of the crops where boxes go down to 0.1 (tracking). Chosen on the validation frames and flights
 #: against 0 and 0.1 (`maritime_sod/weights/README.md`, "The rescorer by default").
 DEFAULT_MIN_SCORE = 0.2
 _VERSION = 1

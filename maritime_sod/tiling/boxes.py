@@ -191,9 +191,8 @@ def batched_nms_topk(boxes: Tensor, scores: Tensor, idxs: Tensor, iou_threshold:
 
     Greedy NMS decides each box from the higher-scoring boxes of its group alone, so the boxes kept among the `m`
     best are exactly the full run's kept boxes among them; once there are `k`, they are its first `k`. A
-    detector's candidates (thousands, most of them overlapping their neighbours) need a few hundred: on the
-    benchmarks' flight frames the 100th kept box ranks 290-470 by score among up to 4,000, and the NMS costs a
-    few ms instead of up to 40 ms per input. Boxes of exactly equal score at the cut may be ordered otherwise
+    detector's candidates (thousands, most of them overlapping their neighbours) usually need a few hundred,
+    so the NMS runs on those instead of on all. Boxes of exactly equal score at the cut may be ordered otherwise
     than in the full run (torchvision's order among equal scores is not specified either).
 
     Args:

@@ -613,7 +613,7 @@ def resize_image(image: Tensor, size: Sequence[int]) -> Tuple[Tensor, Tensor]:
     Args:
         image (Tensor[C, H, W] or Tensor[B, C, H, W]): floating-point image(s), e.g. in [0, 1], or uint8
             image(s). uint8 is resized by torch's uint8 kernels on CPU (several times faster than float32 there,
-            so downscale before converting; about 3x faster again on channels-last memory, as
+            so downscale before converting; about 1.5x faster again on channels-last memory, as
             ``maritime_sod.data.image.load_image`` returns it, with the same result) and through float32
             elsewhere; the result is uint8, within 1 of the rounded float result. Other integer dtypes are refused (convert with
             ``maritime_sod.data.image.to_float_image``).
