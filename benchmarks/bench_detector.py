@@ -4,7 +4,8 @@
   ``torch.inference_mode``, divided by the batch size; the model is the shipped checkpoint
   (``maritime_sod/weights/detector.pt``) when present, else a randomly initialised ``--preset`` (with
   ``score_thresh`` raised to 0.3 so that the untrained model's post-processing does not dominate).
-* ``sliced``: one :class:`maritime_sod.models.SlicedDetector` call (640 tiles, 20 % overlap, batch 8) on a
+* ``sliced``: one :class:`maritime_sod.models.SlicedDetector` call (640 tiles, 20 % overlap, its default tiles
+  per call for the device, ``maritime_sod.models.core.windows_per_call``: 2 on a CPU, 8 on a GPU) on a
   3840 x 2160 image (a synthetic scene when the renderer is available, else a smooth random image); the
   model's forward calls are timed inside the call by a wrapper module, and ``outside_share`` is the part of the
   call spent elsewhere (tiling, shifting, clipping, merging; target <= 5 %).
@@ -36,6 +37,7 @@ from torch import nn
 
 from benchmarks._common import median_seconds
 from maritime_sod.models import SlicedDetector, build_detector, default_weights_path, load_detector
+from maritime_sod.models.core import windows_per_call
 from maritime_sod.outputs import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_detector.json"
@@ -157,7 +159,7 @@ def run(device_name: str, preset: str, weights: str, repeat: int, batches=None) 
     del contiguous
     image, what = _test_image(device)
     timed = TimedModel(model)
-    sliced = SlicedDetector(timed, tile_size=640, overlap=0.2, batch_size=8)
+    sliced = SlicedDetector(timed, tile_size=640, overlap=0.2)  # the default tiles per call for the device
     with torch.inference_mode():
         sliced([image])  # warm-up
         totals, shares, inside = [], [], []
@@ -173,7 +175,7 @@ def run(device_name: str, preset: str, weights: str, repeat: int, batches=None) 
             shares.append(1.0 - timed.seconds / total)
     res["sliced"] = {
         "image": f"3840x2160, {what}",
-        "tiles": 32, "forward_calls": timed.calls, "detections": int(out[0]["boxes"].shape[0]),
+        "tiles": 32, "batch_size": windows_per_call(None, (640, 640), device), "forward_calls": timed.calls, "detections": int(out[0]["boxes"].shape[0]),
         "total_ms": round(1000 * statistics.median(totals), 1),
         "model_forward_ms": round(1000 * statistics.median(inside), 1),
         "outside_share": round(statistics.median(shares), 4),
@@ -199,7 +201,9 @@ def main(argv=None) -> int:
     devices = [args.device] if args.device else (["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
     report = {
         "command": "python -m benchmarks.bench_detector" + (f" --device {args.device}" if args.device else "")
-                   + (f" --threads {args.threads}" if args.threads else ""),
+                   + (f" --threads {args.threads}" if args.threads else "")
+                   + (f" --repeat {args.repeat}" if args.repeat != 10 else "")
+                   + (" --batches " + " ".join(map(str, args.batches)) if args.batches else ""),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                     "torch": torch.__version__, "loadavg_before": [round(x, 2) for x in os.getloadavg()]},
         "results": [run(d, args.preset, args.weights, args.repeat, args.batches) for d in devices],
@@ -210,7 +214,7 @@ def main(argv=None) -> int:
         s = r["sliced"]
         print(f"{r['device']}: {r['ms_per_tile_batch1']} ms/tile (batch 1), {r['ms_per_tile_batch8']} ms/tile "
               f"(batch 8), {r['ms_per_tile_batch1_contiguous_format']} ms/tile at batch 1 without channels_last; "
-              f"sliced 3840x2160: {s['total_ms']} ms total, {s['model_forward_ms']} ms in forward, "
+              f"sliced 3840x2160 ({s['batch_size']} tiles per call): {s['total_ms']} ms total, {s['model_forward_ms']} ms in forward, "
               f"outside share {100 * s['outside_share']:.1f} %  [{r['model']}]")
         b = r.get("batched")
         if b:

@@ -667,8 +667,8 @@ def default_out_dir(given: Optional[str], quick: bool, camera: str, seed: int,
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    from benchmarks.fps_vs_map import (add_rescorer_arg, add_verify_args, check_verify_args, rescorer_from_args,
-                                       verifier_from_args)
+    from benchmarks.fps_vs_map import (add_rescorer_arg, add_verify_args, check_verify_args, describe_batch_size,
+                                       rescorer_from_args, verifier_from_args)
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
@@ -774,6 +774,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "zoom_take_box": None if args.no_verify else args.zoom_take_box,
         "max_tile_side": args.max_tile_side,
         "rescorer": describe_rescorer(args.rescorer, rescorer),
+        "batch_size": describe_batch_size(None, device),
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},
         "descent": descent, "sweep": sweep,
         "targets": check_targets(descent, sweep),

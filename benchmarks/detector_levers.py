@@ -108,20 +108,16 @@ def run_levers(weights: Path, ann: Path, limit: Optional[int] = None,
         threshold = rescorer.operating_threshold
     merge = dict(merge="nms", match_metric="iou", match_threshold=0.5)
     # one model run per frame: the tiles' and the full-frame pass's boxes with their windows, unmerged
-    raw = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, full_image_pass=True, fragments=False,
-                         **merge)
+    raw = SlicedDetector(model, tile_size=640, overlap=0.2, full_image_pass=True, fragments=False, **merge)
     spec = MergeSpec(**merge)  # the merge of `raw`, replayed on its unmerged boxes
-    dss = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, fragments=False,
-                                               **merge), policy="dss_v2", size_prior=None,
-                                verifier=None)
-    dss_frag = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, **merge),
+    dss = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, fragments=False, **merge),
+                                policy="dss_v2", size_prior=None, verifier=None)
+    dss_frag = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, **merge),
                                      policy="dss_v2", size_prior=None, verifier=None)
-    dss_fit = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8,
-                                                   max_stretch=DEFAULT_MAX_STRETCH, **merge), policy="dss_v2",
-                                    verifier=None)
+    dss_fit = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, max_stretch=DEFAULT_MAX_STRETCH,
+                                                   **merge), policy="dss_v2", verifier=None)
     # the last lever: `detect`'s merge threshold (DEFAULT_MERGE_IOU, chosen on validation frames) for the 0.5 above
-    dss_iou = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8,
-                                                   max_stretch=DEFAULT_MAX_STRETCH,
+    dss_iou = AltitudeAwareDetector(SlicedDetector(model, tile_size=640, overlap=0.2, max_stretch=DEFAULT_MAX_STRETCH,
                                                    **dict(merge, match_threshold=DEFAULT_MERGE_IOU)), policy="dss_v2",
                                     verifier=None)
     # and the pipeline's last stage, the zoom verification of `detect` (the defaults), on the row above's boxes

@@ -193,8 +193,9 @@ def ensure_test_set(full: bool = False) -> tuple[Path, Path]:
 def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.device, camera_override=None,
                  merge: Optional[Dict[str, object]] = None, max_stretch: Optional[float] = None,
                  verify: object = True, max_tile_side: Optional[int] = None,
-                 rescorer: object = None) -> List[Setup]:
-    """The benchmark rows, all sharing one detector. `max_stretch`, `max_tile_side`: the tile fitting of the DSS
+                 rescorer: object = None, batch_size: Optional[int] = None) -> List[Setup]:
+    """The benchmark rows, all sharing one detector. `batch_size`: tiles per model call of the tiled rows (None:
+    the pipelines' default, `maritime_sod.models.core.windows_per_call`, as `maritime-sod detect`). `max_stretch`, `max_tile_side`: the tile fitting of the DSS
     and two-stage rows (`SlicedDetector(max_stretch=..., max_tile_side=...)`, resolved as `maritime-sod detect`
     resolves them, `maritime_sod.models.pipeline.tiling_options`: by default `STRETCH`). `verify`: the
     zoom verification of the DSS and two-stage rows (True: the pipelines' default, False: none, or a
@@ -208,11 +209,11 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
     merge = dict(DEFAULT_MERGE if merge is None else merge)
     # the DSS and two-stage rows cut their scaled frames as `maritime-sod detect` does (tiling_options)
-    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8,
+    sliced = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=batch_size,
                             **tiling_options(max_stretch, max_tile_side), **merge)
     # the SAHI row: the common tools' fixed grid + the full-frame pass (on by default in the tools the thesis
     # measured); the DSS rows' frames are mostly a few tiles, where the extra pass costs more than it finds
-    sahi = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=8, full_image_pass=True,
+    sahi = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=batch_size, full_image_pass=True,
                           max_stretch=0.0, **merge)
     whole = SlicedDetector(detector, tile_size=TILE, overlap=OVERLAP, batch_size=1, **merge)
 
@@ -258,6 +259,25 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
         else:
             raise ValueError(f"--rows: expected names from {ALL_ROWS}, got {name!r}")
     return out
+
+
+def add_batch_size_arg(p: argparse.ArgumentParser) -> None:
+    """`--batch-size N`: tiles per model call of the tiled rows (this benchmark and `benchmarks.descent`)."""
+    from maritime_sod.commands._common import positive_int
+
+    p.add_argument("--batch-size", type=positive_int, default=None, metavar="N",
+                   help="tiles per model call of the tiled rows (default: the pipelines' choice for the device, "
+                        "maritime_sod.models.core.windows_per_call, as maritime-sod detect: on a CPU as many as "
+                        "fit in two 640 x 640 tiles, on a GPU 8)")
+
+
+def describe_batch_size(batch_size: Optional[int], device: torch.device) -> str:
+    """The results' record of `--batch-size`: the number, or what the default chose for 640 px tiles."""
+    from maritime_sod.models.core import windows_per_call
+
+    if batch_size is not None:
+        return str(batch_size)
+    return f"auto ({windows_per_call(None, (TILE, TILE), device)} per call of {TILE} px tiles on {device.type})"
 
 
 def row_verifier(verify: object) -> object:
@@ -412,7 +432,8 @@ def run_benchmark(args: argparse.Namespace) -> dict:
     setups = build_setups(detector, args.rows, device, camera_override, merge,
                           max_stretch=getattr(args, "max_stretch", None), verify=verifier_from_args(args),
                           max_tile_side=getattr(args, "max_tile_side", None),
-                          rescorer=getattr(args, "rescorer_module", None))
+                          rescorer=getattr(args, "rescorer_module", None),
+                          batch_size=getattr(args, "batch_size", None))
 
     preds: Dict[str, list] = {s.name: [] for s in setups}
     times: Dict[str, List[float]] = {s.name: [] for s in setups}
@@ -509,6 +530,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         "device": str(device),
         "merge": merge_desc(args),
         **tiling_options(getattr(args, "max_stretch", None), getattr(args, "max_tile_side", None)),
+        "batch_size": describe_batch_size(getattr(args, "batch_size", None), device),
         "zoom_verification": not getattr(args, "no_verify", False),
         "rescorer": describe_rescorer(getattr(args, "rescorer", None), getattr(args, "rescorer_module", None)),
         "zoom_magnify": getattr(args, "zoom_magnify", 1.0),
@@ -696,6 +718,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                         "excludes --max-stretch)")
     add_verify_args(p, "the DSS and two-stage rows")
     add_rescorer_arg(p, "the DSS and two-stage rows")
+    add_batch_size_arg(p)
     p.add_argument("--out-dir", default=None,
                    help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "
                         "--coco runs/fps_vs_map_<annotation file stem> under the current directory, so a run on "

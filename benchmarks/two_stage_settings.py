@@ -39,7 +39,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     model, _ = load_checkpoint(args.weights or default_weights_path())
     model.score_thresh = 0.05
-    sliced = SlicedDetector(model, tile_size=640, overlap=0.2, batch_size=8, max_stretch=DEFAULT_MAX_STRETCH,
+    sliced = SlicedDetector(model, tile_size=640, overlap=0.2, max_stretch=DEFAULT_MAX_STRETCH,
                             merge="nms", match_metric="iou", match_threshold=DEFAULT_MERGE_IOU)
     setups = {"dss_v2": AltitudeAwareDetector(sliced, policy="dss_v2")}
     for crop, rois in SETTINGS:

@@ -316,7 +316,7 @@ def resolve_video_camera(camera: Union[str, Camera, None], width: int, height: i
 def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_v2",
                          camera: Union[str, Camera, None] = None, device: Optional[Union[str, torch.device]] = None,
                          low_threshold: float = DEFAULT_LOW_THRESHOLD, tile_size: int = 640, overlap: float = 0.2,
-                         batch_size: int = 8, max_stretch: Optional[float] = None,
+                         batch_size: Optional[int] = None, max_stretch: Optional[float] = None,
                          verifier: Any = "default", max_tile_side: Optional[int] = None,
                          rescorer: Any = "auto") -> Tuple[torch.nn.Module, float]:
     """The detector of `maritime-sod track` and its operating threshold.
@@ -324,7 +324,8 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
     tiles, 20 % overlap, fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`), or
     the fewest tiles of at most `max_tile_side` px when it is given: `maritime_sod.models.pipeline.tiling_options`),
-    NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`, the candidate
+    tiles per model call chosen for the device unless `batch_size` is given
+    (`maritime_sod.models.core.windows_per_call`), NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`, the candidate
     classifier's re-scoring (`maritime_sod.models.rescore`; "auto", the default: the shipped rescorer when
     `weights` is the shipped detector, else none; None: off), class-agnostic merging
     (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's

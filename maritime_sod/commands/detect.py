@@ -145,7 +145,10 @@ def register(subparsers) -> argparse.ArgumentParser:
                         "in pixels of --tile-size kept: a frame that fits is one detector input and no overlap is "
                         "computed twice (faster on a CPU, a little less accurate: README, 'Covering tiles'; N >= "
                         "--tile-size; excludes --max-stretch)")
-    p.add_argument("--batch-size", type=positive_int, default=8, help="tiles per forward pass")
+    p.add_argument("--batch-size", type=positive_int, default=None,
+                   help="tiles per forward pass (default: chosen for the device, "
+                        "maritime_sod.models.core.windows_per_call: on a CPU as many as fit in two 640 x 640 tiles, "
+                        "which is faster there than larger calls; on a GPU 8)")
     p.add_argument("--merge", default="nms", choices=names("merge method"),
                    help="merging of tile predictions (default nms: best AP with the shipped weights)")
     p.add_argument("--match-metric", default=None, choices=names("box metric"),

@@ -46,12 +46,13 @@ from ..tiling.fragments import FragmentFilter
 from ..tiling.grid import check_tile_count, iter_tile_views, overlap_pixels, planned_tile_size, shift_boxes
 from ..tiling.merge import MERGE_METHODS, candidate_pairs, merge_predictions, restrict_pairs, takes_pairs
 from ..tiling.scaling import resize_image, unscale_boxes
-from ..validation import check_fraction, is_int
+from ..validation import check_fraction, check_int, is_int
 
 __all__ = [
     "ImagesLike", "model_device", "image_list", "prepare_images", "images_for_resize", "image_sizes",
     "Detections", "MergeSpec", "run_model", "flatten_outputs", "to_frames", "detect_windows", "detect_tiles",
     "detect_resized", "scaled_input_caps", "INPUT_CAPS", "iter_window_batches", "merge_per_image", "rescale",
+    "CPU_BATCH_PIXELS", "ACCELERATOR_BATCH_SIZE", "windows_per_call",
     "size_scale", "unscale_results",
     "apply_size_prior", "resolve_policy", "resolve_camera_arg", "resolve_size_prior", "LazyFrames", "StageTimer",
 ]
@@ -246,6 +247,33 @@ class MergeSpec:
                                  validate=False, pairs=pairs)
 
 
+#: On a CPU, the pixels of the windows (tiles, crops, the full-frame pass) one model call gets when the caller
+#: leaves the batch size to the core (`batch_size=None`): two 640 x 640 tiles. A call of many tiles is slower per
+#: pixel there, because each layer's activations of the whole batch no longer stay in the caches: on this project's
+#: 2-core CPU a 4K frame's 32 tiles run about 1.5x faster through the model in calls of one or two tiles than of
+#: eight (`python -m benchmarks.bench_detector --batches 8 2 1`, README "Speed").
+CPU_BATCH_PIXELS = 2 * 640 * 640
+#: Windows per model call on a GPU or another accelerator when the caller leaves it to the core.
+ACCELERATOR_BATCH_SIZE = 8
+
+
+def windows_per_call(batch_size: Optional[int], window: Tuple[int, int], device: Union[str, torch.device]) -> int:
+    """How many windows of `window` = (h, w) pixels go into one model call.
+
+    Args:
+        batch_size: the caller's number (returned as it is), or None: on a CPU as many as fit in
+            `CPU_BATCH_PIXELS` (at least one), on any other device `ACCELERATOR_BATCH_SIZE`.
+        window: (h, w) of the windows, positive.
+        device: where the model runs.
+    """
+    if batch_size is not None:
+        return check_int("batch_size", batch_size, minimum=1, what="None or a positive int")
+    if torch.device(device).type != "cpu":
+        return ACCELERATOR_BATCH_SIZE
+    h, w = (check_int("window", int(v), minimum=1) for v in window)
+    return max(1, CPU_BATCH_PIXELS // (h * w))
+
+
 def run_model(model: Callable[[List[Tensor]], List[Mapping[str, Tensor]]], inputs: Sequence[Tensor]) -> Detections:
     """One model call on a list of inputs -> their boxes, flat, with the index of the input of each box.
 
@@ -310,10 +338,10 @@ def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, i
 
 
 def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
-                 overlap: Union[float, int] = 0.2, batch_size: int = 8, max_stretch: float = 0.0,
+                 overlap: Union[float, int] = 0.2, batch_size: Optional[int] = None, max_stretch: float = 0.0,
                  max_tile_side: Optional[int] = None) -> Detections:
     """The model on the tiles of `images` (`maritime_sod.tiling.grid.iter_tile_views`: zero-copy views, batches
-    of `batch_size` tiles across images; the model normalises and batches its inputs anyway, so a gather into a
+    of `batch_size` tiles across images, None: `windows_per_call` of each tile size; the model normalises and batches its inputs anyway, so a gather into a
     tile tensor first would only add a copy of every pixel). Each frame is cut with the tile size of
     `maritime_sod.tiling.grid.planned_tile_size`: `tile_size`, or with `max_stretch` > 0 tiles up to that share
     larger where that saves a row or column (`fit_tile_size`), or with `max_tile_side` the fewest tiles of at most
@@ -337,7 +365,7 @@ def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int
         index = None if len(members) == len(images) else torch.tensor(members, dtype=torch.int64, device=device)
         with scaled_input_caps(model, th * tw / float(th0 * tw0)):
             for batch in iter_tile_views([images[i] for i in members], tile_size=(th, tw), overlap=pixels,
-                                         batch_size=batch_size):
+                                         batch_size=windows_per_call(batch_size, (th, tw), device)):
                 outs.extend(model(list(batch.tiles)))
                 windows.append(batch.windows)
                 frames.append(batch.image_index if index is None else index[batch.image_index])
@@ -370,12 +398,14 @@ def scaled_input_caps(model: Any, factor: float) -> Iterator[None]:
 
 
 def detect_resized(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
-                   batch_size: int = 8) -> Detections:
+                   batch_size: Optional[int] = None) -> Detections:
     """The full-frame pass: the model on each frame resized to the tile size (longest side = the tile's longest
     side, aspect ratio kept; the common tools' "standard prediction"), boxes mapped back to frame pixels. Frames
-    that fit in one tile are skipped (their one tile is the whole frame already)."""
+    that fit in one tile are skipped (their one tile is the whole frame already). `batch_size`: frames per model
+    call (None: `windows_per_call` of a tile x tile window)."""
     device = images[0].device
     tile = tile_size if isinstance(tile_size, int) else max(tile_size)
+    batch_size = windows_per_call(batch_size, (tile, tile), device)
     big = [i for i, im in enumerate(images) if max(im.shape[-2:]) > tile]
     parts = []
     for start in range(0, len(big), batch_size):

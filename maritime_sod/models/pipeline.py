@@ -114,7 +114,7 @@ class FieldDetector(nn.Module):
 def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[str, torch.device]] = None,
                          policy: Any = "dss_v2", camera: Any = None, size_prior: Any = "default",
                          score_threshold: Union[str, float, None] = "auto", consensus_iou: Optional[float] = 0.5,
-                         tile_size: int = 640, overlap: float = 0.2, batch_size: int = 8, merge: str = "nms",
+                         tile_size: int = 640, overlap: float = 0.2, batch_size: Optional[int] = None, merge: str = "nms",
                          match_metric: Optional[str] = None, match_threshold: float = DEFAULT_MERGE_IOU,
                          full_image_pass: bool = False, two_stage: Optional[str] = None,
                          two_stage_options: Optional[Mapping[str, Any]] = None,
@@ -135,7 +135,8 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
             model returns).
         consensus_iou: as in FieldDetector.
         tile_size, overlap, batch_size, merge, match_metric, match_threshold, full_image_pass, max_stretch,
-            max_tile_side: the SlicedDetector (`tiling_options`: by default tiles fitted with
+            max_tile_side: the SlicedDetector (`batch_size` None: tiles per call chosen for the device,
+            `maritime_sod.models.core.windows_per_call`; `tiling_options`: by default tiles fitted with
             `DEFAULT_MAX_STRETCH`; `max_tile_side=N`: the fewest tiles of at most N px instead, faster on a CPU,
             see the README's "Covering tiles"; `max_stretch=0`: the fixed grid of the common tools).
         two_stage: None, or a proposer name (e.g. "vae", "otsu") for a TwoStageDetector first stage;

@@ -37,7 +37,10 @@ class SlicedDetector(nn.Module):
         tile_size: tile side in pixels (int or (h, w)); an image smaller than a tile along an axis is passed
             whole along that axis (the model pads its inputs to its stride itself).
         overlap: overlap ratio in [0, 1) (or int pixels), as `maritime_sod.tiling.grid.tile_grid`.
-        batch_size: tiles per model call.
+        batch_size: tiles per model call; None (the default): chosen per tile size and device
+            (`maritime_sod.models.core.windows_per_call`): on a CPU as many as fit in `CPU_BATCH_PIXELS` (two
+            640 x 640 tiles, one fitted tile larger than that: smaller calls are faster per pixel there), on a
+            GPU 8.
         max_stretch: let tiles grow by up to this share of `tile_size` along an axis where that saves a row or
             column of tiles, the overlap in pixels kept (`maritime_sod.tiling.grid.fit_tile_size`): a
             1152 x 648 frame is then cut into two 648 x 640 tiles instead of 2 x 2 tiles of 640 whose rows
@@ -90,7 +93,7 @@ class SlicedDetector(nn.Module):
         model: nn.Module,
         tile_size: Union[int, Tuple[int, int]] = 640,
         overlap: Union[float, int] = 0.2,
-        batch_size: int = 8,
+        batch_size: Optional[int] = None,
         merge: str = "greedy_nmm",
         match_metric: str = "ios",
         match_threshold: float = 0.5,
@@ -105,7 +108,7 @@ class SlicedDetector(nn.Module):
         super().__init__()
         if not isinstance(model, nn.Module):
             raise ValueError(f"model: expected a torch.nn.Module, got {type(model).__name__}")
-        check_int("batch_size", batch_size, minimum=1)
+        check_int("batch_size", batch_size, minimum=1, allow_none=True)
         self.merge_spec = MergeSpec(merge, match_metric, match_threshold, class_agnostic)  # checks the three
         check_number("score_threshold", score_threshold, 0.0, 1.0, allow_none=True, what="None or a float in [0, 1]")
         if isinstance(overlap, float) and not 0.0 <= overlap < 1.0:

@@ -40,7 +40,7 @@ from ..tiling.scaling import target_sizes
 from ..validation import check_choice, check_int, check_number, check_positive_int
 from .core import (Detections, ImagesLike, LazyFrames, StageTimer, apply_size_prior, detect_windows, image_sizes,
                    images_for_resize, iter_window_batches, merge_per_image, model_device, resolve_camera_arg,
-                   resolve_policy, resolve_size_prior, size_scale, unscale_results)
+                   resolve_policy, resolve_size_prior, size_scale, unscale_results, windows_per_call)
 from .rescore import resolve_rescorer
 from .verify import first_look_scales, resolve_verifier
 from .sliced import SlicedDetector
@@ -68,7 +68,8 @@ class TwoStageDetector(nn.Module):
         merge, match_metric, match_threshold: how predictions of overlapping crops are merged
             (`maritime_sod.tiling.merge.merge_predictions`); None: the SlicedDetector's, else "greedy_nmm",
             "ios", 0.5.
-        batch_size: crops per detector call; None: the SlicedDetector's, else 8.
+        batch_size: crops per detector call; None: the SlicedDetector's (whose own None, the default, leaves it to
+            `maritime_sod.models.core.windows_per_call`: two 640 px crops per call on a CPU, 8 on a GPU).
         crop_overlap: overlap of the crops tiling an ROI larger than a crop (and of the full sliced pass of a raw
             model).
         extract: "auto", "resize" or "roi_align" (module docstring, step 4).
@@ -161,7 +162,7 @@ class TwoStageDetector(nn.Module):
             base.model if base is not None else detector,
             tile_size=base.tile_size if base is not None else 640,
             overlap=base.overlap if base is not None else crop_overlap,
-            batch_size=pick(batch_size, "batch_size", 8), merge=pick(merge, "merge", "greedy_nmm"),
+            batch_size=pick(batch_size, "batch_size", None), merge=pick(merge, "merge", "greedy_nmm"),
             match_metric=pick(match_metric, "match_metric", "ios"),
             match_threshold=pick(match_threshold, "match_threshold", 0.5),
             class_agnostic=pick(None, "class_agnostic", False), full_image_pass=pick(None, "full_image_pass", False),
@@ -346,7 +347,8 @@ class TwoStageDetector(nn.Module):
         owner = [i for i in order for _ in range(plans[i].shape[0])]
         c = self.crop_size
         parts = []
-        for pixels, win, index in iter_window_batches(extract, windows, owner, self.sliced.batch_size,
+        for pixels, win, index in iter_window_batches(extract, windows, owner,
+                                                      windows_per_call(self.sliced.batch_size, (c, c), device),
                                                       (frames.images[order[0]].shape[0], c, c), device):
             with timer("model_s"):
                 parts.append(detect_windows(self.sliced.model, list(pixels.unbind(0)), win, index))

@@ -159,3 +159,62 @@ def test_scaled_input_caps_grows_detections_per_img_and_restores_it_even_on_erro
     plain = object()  # a model without the attribute is left alone
     with scaled_input_caps(plain, 4.0):
         pass
+
+
+def test_windows_per_call_by_hand():
+    from maritime_sod.models.core import ACCELERATOR_BATCH_SIZE, CPU_BATCH_PIXELS, windows_per_call
+
+    assert CPU_BATCH_PIXELS == 819_200  # two 640 x 640 tiles
+    cpu = torch.device("cpu")
+    assert windows_per_call(None, (640, 640), cpu) == 2  # 819200 // 409600
+    assert windows_per_call(None, (648, 800), cpu) == 1  # a fitted tile: 518400 px, two would be 1036800
+    assert windows_per_call(None, (128, 128), "cpu") == 50  # 819200 // 16384
+    assert windows_per_call(None, (3000, 3000), cpu) == 1  # larger than the budget: still one per call
+    assert windows_per_call(5, (640, 640), cpu) == 5  # the caller's number wins
+    assert windows_per_call(None, (640, 640), "cuda") == ACCELERATOR_BATCH_SIZE == 8
+    assert windows_per_call(None, (640, 640), torch.device("meta")) == 8
+
+
+@pytest.mark.parametrize("batch_size, window, match", [
+    (0, (640, 640), "batch_size: expected None or a positive int, got 0"),
+    (2.5, (640, 640), "batch_size: expected None or a positive int, got 2.5"),
+    (True, (640, 640), "batch_size: expected None or a positive int, got True"),
+    (None, (0, 640), "window: expected an int >= 1, got 0"),
+])
+def test_windows_per_call_errors(batch_size, window, match):
+    from maritime_sod.models.core import windows_per_call
+
+    with pytest.raises(ValueError, match=match):
+        windows_per_call(batch_size, window, "cpu")
+
+
+def test_sliced_detector_default_batches_by_pixels_on_cpu_and_matches_batch_eight():
+    from .stubs import BrightBoxModel
+
+    img = torch.zeros(3, 1200, 1900)
+    img[0, 100:140, 300:350] = 1.0
+    img[0, 900:960, 1500:1530] = 1.0
+    auto_model, eight_model = BrightBoxModel(), BrightBoxModel()
+    auto = SlicedDetector(auto_model, tile_size=640, overlap=0.2)([img])[0]
+    eight = SlicedDetector(eight_model, tile_size=640, overlap=0.2, batch_size=8)([img])[0]
+    # 1900 x 1200 with 640 px tiles at 128 px overlap: 4 columns x 3 rows = 12 tiles
+    assert sum(len(c) for c in auto_model.calls) == sum(len(c) for c in eight_model.calls) == 12
+    assert [len(c) for c in auto_model.calls] == [2] * 6
+    assert [len(c) for c in eight_model.calls] == [8, 4]
+    for key in ("boxes", "scores", "labels"):
+        assert torch.equal(auto[key], eight[key])
+    assert auto["boxes"].tolist() == [[300.0, 100.0, 350.0, 140.0], [1500.0, 900.0, 1530.0, 960.0]]
+
+
+def test_sliced_detector_tiles_above_half_the_budget_go_one_per_call_on_cpu():
+    from .stubs import BrightBoxModel
+
+    model = BrightBoxModel()
+    # 1152 x 648 with max_stretch 0.25: two 648 x 640 tiles side by side (README "Fitted tiles"): 414720 px each,
+    # two would be 829440 > 819200, so one per call
+    SlicedDetector(model, tile_size=640, overlap=0.2, max_stretch=0.25)([torch.zeros(3, 648, 1152)])
+    assert model.calls == [[(3, 648, 640)], [(3, 648, 640)]]
+    model.calls.clear()
+    # 800 x 800: one tile stretched to 800 along both axes (640 * 1.25), 640000 px: one per call
+    SlicedDetector(model, tile_size=640, overlap=0.2, max_stretch=0.25)([torch.zeros(3, 800, 800)] * 2)
+    assert model.calls == [[(3, 800, 800)], [(3, 800, 800)]]

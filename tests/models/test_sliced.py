@@ -136,7 +136,7 @@ def test_bad_settings():
         SlicedDetector(BrightBoxModel(), merge="wbf")
     with pytest.raises(ValueError, match=r"overlap: expected a float in \[0, 1\), got 1.2"):
         SlicedDetector(BrightBoxModel(), overlap=1.2)
-    with pytest.raises(ValueError, match="batch_size: expected an int >= 1, got 0"):
+    with pytest.raises(ValueError, match="batch_size: expected None or an int >= 1, got 0"):
         SlicedDetector(BrightBoxModel(), batch_size=0)
     with pytest.raises(ValueError, match="model: expected a torch.nn.Module"):
         SlicedDetector(lambda x: x)

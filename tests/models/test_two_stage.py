@@ -377,7 +377,7 @@ def test_proposer_registry():
     ({"no_roi": "full"}, r"no_roi: expected one of \['none', 'sliced'\], got 'full'"),
     ({"extract": "crop"}, "extract: expected one of"),
     ({"merge": "wbf"}, "merge: expected one of"),
-    ({"batch_size": 0}, "batch_size: expected an int >= 1"),
+    ({"batch_size": 0}, "batch_size: expected None or an int >= 1"),
     ({"match_threshold": 2.0}, "match_threshold: expected a float in"),
     ({"crop_overlap": 1.0}, r"crop_overlap: expected a float in \[0, 1\)"),
     ({"direct_max_tiles": -1}, "direct_max_tiles: expected an int >= 0, got -1"),
