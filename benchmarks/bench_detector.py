@@ -1,7 +1,9 @@
 """Detector speed: ms per 640 x 640 tile at batch 1 and 8, and the overhead of sliced inference.
 
 * ``ms_per_tile``: median over ``--repeat`` timed calls (after warm-up) of ``model(list of tiles)`` under
-  ``torch.inference_mode``, divided by the batch size; the model is the shipped checkpoint
+  ``torch.inference_mode``, divided by the batch size (``_folded``: with the BatchNorm folded into the convs,
+  ``maritime_sod.models.factory.fold_batchnorm``, as the pipelines load it; the ``sliced`` and ``batched``
+  sections time that model); the model is the shipped checkpoint
   (``maritime_sod/weights/detector.pt``) when present, else a randomly initialised ``--preset`` (with
   ``score_thresh`` raised to 0.3 so that the untrained model's post-processing does not dominate).
 * ``sliced``: one :class:`maritime_sod.models.SlicedDetector` call (640 tiles, 20 % overlap, its default tiles
@@ -38,6 +40,7 @@ from torch import nn
 from benchmarks._common import median_seconds
 from maritime_sod.models import SlicedDetector, build_detector, default_weights_path, load_detector
 from maritime_sod.models.core import windows_per_call
+from maritime_sod.models.factory import fold_batchnorm
 from maritime_sod.outputs import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_detector.json"
@@ -157,6 +160,13 @@ def run(device_name: str, preset: str, weights: str, repeat: int, batches=None) 
     sec = median_seconds(lambda m=contiguous: m([tiles[0]]), device, repeat)
     res["ms_per_tile_batch1_contiguous_format"] = round(1000 * sec, 2)
     del contiguous
+    # ... and with its BatchNorm folded into the convs, as the pipelines load it (fold_batchnorm)
+    folded = fold_batchnorm(copy.deepcopy(model))
+    for bs in (1, 8):
+        batch = list(tiles[:bs].unbind(0))
+        sec = median_seconds(lambda m=folded: m(batch), device, repeat)
+        res[f"ms_per_tile_batch{bs}_folded"] = round(1000 * sec / bs, 2)
+    model = folded  # the sliced and batched sections time the model as the pipelines run it
     image, what = _test_image(device)
     timed = TimedModel(model)
     sliced = SlicedDetector(timed, tile_size=640, overlap=0.2)  # the default tiles per call for the device
@@ -213,7 +223,9 @@ def main(argv=None) -> int:
     for r in report["results"]:
         s = r["sliced"]
         print(f"{r['device']}: {r['ms_per_tile_batch1']} ms/tile (batch 1), {r['ms_per_tile_batch8']} ms/tile "
-              f"(batch 8), {r['ms_per_tile_batch1_contiguous_format']} ms/tile at batch 1 without channels_last; "
+              f"(batch 8), {r['ms_per_tile_batch1_contiguous_format']} ms/tile at batch 1 without channels_last, "
+              f"{r['ms_per_tile_batch1_folded']} / {r['ms_per_tile_batch8_folded']} ms/tile (batch 1 / 8) with "
+              "BatchNorm folded; "
               f"sliced 3840x2160 ({s['batch_size']} tiles per call): {s['total_ms']} ms total, {s['model_forward_ms']} ms in forward, "
               f"outside share {100 * s['outside_share']:.1f} %  [{r['model']}]")
         b = r.get("batched")

@@ -754,7 +754,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         threshold = float(stored if stored is not None else FALLBACK_THRESHOLD)
         # the re-scored rows' threshold: the rescorer's, as the pipelines use it
         rescored = None if rescorer is None else rescorer.operating_threshold
-        detector = load_detector(args.weights, device=device).eval()
+        detector = load_detector(args.weights, device=device, fold_batchnorm=True).eval()  # as the pipelines load it
         descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args),
                               max_tile_side=args.max_tile_side, rescorer=rescorer, rescored_threshold=rescored)
     t_descent = time.perf_counter()

@@ -427,7 +427,7 @@ def run_benchmark(args: argparse.Namespace) -> dict:
         raise ValueError(f"--limit: expected a positive count, got {args.limit}")
     camera_override = get_camera(args.camera) if args.camera else None
 
-    detector = load_detector(args.weights, device=device).eval()
+    detector = load_detector(args.weights, device=device, fold_batchnorm=True).eval()  # as the pipelines load it
     merge = {"merge": args.merge, "match_metric": args.match_metric, "match_threshold": args.match_threshold}
     setups = build_setups(detector, args.rows, device, camera_override, merge,
                           max_stretch=getattr(args, "max_stretch", None), verify=verifier_from_args(args),

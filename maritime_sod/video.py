@@ -325,8 +325,9 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     tiles, 20 % overlap, fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`), or
     the fewest tiles of at most `max_tile_side` px when it is given: `maritime_sod.models.pipeline.tiling_options`),
     tiles per model call chosen for the device unless `batch_size` is given
-    (`maritime_sod.models.core.windows_per_call`), NMS at IoU 0.3, the metric size prior, the zoom verification unless `verifier=None`, the candidate
-    classifier's re-scoring (`maritime_sod.models.rescore`; "auto", the default: the shipped rescorer when
+    (`maritime_sod.models.core.windows_per_call`), the checkpoint's BatchNorm folded into its convs
+    (`maritime_sod.models.factory.fold_batchnorm`), NMS at IoU 0.3, the metric size prior, the zoom verification
+    unless `verifier=None`, the candidate classifier's re-scoring (`maritime_sod.models.rescore`; "auto", the default: the shipped rescorer when
     `weights` is the shipped detector, else none; None: off), class-agnostic merging
     (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's
     re-scoring).
@@ -343,10 +344,12 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
 
     if isinstance(low_threshold, bool) or not isinstance(low_threshold, (int, float)) or not 0 <= low_threshold <= 1:
         raise ValueError(f"low_threshold: expected a number in [0, 1], got {low_threshold!r}")
+    from .models.factory import fold_batchnorm
     from .models.rescore import auto_rescorer, resolve_rescorer
 
     rescorer = resolve_rescorer(auto_rescorer(rescorer, weights))
     model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)
+    fold_batchnorm(model)  # the pipeline's own copy: inference only
     stored = stored_operating_threshold(ckpt)
     if rescorer is not None and rescorer.operating_threshold is not None:
         stored = rescorer.operating_threshold

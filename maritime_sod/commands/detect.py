@@ -359,7 +359,7 @@ def build_pipeline(args: argparse.Namespace) -> DetectPipeline:
     # read once: its threshold and the stage
     rescorer = rescorer_option(getattr(args, "rescorer", "none"), args.weights)
     threshold, source = operating_threshold(args, rescorer)
-    model = load_detector(args.weights, device=device)
+    model = load_detector(args.weights, device=device, fold_batchnorm=True)  # inference only
     two_stage = args.proposer if getattr(args, "two_stage", False) else None
     two_stage_options = None
     if two_stage == "vae" and getattr(args, "vae_weights", None) is not None:

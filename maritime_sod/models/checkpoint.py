@@ -65,6 +65,9 @@ def save_checkpoint(path: PathLike, model: nn.Module, meta: Optional[Dict[str, A
     """
     from ..checkpoint_io import write_checkpoint
 
+    if getattr(model, "batchnorm_folded", False):
+        raise ValueError("model: its BatchNorm layers were folded for inference (fold_batchnorm), so its weights no "
+                         "longer match its preset; save the unfolded model, or keep the checkpoint it was loaded from")
     path = Path(path)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     ckpt = {
@@ -126,16 +129,24 @@ def load_checkpoint(path: PathLike, device: Optional[Union[str, torch.device]] =
 
 
 def load_detector(path: Optional[PathLike] = None, device: Optional[Union[str, torch.device]] = None,
-                  **overrides: Any) -> nn.Module:
+                  fold_batchnorm: bool = False, **overrides: Any) -> nn.Module:
     """Load a detector checkpoint (default: the shipped ``maritime_sod/weights/detector.pt``) in eval mode.
 
     Args:
         path: checkpoint file; ``None`` for the shipped weights.
         device: ``"cpu"``, ``"cuda"``... (default CPU).
+        fold_batchnorm: fold the backbone's BatchNorm into its convs (`maritime_sod.models.factory.fold_batchnorm`:
+            the same outputs up to float rounding, faster; inference only, the model can then not be trained or
+            saved). The pipelines that load their own weights (`build_field_detector`, `build_video_detector`,
+            `maritime-sod detect` and `track`) fold; the default False keeps the model trainable.
         **overrides: post-processing attributes to set on the model (``score_thresh``, ``nms_thresh``,
             ``detections_per_img``, ``topk_candidates``, ``centerness_weight``: see `DetectorConfig`).
     """
     model, _ = load_checkpoint(default_weights_path() if path is None else path, device=device)
+    if fold_batchnorm:
+        from .factory import fold_batchnorm as fold
+
+        fold(model)
     allowed = ("score_thresh", "nms_thresh", "detections_per_img", "topk_candidates", "centerness_weight")
     for k, v in overrides.items():
         if k not in allowed:

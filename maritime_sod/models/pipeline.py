@@ -123,8 +123,9 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
     """The pipeline of `maritime-sod detect` (its defaults are these defaults).
 
     Args:
-        weights: a detector checkpoint path (None: the shipped weights) or an already built torchvision-style model
-            (then "auto" thresholds fall back to `FALLBACK_THRESHOLD`).
+        weights: a detector checkpoint path (None: the shipped weights; loaded with its BatchNorm folded into the
+            convs, `maritime_sod.models.factory.fold_batchnorm`) or an already built torchvision-style model (used
+            as it is; then "auto" thresholds fall back to `FALLBACK_THRESHOLD`).
         policy, camera, size_prior, verifier, rescorer: as in AltitudeAwareDetector (`verifier`: the zoom
             verification, `maritime_sod.models.verify.ZoomVerifier`; None: off; `rescorer`: the candidate
             classifier, `maritime_sod.models.rescore.CandidateRescorer`; "auto" (the default): the shipped one
@@ -143,6 +144,7 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
             `two_stage_options`: the proposer's keyword arguments.
     """
     from .checkpoint import default_weights_path, load_checkpoint
+    from .factory import fold_batchnorm
     from .rescore import auto_rescorer, resolve_rescorer
     from .sliced import AltitudeAwareDetector, SlicedDetector
 
@@ -150,6 +152,7 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
     stored = None
     if weights is None or not isinstance(weights, nn.Module):
         model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)
+        fold_batchnorm(model)  # the pipeline's own copy: inference only
         stored = stored_operating_threshold(ckpt)
     else:
         model = weights if device is None else weights.to(device)

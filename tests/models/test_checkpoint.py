@@ -132,3 +132,14 @@ def test_average_checkpoints_errors(tmp_path):
     with pytest.raises(ValueError, match=r"checkpoint '.*b\.pt': expected the model of '.*a\.pt'"):
         average_checkpoints([a, other], tmp_path / "o.pt")
     assert not (tmp_path / "o.pt").exists()
+
+
+def test_a_folded_model_loads_folded_and_is_not_saved(tmp_path):
+    model = build_detector("fcos_tiny", **_SMALL).eval()
+    path = save_checkpoint(tmp_path / "m.pt", model)
+    folded = load_detector(path, fold_batchnorm=True)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in load_detector(path).modules())  # the default: unfolded
+    with pytest.raises(ValueError, match=r"model: its BatchNorm layers were folded for inference \(fold_batchnorm\)"):
+        save_checkpoint(tmp_path / "again.pt", folded)
+    assert not (tmp_path / "again.pt").exists()

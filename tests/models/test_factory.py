@@ -207,3 +207,85 @@ def test_postprocessing_gives_torchvisions_boxes_on_thousands_of_candidates():
         assert len(o["scores"]) == 100
         for key in ("boxes", "scores", "labels"):
             assert torch.equal(o[key], r[key]), key
+
+
+def _conv_bn(cin, cout, affine=True, bias=False):
+    return torch.nn.Sequential(torch.nn.Conv2d(cin, cout, 3, 1, 1, bias=bias), torch.nn.BatchNorm2d(cout, affine=affine),
+                               torch.nn.ReLU())
+
+
+def test_fold_batchnorm_by_hand_on_a_one_by_one_conv():
+    from maritime_sod.models.factory import fold_batchnorm
+
+    seq = torch.nn.Sequential(torch.nn.Conv2d(1, 1, 1, bias=True), torch.nn.BatchNorm2d(1, eps=0.0))
+    with torch.no_grad():
+        seq[0].weight.fill_(2.0)
+        seq[0].bias.fill_(1.0)
+        seq[1].running_mean.fill_(3.0)
+        seq[1].running_var.fill_(4.0)
+        seq[1].weight.fill_(0.5)
+        seq[1].bias.fill_(-1.0)
+    seq.eval()
+    # BN(2x + 1) = 0.5 * (2x + 1 - 3) / 2 - 1 = 0.5x - 1.5
+    assert fold_batchnorm(seq) is seq
+    assert isinstance(seq[1], torch.nn.Identity)
+    assert seq[0].weight.item() == 0.5 and seq[0].bias.item() == -1.5
+    assert seq(torch.tensor([[[[4.0]]]])).item() == 0.5
+
+
+@pytest.mark.parametrize("affine, bias", [(True, False), (False, True)])
+def test_fold_batchnorm_keeps_the_outputs_and_the_memory_format(affine, bias):
+    from maritime_sod.models.factory import fold_batchnorm
+
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(_conv_bn(3, 8, affine, bias), torch.nn.Sequential(_conv_bn(8, 4, affine, bias)))
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-1, 1)
+            m.running_var.uniform_(0.5, 2.0)
+            if affine:
+                torch.nn.init.uniform_(m.weight, 0.5, 1.5)
+                torch.nn.init.uniform_(m.bias, -0.5, 0.5)
+    net = net.eval().to(memory_format=torch.channels_last)
+    x = torch.rand(2, 3, 17, 23).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        before = net(x)
+        fold_batchnorm(net)
+        after = net(x)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+    assert all(m.bias is not None for m in net.modules() if isinstance(m, torch.nn.Conv2d))
+    assert all(m.weight.is_contiguous(memory_format=torch.channels_last)
+               for m in net.modules() if isinstance(m, torch.nn.Conv2d))
+    torch.testing.assert_close(after, before, rtol=1e-5, atol=1e-5)
+
+
+def test_fold_batchnorm_on_a_detector_keeps_its_boxes_and_leaves_groupnorm():
+    from maritime_sod.models.factory import fold_batchnorm
+
+    torch.manual_seed(0)
+    model = build_detector("fcos_tiny", score_thresh=0.0, widths=(8, 16, 16, 16), depths=(1, 1, 0, 0),
+                           strides=(4, 8, 16), fpn_channels=16).eval()
+    for m in model.modules():  # statistics other than the defaults
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+    groups = sum(isinstance(m, torch.nn.GroupNorm) for m in model.modules())
+    x = [torch.rand(3, 64, 96)]
+    with torch.inference_mode():
+        before = model(x)[0]
+        fold_batchnorm(model)
+        after = model(x)[0]
+    assert model.batchnorm_folded is True
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+    assert sum(isinstance(m, torch.nn.GroupNorm) for m in model.modules()) == groups
+    torch.testing.assert_close(after["scores"][:20], before["scores"][:20], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(after["boxes"][:20], before["boxes"][:20], rtol=1e-4, atol=1e-3)
+
+
+def test_fold_batchnorm_errors():
+    from maritime_sod.models.factory import fold_batchnorm
+
+    with pytest.raises(ValueError, match="model: expected a torch.nn.Module, got int"):
+        fold_batchnorm(3)
+    with pytest.raises(ValueError, match=r"model: expected eval mode to fold BatchNorm, got '0.1' in training mode"):
+        fold_batchnorm(torch.nn.Sequential(_conv_bn(3, 4)).train())

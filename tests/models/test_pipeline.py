@@ -85,3 +85,17 @@ def test_the_pipelines_fit_tiles_by_default_and_cover_with_max_tile_side():
     assert (video.sliced.max_stretch, video.sliced.max_tile_side) == (0.0, 1000)
     video, _ = build_video_detector()
     assert (video.sliced.max_stretch, video.sliced.max_tile_side) == (DEFAULT_MAX_STRETCH, None)
+
+
+def test_pipelines_fold_the_batchnorm_of_the_weights_they_load_but_not_of_a_given_model():
+    from maritime_sod.models import load_detector
+    from maritime_sod.video import build_video_detector
+
+    def batchnorms(model):
+        return sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+
+    assert batchnorms(build_field_detector().detector.sliced.model) == 0
+    assert batchnorms(build_video_detector()[0].sliced.model) == 0
+    mine = load_detector()
+    assert batchnorms(mine) == 13  # the shipped fcos_tiny backbone's
+    assert build_field_detector(mine).detector.sliced.model is mine and batchnorms(mine) == 13
