@@ -114,7 +114,10 @@ class RoiProposer(nn.Module):
         seed: the latent samples of each call come from a generator seeded with it, so an image gives the same
             ROIs on every run and whatever ran before (default 0); None: torch's global RNG (run-to-run
             variation unless the caller seeds it).
-        batch_size: patches per VAE forward pass.
+        batch_size: patches per VAE forward pass (default 128, about half a megapixel of 64 px patches: on a CPU
+            smaller calls stay in the caches, and 128 ran the proposer faster than 256 on this project's CPU, see
+            the README's "Main job" notes on two-stage; the generator's latent draws do not depend on it, and the
+            scores agree to float rounding, about 1e-7).
         error: per-pixel error of `feature_score`, "mse" or "glitter" (`maritime_sod.vae.scores.PIXEL_ERRORS`);
             None (default): the checkpoint's `calibration["error"]` ("mse" if it has none). The calibrated
             thresholds (`min_score`, "percentile", "background") are in the units of that error: with another
@@ -141,7 +144,7 @@ class RoiProposer(nn.Module):
 
     def __init__(self, vae: Optional[nn.Module] = None, threshold: Union[str, float] = "frame", pool: int = 4,
                  smoothing: Optional[str] = None, smoothing_kwargs: Optional[dict] = None, samples: int = 1,
-                 batch_size: int = 256, min_score: Optional[float] = None, min_area: int = 1, score: str = "max",
+                 batch_size: int = 128, min_score: Optional[float] = None, min_area: int = 1, score: str = "max",
                  scaling: Union[str, int, None] = "thesis", background_quantile: float = 97.5,
                  min_peak: Optional[float] = None, target_m: float = SMALLEST_TARGET_M,
                  target_px: float = SMALLEST_TARGET_PX, error: Optional[str] = None,

@@ -206,3 +206,15 @@ def test_proposer_seed_is_checked():
 
     with pytest.raises(ValueError, match="seed: expected None or an int >= 0, got -1"):
         RoiProposer(ConvVAE("compact"), seed=-1)
+
+
+def test_the_proposer_gives_the_same_rois_whatever_its_batch_size(trained_ckpt):
+    vae = load_vae(trained_ckpt[0])
+    assert RoiProposer(vae).batch_size == 128
+    img = torch.from_numpy(sea(52, 300, 420)).permute(2, 0, 1).contiguous()
+    img[:, 150:162, 200:212] = torch.tensor([0.95, 0.9, 0.2])[:, None, None]
+    runs = [RoiProposer(vae, threshold="yen", min_score=0.0, batch_size=b)([img])[0] for b in (1, 7, 128, 4096)]
+    for other in runs[1:]:  # the generator's draws do not depend on the batching; the convs' rounding may
+        torch.testing.assert_close(other["heatmap"], runs[0]["heatmap"], rtol=0, atol=1e-5)
+        assert torch.equal(other["boxes"], runs[0]["boxes"])
+        torch.testing.assert_close(other["scores"], runs[0]["scores"], rtol=0, atol=1e-5)
