@@ -257,17 +257,24 @@ CPU_BATCH_PIXELS = 2 * 640 * 640
 ACCELERATOR_BATCH_SIZE = 8
 
 
-def windows_per_call(batch_size: Optional[int], window: Tuple[int, int], device: Union[str, torch.device]) -> int:
+def windows_per_call(batch_size: Optional[int], window: Tuple[int, int], device: Union[str, torch.device],
+                     model: Any = None) -> int:
     """How many windows of `window` = (h, w) pixels go into one model call.
 
     Args:
-        batch_size: the caller's number (returned as it is), or None: on a CPU as many as fit in
-            `CPU_BATCH_PIXELS` (at least one), on any other device `ACCELERATOR_BATCH_SIZE`.
+        batch_size: the caller's number (returned as it is), or None: the model's fixed batch when it has one
+            (an int `fixed_batch`, as the exported runners of a static batch do: fewer windows would be padded to
+            it, so it costs the same), else on a CPU as many as fit in `CPU_BATCH_PIXELS` (at least one), on any
+            other device `ACCELERATOR_BATCH_SIZE`.
         window: (h, w) of the windows, positive.
         device: where the model runs.
+        model: the model that will be called (None: none known).
     """
     if batch_size is not None:
         return check_int("batch_size", batch_size, minimum=1, what="None or a positive int")
+    fixed = getattr(model, "fixed_batch", None)
+    if is_int(fixed) and fixed >= 1:
+        return int(fixed)
     if torch.device(device).type != "cpu":
         return ACCELERATOR_BATCH_SIZE
     h, w = (check_int("window", int(v), minimum=1) for v in window)
@@ -365,7 +372,7 @@ def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int
         index = None if len(members) == len(images) else torch.tensor(members, dtype=torch.int64, device=device)
         with scaled_input_caps(model, th * tw / float(th0 * tw0)):
             for batch in iter_tile_views([images[i] for i in members], tile_size=(th, tw), overlap=pixels,
-                                         batch_size=windows_per_call(batch_size, (th, tw), device)):
+                                         batch_size=windows_per_call(batch_size, (th, tw), device, model)):
                 outs.extend(model(list(batch.tiles)))
                 windows.append(batch.windows)
                 frames.append(batch.image_index if index is None else index[batch.image_index])
@@ -405,7 +412,7 @@ def detect_resized(model: Callable, images: Sequence[Tensor], tile_size: Union[i
     call (None: `windows_per_call` of a tile x tile window)."""
     device = images[0].device
     tile = tile_size if isinstance(tile_size, int) else max(tile_size)
-    batch_size = windows_per_call(batch_size, (tile, tile), device)
+    batch_size = windows_per_call(batch_size, (tile, tile), device, model)
     big = [i for i, im in enumerate(images) if max(im.shape[-2:]) > tile]
     parts = []
     for start in range(0, len(big), batch_size):

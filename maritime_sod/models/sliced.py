@@ -38,9 +38,9 @@ class SlicedDetector(nn.Module):
             whole along that axis (the model pads its inputs to its stride itself).
         overlap: overlap ratio in [0, 1) (or int pixels), as `maritime_sod.tiling.grid.tile_grid`.
         batch_size: tiles per model call; None (the default): chosen per tile size and device
-            (`maritime_sod.models.core.windows_per_call`): on a CPU as many as fit in `CPU_BATCH_PIXELS` (two
-            640 x 640 tiles, one fitted tile larger than that: smaller calls are faster per pixel there), on a
-            GPU 8.
+            (`maritime_sod.models.core.windows_per_call`): the model's fixed batch if it has one (an exported
+            runner of a static batch), else on a CPU as many as fit in `CPU_BATCH_PIXELS` (two 640 x 640 tiles,
+            one fitted tile larger than that: smaller calls are faster per pixel there), on a GPU 8.
         max_stretch: let tiles grow by up to this share of `tile_size` along an axis where that saves a row or
             column of tiles, the overlap in pixels kept (`maritime_sod.tiling.grid.fit_tile_size`): a
             1152 x 648 frame is then cut into two 648 x 640 tiles instead of 2 x 2 tiles of 640 whose rows

@@ -346,9 +346,9 @@ class TwoStageDetector(nn.Module):
         windows = torch.cat([plans[i] for i in order])
         owner = [i for i in order for _ in range(plans[i].shape[0])]
         c = self.crop_size
+        per_call = windows_per_call(self.sliced.batch_size, (c, c), device, self.sliced.model)
         parts = []
-        for pixels, win, index in iter_window_batches(extract, windows, owner,
-                                                      windows_per_call(self.sliced.batch_size, (c, c), device),
+        for pixels, win, index in iter_window_batches(extract, windows, owner, per_call,
                                                       (frames.images[order[0]].shape[0], c, c), device):
             with timer("model_s"):
                 parts.append(detect_windows(self.sliced.model, list(pixels.unbind(0)), win, index))

@@ -218,3 +218,24 @@ def test_sliced_detector_tiles_above_half_the_budget_go_one_per_call_on_cpu():
     # 800 x 800: one tile stretched to 800 along both axes (640 * 1.25), 640000 px: one per call
     SlicedDetector(model, tile_size=640, overlap=0.2, max_stretch=0.25)([torch.zeros(3, 800, 800)] * 2)
     assert model.calls == [[(3, 800, 800)], [(3, 800, 800)]]
+
+
+def test_windows_per_call_follows_a_models_fixed_batch():
+    from types import SimpleNamespace
+
+    from maritime_sod.models.core import windows_per_call
+
+    static = SimpleNamespace(fixed_batch=4)  # as an exported runner of a static batch of 4
+    assert windows_per_call(None, (640, 640), "cpu", static) == 4  # not 2: fewer would be padded to 4
+    assert windows_per_call(None, (128, 128), "cuda", static) == 4
+    assert windows_per_call(3, (640, 640), "cpu", static) == 3  # the caller's number still wins
+    assert windows_per_call(None, (640, 640), "cpu", SimpleNamespace(fixed_batch=None)) == 2  # dynamic batch
+
+
+def test_sliced_detector_batches_tiles_by_the_models_fixed_batch():
+    from .stubs import BrightBoxModel
+
+    model = BrightBoxModel()
+    model.fixed_batch = 5
+    SlicedDetector(model, tile_size=640, overlap=0.2)([torch.zeros(3, 1200, 1900)])  # 12 tiles
+    assert [len(c) for c in model.calls] == [5, 5, 2]
