@@ -185,7 +185,8 @@ def run(device_name: str, preset: str, weights: str, repeat: int, batches=None) 
             shares.append(1.0 - timed.seconds / total)
     res["sliced"] = {
         "image": f"3840x2160, {what}",
-        "tiles": 32, "batch_size": windows_per_call(None, (640, 640), device), "forward_calls": timed.calls, "detections": int(out[0]["boxes"].shape[0]),
+        "tiles": 32, "batch_size": windows_per_call(None, (640, 640), device), "forward_calls": timed.calls,
+        "detections": int(out[0]["boxes"].shape[0]),
         "total_ms": round(1000 * statistics.median(totals), 1),
         "model_forward_ms": round(1000 * statistics.median(inside), 1),
         "outside_share": round(statistics.median(shares), 4),
@@ -226,7 +227,8 @@ def main(argv=None) -> int:
               f"(batch 8), {r['ms_per_tile_batch1_contiguous_format']} ms/tile at batch 1 without channels_last, "
               f"{r['ms_per_tile_batch1_folded']} / {r['ms_per_tile_batch8_folded']} ms/tile (batch 1 / 8) with "
               "BatchNorm folded; "
-              f"sliced 3840x2160 ({s['batch_size']} tiles per call): {s['total_ms']} ms total, {s['model_forward_ms']} ms in forward, "
+              f"sliced 3840x2160 ({s['batch_size']} tiles per call): {s['total_ms']} ms total, "
+              f"{s['model_forward_ms']} ms in forward, "
               f"outside share {100 * s['outside_share']:.1f} %  [{r['model']}]")
         b = r.get("batched")
         if b:

@@ -194,13 +194,14 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
                  merge: Optional[Dict[str, object]] = None, max_stretch: Optional[float] = None,
                  verify: object = True, max_tile_side: Optional[int] = None,
                  rescorer: object = None, batch_size: Optional[int] = None) -> List[Setup]:
-    """The benchmark rows, all sharing one detector. `batch_size`: tiles per model call of the tiled rows (None:
-    the pipelines' default, `maritime_sod.models.core.windows_per_call`, as `maritime-sod detect`). `max_stretch`, `max_tile_side`: the tile fitting of the DSS
-    and two-stage rows (`SlicedDetector(max_stretch=..., max_tile_side=...)`, resolved as `maritime-sod detect`
-    resolves them, `maritime_sod.models.pipeline.tiling_options`: by default `STRETCH`). `verify`: the
-    zoom verification of the DSS and two-stage rows (True: the pipelines' default, False: none, or a
-    `ZoomVerifier`; `row_verifier`). `rescorer`: the candidate re-scoring of the same rows (None: off; a
-    checkpoint path or a `maritime_sod.models.rescore.CandidateRescorer`)."""
+    """The benchmark rows, all sharing one detector. `batch_size`: tiles per model call of the tiled rows (None: the
+    pipelines' default, `maritime_sod.models.core.windows_per_call`, as `maritime-sod detect`). `max_stretch`,
+    `max_tile_side`: the tile fitting of the DSS and two-stage rows (`SlicedDetector(max_stretch=...,
+    max_tile_side=...)`, resolved as `maritime-sod detect` resolves them,
+    `maritime_sod.models.pipeline.tiling_options`: by default `STRETCH`). `verify`: the zoom verification of the DSS
+    and two-stage rows (True: the pipelines' default, False: none, or a `ZoomVerifier`; `row_verifier`). `rescorer`:
+    the candidate re-scoring of the same rows (None: off; a checkpoint path or a
+    `maritime_sod.models.rescore.CandidateRescorer`)."""
     from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
     from maritime_sod.models.rescore import resolve_rescorer
 

@@ -327,8 +327,8 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     tiles per model call chosen for the device unless `batch_size` is given
     (`maritime_sod.models.core.windows_per_call`), the checkpoint's BatchNorm folded into its convs
     (`maritime_sod.models.factory.fold_batchnorm`), NMS at IoU 0.3, the metric size prior, the zoom verification
-    unless `verifier=None`, the candidate classifier's re-scoring (`maritime_sod.models.rescore`; "auto", the default: the shipped rescorer when
-    `weights` is the shipped detector, else none; None: off), class-agnostic merging
+    unless `verifier=None`, the candidate classifier's re-scoring (`maritime_sod.models.rescore`; "auto", the
+    default: the shipped rescorer when `weights` is the shipped detector, else none; None: off), class-agnostic merging
     (one box per object, for the tracker) and every box down to `low_threshold` kept (before the verification's
     re-scoring).
 

@@ -136,9 +136,10 @@ def load_detector(path: Optional[PathLike] = None, device: Optional[Union[str, t
         path: checkpoint file; ``None`` for the shipped weights.
         device: ``"cpu"``, ``"cuda"``... (default CPU).
         fold_batchnorm: fold the backbone's BatchNorm into its convs (`maritime_sod.models.factory.fold_batchnorm`:
-            the same outputs up to float rounding, faster; inference only, the model can then not be trained or
-            saved). The pipelines that load their own weights (`build_field_detector`, `build_video_detector`,
-            `maritime-sod detect` and `track`) fold; the default False keeps the model trainable.
+            the same outputs up to float rounding, one normalisation pass per layer fewer; inference only, the
+            model can then not be trained or saved). The pipelines that load their own weights
+            (`build_field_detector`, `build_video_detector`, `maritime-sod detect` and `track`) fold; the default
+            False keeps the model trainable.
         **overrides: post-processing attributes to set on the model (``score_thresh``, ``nms_thresh``,
             ``detections_per_img``, ``topk_candidates``, ``centerness_weight``: see `DetectorConfig`).
     """

@@ -250,8 +250,8 @@ class MergeSpec:
 #: On a CPU, the pixels of the windows (tiles, crops, the full-frame pass) one model call gets when the caller
 #: leaves the batch size to the core (`batch_size=None`): two 640 x 640 tiles. A call of many tiles is slower per
 #: pixel there, because each layer's activations of the whole batch no longer stay in the caches: on this project's
-#: 2-core CPU a 4K frame's 32 tiles run about 1.5x faster through the model in calls of one or two tiles than of
-#: eight (`python -m benchmarks.bench_detector --batches 8 2 1`, README "Speed").
+#: 2-core CPU a 4K frame's 32 tiles run 1.35-1.6x faster through `SlicedDetector` in calls of one or two tiles
+#: than of eight (`python -m benchmarks.bench_detector --batches 8 2 1`, README "Detector speed").
 CPU_BATCH_PIXELS = 2 * 640 * 640
 #: Windows per model call on a GPU or another accelerator when the caller leaves it to the core.
 ACCELERATOR_BATCH_SIZE = 8
@@ -347,15 +347,15 @@ def detect_windows(model: Callable, inputs: Sequence[Tensor], windows: Tensor, i
 def detect_tiles(model: Callable, images: Sequence[Tensor], tile_size: Union[int, Tuple[int, int]] = 640,
                  overlap: Union[float, int] = 0.2, batch_size: Optional[int] = None, max_stretch: float = 0.0,
                  max_tile_side: Optional[int] = None) -> Detections:
-    """The model on the tiles of `images` (`maritime_sod.tiling.grid.iter_tile_views`: zero-copy views, batches
-    of `batch_size` tiles across images, None: `windows_per_call` of each tile size; the model normalises and batches its inputs anyway, so a gather into a
-    tile tensor first would only add a copy of every pixel). Each frame is cut with the tile size of
-    `maritime_sod.tiling.grid.planned_tile_size`: `tile_size`, or with `max_stretch` > 0 tiles up to that share
-    larger where that saves a row or column (`fit_tile_size`), or with `max_tile_side` the fewest tiles of at most
-    that side (`cover_tile_size`: one input when the frame fits), the overlap in pixels kept; frames of one size
-    are batched together. A tile larger than `tile_size` keeps as many boxes per tile area as a `tile_size` one:
-    the model's per-input cap (`INPUT_CAPS`: torchvision's `detections_per_img`, where present) grows with its
-    area for that call. Returns `Detections` in frame pixels."""
+    """The model on the tiles of `images` (`maritime_sod.tiling.grid.iter_tile_views`: zero-copy views, batches of
+    `batch_size` tiles across images, None: `windows_per_call` of each tile size; the model normalises and batches
+    its inputs anyway, so a gather into a tile tensor first would only add a copy of every pixel). Each frame is cut
+    with the tile size of `maritime_sod.tiling.grid.planned_tile_size`: `tile_size`, or with `max_stretch` > 0 tiles
+    up to that share larger where that saves a row or column (`fit_tile_size`), or with `max_tile_side` the fewest
+    tiles of at most that side (`cover_tile_size`: one input when the frame fits), the overlap in pixels kept;
+    frames of one size are batched together. A tile larger than `tile_size` keeps as many boxes per tile area as a
+    `tile_size` one: the model's per-input cap (`INPUT_CAPS`: torchvision's `detections_per_img`, where present)
+    grows with its area for that call. Returns `Detections` in frame pixels."""
     device = images[0].device
     images = list(images)
     pixels = overlap_pixels(tile_size, overlap)

@@ -452,8 +452,9 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
     """Fold every eval-mode `BatchNorm2d` that directly follows a `Conv2d` in an `nn.Sequential` into that conv,
     in place, for inference: the conv gets `weight * g` and `(bias - running_mean) * g + beta` with
     `g = gamma / sqrt(running_var + eps)` per output channel, and the BatchNorm becomes `nn.Identity`. The outputs
-    are those of the unfolded model up to float rounding, one normalisation pass per layer fewer (about 9 % of the
-    shipped detector's CPU time). GroupNorm (the head's) and BatchNorm anywhere else are left as they are.
+    are those of the unfolded model up to float rounding, with one normalisation pass per layer fewer (on this
+    project's CPU the gain is within `benchmarks.bench_detector`'s run-to-run noise). GroupNorm (the head's) and
+    BatchNorm anywhere else are left as they are.
 
     The folded model is for inference only: it has no BatchNorm to train and no longer matches its preset's
     state dict, so `maritime_sod.models.save_checkpoint` refuses it (`batchnorm_folded` is set to True); keep

@@ -210,8 +210,8 @@ def test_postprocessing_gives_torchvisions_boxes_on_thousands_of_candidates():
 
 
 def _conv_bn(cin, cout, affine=True, bias=False):
-    return torch.nn.Sequential(torch.nn.Conv2d(cin, cout, 3, 1, 1, bias=bias), torch.nn.BatchNorm2d(cout, affine=affine),
-                               torch.nn.ReLU())
+    return torch.nn.Sequential(torch.nn.Conv2d(cin, cout, 3, 1, 1, bias=bias),
+                               torch.nn.BatchNorm2d(cout, affine=affine), torch.nn.ReLU())
 
 
 def test_fold_batchnorm_by_hand_on_a_one_by_one_conv():
