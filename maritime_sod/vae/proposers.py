@@ -114,10 +114,10 @@ class RoiProposer(nn.Module):
         seed: the latent samples of each call come from a generator seeded with it, so an image gives the same
             ROIs on every run and whatever ran before (default 0); None: torch's global RNG (run-to-run
             variation unless the caller seeds it).
-        batch_size: patches per VAE forward pass (default 128, about half a megapixel of 64 px patches: on a CPU
-            smaller calls stay in the caches, and 128 ran the proposer faster than 256 on this project's CPU, see
-            the README's "Main job" notes on two-stage; the generator's latent draws do not depend on it, and the
-            scores agree to float rounding, about 1e-7).
+        batch_size: patches per VAE forward pass (default 128, about half a megapixel of 64 px patches, in the
+            spirit of the tiles' `maritime_sod.models.core.CPU_BATCH_PIXELS`: smaller calls stay in a CPU's caches;
+            in `benchmarks.fps_vs_map` the proposer's time moved within the run-to-run noise against 256). The
+            generator's latent draws do not depend on it, and the scores agree to float rounding (about 1e-7).
         error: per-pixel error of `feature_score`, "mse" or "glitter" (`maritime_sod.vae.scores.PIXEL_ERRORS`);
             None (default): the checkpoint's `calibration["error"]` ("mse" if it has none). The calibrated
             thresholds (`min_score`, "percentile", "background") are in the units of that error: with another
