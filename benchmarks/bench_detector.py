@@ -151,21 +151,18 @@ def run(device_name: str, preset: str, weights: str, repeat: int, batches=None) 
                            "score_thresh": float(model.score_thresh),
                            "params": sum(p.numel() for p in model.parameters())}
     tiles = torch.rand(8, 3, 640, 640, device=device)
-    for bs in (1, 8):
-        batch = list(tiles[:bs].unbind(0))
-        sec = median_seconds(lambda: model(batch), device, repeat)
-        res[f"ms_per_tile_batch{bs}"] = round(1000 * sec / bs, 2)
+    # as trained, and with its BatchNorm folded into the convs as the pipelines load it (fold_batchnorm)
+    folded = fold_batchnorm(copy.deepcopy(model))
+    for suffix, m in (("", model), ("_folded", folded)):
+        for bs in (1, 8):
+            batch = list(tiles[:bs].unbind(0))
+            sec = median_seconds(lambda: m(batch), device, repeat)
+            res[f"ms_per_tile_batch{bs}{suffix}"] = round(1000 * sec / bs, 2)
     # the same weights in the default (NCHW) memory format, to show what channels_last buys
     contiguous = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
     sec = median_seconds(lambda m=contiguous: m([tiles[0]]), device, repeat)
     res["ms_per_tile_batch1_contiguous_format"] = round(1000 * sec, 2)
     del contiguous
-    # ... and with its BatchNorm folded into the convs, as the pipelines load it (fold_batchnorm)
-    folded = fold_batchnorm(copy.deepcopy(model))
-    for bs in (1, 8):
-        batch = list(tiles[:bs].unbind(0))
-        sec = median_seconds(lambda m=folded: m(batch), device, repeat)
-        res[f"ms_per_tile_batch{bs}_folded"] = round(1000 * sec / bs, 2)
     model = folded  # the sliced and batched sections time the model as the pipelines run it
     image, what = _test_image(device)
     timed = TimedModel(model)

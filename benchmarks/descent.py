@@ -667,8 +667,9 @@ def default_out_dir(given: Optional[str], quick: bool, camera: str, seed: int,
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    from benchmarks.fps_vs_map import (add_rescorer_arg, add_verify_args, check_verify_args, describe_batch_size,
-                                       rescorer_from_args, verifier_from_args)
+    from benchmarks.fps_vs_map import (add_verify_args, check_verify_args, describe_batch_size, rescorer_from_args,
+                                       verifier_from_args)
+    from maritime_sod.commands._common import add_rescorer_arg
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
@@ -698,8 +699,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--assignment", choices=ASSIGNMENTS, default=ASSIGNMENTS[0],
                    help=f"sweep: the tracker's assignment rule, Tracker(assignment=...) (default {ASSIGNMENTS[0]})")
     add_verify_args(p, "the dss_v2 rows and the sweep's tracker (the operating threshold stays the checkpoint's)")
-    add_rescorer_arg(p, "the dss_v2 rows and the sweep's tracker (the operating threshold: the rescorer's when it "
-                        "stores one)")
+    add_rescorer_arg(p, "the candidates of the dss_v2 rows and the sweep's tracker",
+                     "the detector checkpoint's as those rows' and the tracker's operating threshold")
     p.add_argument("--max-tile-side", type=int, default=None, metavar="N",
                    help="the dss_v2 rows and the sweep cut their frames into the fewest tiles of at most N px a side "
                         "(maritime-sod track --max-tile-side N); default: 640 px tiles fitted as track fits them")

@@ -65,6 +65,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 import torch
 
 from benchmarks._common import default_output, machine_summary, pyplot, save_figure
+from maritime_sod.commands._common import add_rescorer_arg, positive_int
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap, recall_at_fppi_interval
@@ -264,8 +265,6 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
 
 def add_batch_size_arg(p: argparse.ArgumentParser) -> None:
     """`--batch-size N`: tiles per model call of the tiled rows (this benchmark and `benchmarks.descent`)."""
-    from maritime_sod.commands._common import positive_int
-
     p.add_argument("--batch-size", type=positive_int, default=None, metavar="N",
                    help="tiles per model call of the tiled rows (default: the pipelines' choice for the device, "
                         "maritime_sod.models.core.windows_per_call, as maritime-sod detect: on a CPU as many as "
@@ -322,16 +321,6 @@ def check_zoom_magnify(p: argparse.ArgumentParser, args: argparse.Namespace) -> 
     """`--zoom-magnify` a finite number >= 1, else `p.error` (exit 2) before any work."""
     if not (math.isfinite(args.zoom_magnify) and args.zoom_magnify >= 1.0):
         p.error(f"--zoom-magnify: expected a finite number >= 1, got {args.zoom_magnify:g}")
-
-
-def add_rescorer_arg(p: argparse.ArgumentParser, rows: str) -> None:
-    """`--rescorer auto|none|default|CKPT`, shared by this benchmark and `benchmarks.descent` (resolved by
-    `rescorer_from_args`)."""
-    p.add_argument("--rescorer", default="auto", metavar="auto|none|default|CKPT",
-                   help=f"re-score the candidates of {rows} with a candidate classifier, as maritime-sod detect "
-                        "does: 'auto' (the default) the shipped one with the shipped detector (or a byte-identical copy) "
-                        "and none with other --weights, 'none' off, 'default' the shipped one, or a checkpoint of maritime-sod "
-                        "train-rescorer")
 
 
 def rescorer_from_args(p: argparse.ArgumentParser, args: argparse.Namespace):
@@ -718,7 +707,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                         "instead (SlicedDetector(max_tile_side=N), as maritime-sod detect --max-tile-side; "
                         "excludes --max-stretch)")
     add_verify_args(p, "the DSS and two-stage rows")
-    add_rescorer_arg(p, "the DSS and two-stage rows")
+    add_rescorer_arg(p, "the candidates of the DSS and two-stage rows, as maritime-sod detect does,")
     add_batch_size_arg(p)
     p.add_argument("--out-dir", default=None,
                    help="where the JSON and PNG go (default: benchmarks/results for the built-in test set; with "

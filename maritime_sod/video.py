@@ -344,12 +344,12 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
 
     if isinstance(low_threshold, bool) or not isinstance(low_threshold, (int, float)) or not 0 <= low_threshold <= 1:
         raise ValueError(f"low_threshold: expected a number in [0, 1], got {low_threshold!r}")
-    from .models.factory import fold_batchnorm
     from .models.rescore import auto_rescorer, resolve_rescorer
 
     rescorer = resolve_rescorer(auto_rescorer(rescorer, weights))
-    model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)
-    fold_batchnorm(model)  # the pipeline's own copy: inference only
+    # the pipeline's own copy, for inference only: folded
+    model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device,
+                                  fold_batchnorm=True)
     stored = stored_operating_threshold(ckpt)
     if rescorer is not None and rescorer.operating_threshold is not None:
         stored = rescorer.operating_threshold

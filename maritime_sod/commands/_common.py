@@ -202,16 +202,18 @@ def names_for(paths: Sequence[Path], suffix: str, tag: str = "") -> Dict[Path, s
     return output_names(paths, suffix, tag)
 
 
-def add_rescorer_arg(p: argparse.ArgumentParser, where: str, threshold: str) -> None:
+def add_rescorer_arg(p: argparse.ArgumentParser, where: str, threshold: Optional[str] = None) -> None:
     """`--rescorer auto|none|default|CKPT` (the candidate classifier, `maritime_sod.models.rescore`), shared by
     `detect`, `track` and the benchmarks; `where`: what it re-scores, `threshold`: what its calibrated threshold
-    replaces. Resolved by `rescorer_option`."""
+    replaces (None: no threshold is involved). Resolved by `rescorer_option` (the benchmarks:
+    `benchmarks.fps_vs_map.rescorer_from_args`)."""
+    replaces = "" if threshold is None else f"; its calibrated threshold replaces {threshold}"
     p.add_argument("--rescorer", default="auto", metavar="auto|none|default|CKPT",
                    help=f"re-score {where} with a candidate classifier (maritime_sod.models.rescore), after the "
                         "zoom verification: 'auto' (the default) the shipped maritime_sod/weights/rescorer.pt "
-                        "with the shipped detector (or a byte-identical copy) and none with other --weights, 'none' off, 'default' the "
-                        f"shipped one, or a checkpoint of maritime-sod train-rescorer; its calibrated threshold "
-                        f"replaces {threshold}")
+                        "with the shipped detector (or a byte-identical copy) and none with other --weights, "
+                        "'none' off, 'default' the shipped one, or a checkpoint of maritime-sod train-rescorer"
+                        + replaces)
 
 
 def check_rescorer_option(value: Optional[str]) -> None:

@@ -161,9 +161,10 @@ def load_image(path: PathLike, dtype: torch.dtype = torch.float32) -> Tensor:
             are; 16-bit files are rounded to 8 bits, :func:`to_uint8_image`). uint8 is a quarter of the memory
             and lets :class:`maritime_sod.models.AltitudeAwareDetector` downscale before converting to float.
             A colour 8-bit file comes back as a channels-first view of the decoded channels-last pixels (no
-            copy; ``image.unsqueeze(0)`` is ``torch.channels_last``), on which torch's uint8 resize kernels run
-            about 1.5x faster (`python -m benchmarks.bench_overhead`'s conversions) (:func:`maritime_sod.tiling.scaling.resize_image`); call ``.contiguous()`` for
-            channels-first memory. The values are the same either way.
+            copy; ``image.unsqueeze(0)`` is ``torch.channels_last``), on which torch's uint8 resize kernels
+            (:func:`maritime_sod.tiling.scaling.resize_image`) run about 1.5x faster (`python -m
+            benchmarks.bench_overhead`'s conversions); call ``.contiguous()`` for channels-first memory. The
+            values are the same either way.
 
     Raises:
         FileNotFoundError: the file does not exist (the path is in the message).

@@ -84,13 +84,19 @@ def save_checkpoint(path: PathLike, model: nn.Module, meta: Optional[Dict[str, A
 
 
 def load_checkpoint(path: PathLike, device: Optional[Union[str, torch.device]] = None,
-                    num_classes: Optional[int] = NUM_CLASSES) -> Tuple[nn.Module, Dict[str, Any]]:
+                    num_classes: Optional[int] = NUM_CLASSES,
+                    fold_batchnorm: bool = False) -> Tuple[nn.Module, Dict[str, Any]]:
     """Rebuild the detector stored in ``path``.
 
     Args:
         path: a file written by :func:`save_checkpoint`.
         device: where to put the model (default CPU).
         num_classes: the class count the caller expects (default the project's 6); ``None`` accepts any.
+        fold_batchnorm: fold the backbone's BatchNorm into its convs (`maritime_sod.models.factory.fold_batchnorm`:
+            the same outputs up to float rounding, one normalisation pass per layer fewer; inference only, the
+            model can then not be trained or saved). The pipelines that load their own weights
+            (`build_field_detector`, `build_video_detector`, `maritime-sod detect` and `track`) fold; the default
+            False keeps the model trainable.
 
     Returns:
         ``(model in eval mode, checkpoint dict)``.
@@ -125,6 +131,10 @@ def load_checkpoint(path: PathLike, device: Optional[Union[str, torch.device]] =
     model.eval()
     if device is not None:
         model.to(device)
+    if fold_batchnorm:
+        from .factory import fold_batchnorm as fold
+
+        fold(model)
     return model, ckpt
 
 
@@ -135,19 +145,12 @@ def load_detector(path: Optional[PathLike] = None, device: Optional[Union[str, t
     Args:
         path: checkpoint file; ``None`` for the shipped weights.
         device: ``"cpu"``, ``"cuda"``... (default CPU).
-        fold_batchnorm: fold the backbone's BatchNorm into its convs (`maritime_sod.models.factory.fold_batchnorm`:
-            the same outputs up to float rounding, one normalisation pass per layer fewer; inference only, the
-            model can then not be trained or saved). The pipelines that load their own weights
-            (`build_field_detector`, `build_video_detector`, `maritime-sod detect` and `track`) fold; the default
-            False keeps the model trainable.
+        fold_batchnorm: as in `load_checkpoint`.
         **overrides: post-processing attributes to set on the model (``score_thresh``, ``nms_thresh``,
             ``detections_per_img``, ``topk_candidates``, ``centerness_weight``: see `DetectorConfig`).
     """
-    model, _ = load_checkpoint(default_weights_path() if path is None else path, device=device)
-    if fold_batchnorm:
-        from .factory import fold_batchnorm as fold
-
-        fold(model)
+    model, _ = load_checkpoint(default_weights_path() if path is None else path, device=device,
+                               fold_batchnorm=fold_batchnorm)
     allowed = ("score_thresh", "nms_thresh", "detections_per_img", "topk_candidates", "centerness_weight")
     for k, v in overrides.items():
         if k not in allowed:

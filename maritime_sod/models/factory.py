@@ -495,9 +495,6 @@ def _folded_conv(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
     out = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
                     conv.dilation, conv.groups, bias=True, padding_mode=conv.padding_mode,
                     device=w.device, dtype=w.dtype)
-    fmt = torch.channels_last if w.is_contiguous(memory_format=torch.channels_last) and not w.is_contiguous() \
-        else torch.contiguous_format
-    out.weight.copy_((w * g.to(w.dtype).reshape(-1, 1, 1, 1)))
-    out.weight.data = out.weight.data.contiguous(memory_format=fmt)
-    out.bias.copy_(((bias - bn.running_mean) * g + beta).to(w.dtype))
+    out.weight = nn.Parameter(w * g.to(w.dtype).reshape(-1, 1, 1, 1))  # keeps the weight's memory format
+    out.bias = nn.Parameter(((bias - bn.running_mean) * g + beta).to(w.dtype))
     return out.train(conv.training)

@@ -145,15 +145,15 @@ def build_field_detector(weights: Optional[Any] = None, device: Optional[Union[s
             `two_stage_options`: the proposer's keyword arguments.
     """
     from .checkpoint import default_weights_path, load_checkpoint
-    from .factory import fold_batchnorm
     from .rescore import auto_rescorer, resolve_rescorer
     from .sliced import AltitudeAwareDetector, SlicedDetector
 
     rescorer = resolve_rescorer(auto_rescorer(rescorer, weights))
     stored = None
     if weights is None or not isinstance(weights, nn.Module):
-        model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device)
-        fold_batchnorm(model)  # the pipeline's own copy: inference only
+        # the pipeline's own copy, for inference only: folded
+        model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device,
+                                      fold_batchnorm=True)
         stored = stored_operating_threshold(ckpt)
     else:
         model = weights if device is None else weights.to(device)
