@@ -315,16 +315,18 @@ def _as_chw_tensor(image: ImageLike) -> Tensor:
 def to_uint8_image(image: ImageLike) -> Tensor:
     """Convert an image to ``Tensor[3, H, W]`` uint8 RGB (same device as a tensor input).
 
-    uint8 input is kept as it is (channels as in :func:`to_float_image`); uint16 and float images (checked as
-    :func:`to_float_image` does with `validate="full"`: every value, as the conversion reads every value anyway)
-    become ``round(x * 255)`` of their float version.
+    uint8 input is kept as it is (channels as in :func:`to_float_image`); a 3-channel uint8 input is returned
+    itself, not copied, so the channels-last view :func:`load_image` returns keeps its memory layout (on which
+    :func:`maritime_sod.tiling.scaling.resize_image` is about 3x faster than on channels-first memory); uint16 and
+    float images (checked as :func:`to_float_image` does with `validate="full"`: every value, as the conversion
+    reads every value anyway) become ``round(x * 255)`` of their float version.
 
     Raises:
         ValueError: as :func:`to_float_image`.
     """
     tensor = _as_chw_tensor(image)
     if tensor.dtype == torch.uint8:
-        return _three_channels(tensor)
+        return tensor if tensor.shape[0] == 3 else _three_channels(tensor)
     return to_float_image(tensor, validate="full").mul(255.0).round_().clamp_(0, 255).to(torch.uint8)
 
 

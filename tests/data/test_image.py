@@ -184,6 +184,19 @@ def test_rgb_hwc_to_chw_shares_memory_and_checks_its_input():
             rgb_hwc_to_chw(bad)
 
 
+def test_to_uint8_image_keeps_a_three_channel_uint8_image_without_a_copy():
+    a = _rgb(4, 5, seed=4)
+    view = torch.from_numpy(a).permute(2, 0, 1)  # channels-last memory, as load_image returns it
+    out = to_uint8_image(view)
+    assert out.data_ptr() == view.data_ptr() and out.stride() == (1, 15, 3)
+    from_numpy = to_uint8_image(a)  # an HWC array: the same view of its memory
+    assert from_numpy.data_ptr() == a.ctypes.data and from_numpy.stride() == (1, 15, 3)
+    contiguous = view.contiguous()
+    assert to_uint8_image(contiguous).data_ptr() == contiguous.data_ptr()
+    rgba = np.concatenate([a, np.zeros((4, 5, 1), np.uint8)], axis=2)
+    assert to_uint8_image(rgba).is_contiguous()  # 4 or 1 channels: converted, a new channels-first tensor
+
+
 def test_to_uint8_image_conversions_and_errors():
     a = _rgb(4, 5, seed=3)
     t = torch.from_numpy(a).permute(2, 0, 1)

@@ -3,8 +3,8 @@ import pytest
 import torch
 
 from maritime_sod.models import SlicedDetector
-from maritime_sod.models.core import (Detections, LazyFrames, MergeSpec, detect_windows, merge_per_image,
-                                      prepare_images, rescale, run_model, size_scale, unscale_results)
+from maritime_sod.models.core import (Detections, LazyFrames, MergeSpec, detect_windows, images_for_resize,
+                                      merge_per_image, prepare_images, rescale, run_model, size_scale, unscale_results)
 
 from .stubs import FixedBoxModel
 
@@ -68,6 +68,19 @@ def test_rescale_and_unscale_results_round_trip():
     back = unscale_results([res, res], [scale, None], [(200, 300), (200, 300)])
     assert back[0]["boxes"].tolist() == [[20.0, 40.0, 300.0, 80.0]]  # 320 clipped to the 300 px width
     assert back[1]["boxes"].tolist() == [[10.0, 20.0, 160.0, 40.0]]
+
+
+def test_images_for_resize_keeps_a_channels_last_frame_without_a_copy():
+    hwc = torch.randint(0, 256, (40, 60, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    view = hwc.permute(2, 0, 1)  # the channels-last view load_image and the video readers return
+    (kept,) = images_for_resize([view])
+    assert kept.data_ptr() == view.data_ptr() and kept.stride() == (1, 180, 3)
+    (from_numpy,) = images_for_resize([hwc.numpy()])
+    assert from_numpy.data_ptr() == hwc.data_ptr() and from_numpy.stride() == (1, 180, 3)
+    # the same frames out of the resize as from channels-first memory
+    (a, same_a), _ = rescale([kept, kept], [(20, 30), (40, 60)])
+    (b, same_b), _ = rescale([view.contiguous(), view.contiguous()], [(20, 30), (40, 60)])
+    assert torch.equal(a, b) and torch.equal(same_a, same_b) and same_a.is_contiguous()
 
 
 def test_lazy_frames_convert_each_frame_once():
