@@ -140,7 +140,11 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
 
     Returns:
         Tensor[K, 3, crop_size, crop_size] float32 in [0, 1] on the image's device: bilinear with antialiasing
-        (an area average when the window is larger than the crop). K = 0 gives an empty tensor.
+        (an area average when the window is larger than the crop). K = 0 gives an empty tensor. A uint8 frame on
+        a CPU is resized on its uint8 pixels (torch's uint8 kernel, as `ZoomVerifier.crops`; within 1 / 255 of the
+        float result, and a multiple of 1 / 255, as the crops `maritime_sod.models.rescore_train` stores and
+        trains on), not on a float copy of each window: a boat's window at low altitude is thousands of pixels a
+        side, whose float copy cost more than the classifier itself. Elsewhere the window is converted first.
     """
     if not isinstance(image, Tensor) or image.ndim != 3 or image.shape[0] != 3:
         raise ValueError(f"image: expected a Tensor[3, H, W], got {getattr(image, 'shape', type(image).__name__)}")
@@ -150,11 +154,16 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
     if boxes.shape[0] == 0:
         return torch.zeros((0, 3, crop_size, crop_size), dtype=torch.float32, device=image.device)
     windows = zoom_windows(boxes, h, w, window=min_window, context=context)
+    on_uint8 = image.dtype == torch.uint8 and image.device.type == "cpu"  # uint8 bilinear kernels are CPU-only
     out = []
     for x1, y1, x2, y2 in windows.tolist():  # one host read per frame
-        crop = to_float_image(image[:, y1:y2, x1:x2]) if image.dtype == torch.uint8 else image[:, y1:y2, x1:x2]
-        out.append(F.interpolate(crop[None].float(), size=(crop_size, crop_size), mode="bilinear",
-                                 align_corners=False, antialias=True)[0])
+        crop = image[:, y1:y2, x1:x2]
+        if image.dtype == torch.uint8 and not on_uint8:
+            crop = to_float_image(crop)
+        out.append(F.interpolate(crop[None] if on_uint8 else crop[None].float(), size=(crop_size, crop_size),
+                                 mode="bilinear", align_corners=False, antialias=True)[0])
+    if on_uint8:
+        return torch.stack(out).to(torch.float32).div_(255.0)  # to_float_image's uint8 conversion, batched
     return torch.stack(out).clamp_(0.0, 1.0)
 
 

@@ -63,13 +63,20 @@ def test_candidate_crops_window_and_values(device):
     assert c.sum().item() == pytest.approx(16.0, abs=1.0)  # a quarter of the window's area is white
 
 
-def test_candidate_crops_uint8_equals_float_and_small_boxes_get_min_window(device):
+def test_candidate_crops_uint8_within_one_level_of_float_and_small_boxes_get_min_window(device):
     g = torch.Generator().manual_seed(0)
     img8 = torch.randint(0, 256, (3, 50, 60), generator=g, dtype=torch.uint8).to(device)
     boxes = torch.tensor([[10.0, 10, 13, 12], [0, 0, 60, 50]], device=device)
     a = candidate_crops(img8, boxes, crop_size=12)
     b = candidate_crops(img8.float() / 255.0, boxes, crop_size=12)
-    assert torch.allclose(a, b, atol=1e-6)
+    assert a.shape == b.shape == (2, 3, 12, 12) and a.dtype == torch.float32 and a.device.type == device.type
+    # the 60 x 50 frame's window shrunk to 12 px: on a CPU by the uint8 kernel, whole levels within one of the float
+    # result (on other devices through float, equal to it)
+    assert float((a - b).abs().max()) <= 1.0 / 255.0 + 1e-6
+    if device.type == "cpu":
+        assert torch.allclose(a * 255.0, (a * 255.0).round(), atol=1e-4)
+    else:
+        assert torch.allclose(a, b, atol=1e-6)
     # the 3 px box gets a 12 px window (min_window) resized 1:1 -> exactly the frame's pixels around it
     # (centre (11.5, 11): start round(11.5 - 6) = 6 (x, banker's rounding of 5.5), round(11 - 6) = 5 (y))
     assert torch.allclose(a[0], img8[:, 5:17, 6:18].float() / 255.0, atol=1e-6)
