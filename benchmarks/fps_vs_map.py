@@ -26,6 +26,10 @@ Rows (``--rows`` picks a subset):
   instead, `maritime_sod.tiling.grid.cover_tile_size`).
 * ``two_stage_vae``, ``two_stage_otsu``: ROI proposals, then the detector on crops (when
   :class:`maritime_sod.models.TwoStageDetector` is available).
+* Not run by default (`EXTRA_ROWS`; name them in ``--rows``): ``dss_v2_no_rescorer`` (``dss_v2`` without the
+  candidate re-scoring) and ``dss_v2_bare`` (without it and without the zoom verification), to measure what those
+  stages cost in the same run as ``dss_v2``: rows of one run see the machine alike (each image goes through every
+  row in turn), where separate runs with ``--rescorer none`` or ``--no-verify`` differ by this machine's drift.
 
 The DSS and two-stage rows end, as `maritime-sod detect` does, with the zoom verification
 (`maritime_sod.models.verify.ZoomVerifier`: each frame's 16 best boxes looked at again in 128 px windows of the
@@ -83,6 +87,8 @@ DEFAULT_SET = {"recipe": "default", "seed": 2023, "num_images": None}
 FULL_SET = {"recipe": "default", "seed": 2023, "num_images": 200}
 
 ALL_ROWS = ["full_res", "resized_640", "sliced", "dss_v1", "dss_v2", "dss_formula", "two_stage_vae", "two_stage_otsu"]
+#: Rows `--rows` accepts that the default run leaves out: dss_v2 without its second stages (the module docstring).
+EXTRA_ROWS = ["dss_v2_no_rescorer", "dss_v2_bare"]
 TILE = 640
 OVERLAP = 0.2
 #: Tile stretch of the DSS and two-stage rows (`maritime-sod detect`'s); the SAHI row keeps the fixed grid.
@@ -224,12 +230,12 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
             out = detector(prepare_images([image], device))[0]
         return {k: out[k] for k in ("boxes", "scores", "labels")}
 
-    def altitude_row(policy_name: str, **options):
+    def altitude_row(policy_name: str, second_look: bool = True, rescore: bool = True, **options):
         policy = dss_policy(policy_name, **options)
         resize_only = policy_name == "longest_side"  # the resize baseline: one pass, nothing more
         det = AltitudeAwareDetector(whole if resize_only else sliced, policy=policy, camera=camera_override,
-                                    verifier=None if resize_only else row_verifier(verify),
-                                    rescorer=None if resize_only else rescorer)
+                                    verifier=row_verifier(verify) if second_look and not resize_only else None,
+                                    rescorer=rescorer if rescore and not resize_only else None)
 
         def run(image, meta):
             return det([image], metas=[meta])[0]
@@ -251,6 +257,10 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
                              lambda h, w, m: count_tiles(h, w, TILE, OVERLAP) + (max(h, w) > TILE)))
         elif name in ("dss_v1", "dss_v2"):
             out.append(Setup(name, *altitude_row(name)))
+        elif name == "dss_v2_no_rescorer":
+            out.append(Setup(name, *altitude_row("dss_v2", rescore=False)))
+        elif name == "dss_v2_bare":
+            out.append(Setup(name, *altitude_row("dss_v2", second_look=False, rescore=False)))
         elif name == "dss_formula":
             out.append(Setup(name, *altitude_row("formula", tile_size=TILE, overlap=OVERLAP)))
         elif name in ("two_stage_vae", "two_stage_otsu"):
@@ -259,7 +269,7 @@ def build_setups(detector: torch.nn.Module, rows: Sequence[str], device: torch.d
             if setup is not None:
                 out.append(setup)
         else:
-            raise ValueError(f"--rows: expected names from {ALL_ROWS}, got {name!r}")
+            raise ValueError(f"--rows: expected names from {ALL_ROWS + EXTRA_ROWS}, got {name!r}")
     return out
 
 
@@ -694,7 +704,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--images", default=None, help="image folder for --coco")
     p.add_argument("--camera", default=None, help="camera preset for every image (default: guessed per image)")
     p.add_argument("--weights", default=None, help="detector checkpoint (default: the shipped weights)")
-    p.add_argument("--rows", nargs="+", default=ALL_ROWS, help=f"subset of {ALL_ROWS}")
+    p.add_argument("--rows", nargs="+", default=ALL_ROWS,
+                   help=f"rows to run (default: all of {ALL_ROWS}; also {EXTRA_ROWS})")
     p.add_argument("--merge", default=DEFAULT_MERGE["merge"], help="greedy_nmm | nmm | nms | none (default nms)")
     p.add_argument("--match-metric", default=DEFAULT_MERGE["match_metric"], help="iou | ios (default iou)")
     p.add_argument("--match-threshold", type=float, default=DEFAULT_MERGE["match_threshold"])

@@ -58,6 +58,29 @@ def test_rows_json_and_table(tiny_setup, capsys):
     assert "sliced (thesis Table 4.1, reference)" in table
 
 
+def test_extra_rows_are_dss_v2_without_its_second_stages(tiny_setup):
+    from maritime_sod.data.image import load_image
+    from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_detector
+    from maritime_sod.models.pipeline import tiling_options
+    from maritime_sod.models.rescore import load_rescorer
+
+    ann, images, ckpt, _ = tiny_setup
+    detector = load_detector(ckpt)
+    meta = json.loads(ann.read_text())["images"][0]
+    image = load_image(images / meta["file_name"], dtype=torch.uint8)
+    rows = ["dss_v2", "dss_v2_no_rescorer", "dss_v2_bare"]
+    assert not set(rows[1:]) & set(fps_vs_map.ALL_ROWS)  # opt-in: the default run leaves them out
+    rescorer = load_rescorer()
+    setups = fps_vs_map.build_setups(detector, rows, torch.device("cpu"), rescorer=rescorer)
+    sliced = SlicedDetector(detector, tile_size=640, overlap=0.2, **tiling_options(None, None), **fps_vs_map.DEFAULT_MERGE)
+    by_hand = [AltitudeAwareDetector(sliced, rescorer=rescorer), AltitudeAwareDetector(sliced),
+               AltitudeAwareDetector(sliced, verifier=None)]
+    for setup, pipeline in zip(setups, by_hand):
+        got, want = setup.run(image, meta), pipeline([image], metas=[meta])[0]
+        assert setup.name in rows and all(torch.equal(got[k], want[k]) for k in ("boxes", "scores", "labels"))
+    assert [s.rescored for s in setups] == [True, False, False]
+
+
 def test_bad_rows_and_limit(tiny_setup):
     ann, images, ckpt, root = tiny_setup
     with pytest.raises(ValueError, match="--rows"):
