@@ -72,7 +72,8 @@ def test_extra_rows_are_dss_v2_without_its_second_stages(tiny_setup):
     assert not set(rows[1:]) & set(fps_vs_map.ALL_ROWS)  # opt-in: the default run leaves them out
     rescorer = load_rescorer()
     setups = fps_vs_map.build_setups(detector, rows, torch.device("cpu"), rescorer=rescorer)
-    sliced = SlicedDetector(detector, tile_size=640, overlap=0.2, **tiling_options(None, None), **fps_vs_map.DEFAULT_MERGE)
+    sliced = SlicedDetector(detector, tile_size=640, overlap=0.2, **tiling_options(None, None),
+                            **fps_vs_map.DEFAULT_MERGE)
     by_hand = [AltitudeAwareDetector(sliced, rescorer=rescorer), AltitudeAwareDetector(sliced),
                AltitudeAwareDetector(sliced, verifier=None)]
     for setup, pipeline in zip(setups, by_hand):
