@@ -28,23 +28,36 @@ __all__ = ["Proposer", "OtsuProposer", "PROPOSERS", "register_proposer", "get_pr
 
 @runtime_checkable
 class Proposer(Protocol):
-    """Images -> ROIs: `proposer(images) -> list of dict(boxes Tensor[K, 4] xyxy pixels, scores Tensor[K], ...)`."""
+    """Images -> ROIs: `proposer(images) -> list of dict(boxes Tensor[K, 4] xyxy pixels, scores Tensor[K], ...)`.
+
+    `images` are Tensor[3, H, W] float in [0, 1] as `maritime_sod.models.TwoStageDetector` calls a proposer; one
+    whose `accepts_uint8` attribute is true (`maritime_sod.vae.RoiProposer`) is given uint8 frames as they are
+    instead (Tensor[3, H, W] uint8, as `maritime_sod.data.image.load_image` decodes them), so that it can
+    downscale them before making a float copy.
+    """
 
     def __call__(self, images: Sequence[Tensor]) -> List[Dict[str, Tensor]]:
         ...
 
 
-def proposer_images(images: Any) -> List[Tensor]:
+def proposer_images(images: Any, keep_uint8: bool = False) -> List[Tensor]:
     """A proposer's input as a list of Tensor[3, H, W] float in [0, 1] (anything
-    `maritime_sod.data.image.to_float_image` accepts, or a Tensor[B, 3, H, W])."""
-    from .data.image import to_float_image
+    `maritime_sod.data.image.to_float_image` accepts, or a Tensor[B, 3, H, W]). With `keep_uint8`, uint8 images
+    come back as Tensor[3, H, W] uint8 instead (`maritime_sod.data.image.to_uint8_image`: a 3-channel one as it
+    is), for a proposer that downscales before converting (`maritime_sod.vae.RoiProposer`)."""
+    from .data.image import to_float_image, to_uint8_image
 
     if isinstance(images, Tensor) and images.ndim == 4:
         images = list(images)
     if not isinstance(images, (list, tuple)):
         raise ValueError(f"images: expected a list of Tensor[3, H, W] (or a Tensor[B, 3, H, W]), got "
                          f"{type(images).__name__}")
-    return [to_float_image(im) for im in images]
+    return [to_uint8_image(im) if keep_uint8 and _is_uint8(im) else to_float_image(im) for im in images]
+
+
+def _is_uint8(image: Any) -> bool:
+    return (isinstance(image, Tensor) and image.dtype == torch.uint8) or (
+        isinstance(image, np.ndarray) and image.dtype == np.uint8)
 
 
 def check_proposals(out: Any, n: int, min_score: Optional[float] = None) -> List[Tuple[Tensor, Tensor]]:

@@ -141,8 +141,8 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
     Returns:
         Tensor[K, 3, crop_size, crop_size] float32 in [0, 1] on the image's device: bilinear with antialiasing
         (an area average when the window is larger than the crop). K = 0 gives an empty tensor. A uint8 frame on
-        a CPU is resized on its uint8 pixels (torch's uint8 kernel, as `ZoomVerifier.crops`; within 1 / 255 of the
-        float result, and a multiple of 1 / 255, as the crops `maritime_sod.models.rescore_train` stores and
+        a CPU is resized on its uint8 pixels (torch's uint8 kernel, as `ZoomVerifier.crops`; within one level of the
+        rounded float result, and a multiple of 1 / 255, as the crops `maritime_sod.models.rescore_train` stores and
         trains on), not on a float copy of each window: a boat's window at low altitude is thousands of pixels a
         side, whose float copy cost more than the classifier itself. Elsewhere the window is converted first.
     """

@@ -80,7 +80,8 @@ class TwoStageDetector(nn.Module):
         altitude_proposals: call the proposer as `proposer(images, altitudes=..., cameras=...)` with each staged
             image's altitude and camera (None where unknown), e.g. for the altitude-aware scaling of
             `maritime_sod.vae.RoiProposer` (thesis sections 3.5.2 and 5.2); False (default): `proposer(images)`.
-        proposer_input: "original" (the proposer sees the input images; the interface's contract) or "scaled"
+        proposer_input: "original" (the proposer sees the input images, as float, or as uint8 where the input is
+            uint8 on a CPU and the proposer `accepts_uint8`; the interface's contract) or "scaled"
             (it sees the DSS-scaled frames and returns boxes in their pixels: a cheaper first stage for a
             size-dependent proposer such as Otsu; the resize is then counted in `proposer_s`).
         direct_max_tiles: an image whose full sliced pass has at most this many tiles skips the proposer and gets
@@ -291,7 +292,12 @@ class TwoStageDetector(nn.Module):
         """Stage 1: checked (boxes, scores) on the CPU per staged image, in the pixels the proposer saw."""
         if not staged:
             return {}
-        inputs = [frames.scaled(i) if self.proposer_input == "scaled" else frames.full(i) for i in staged]
+        if self.proposer_input == "scaled":
+            inputs = [frames.scaled(i) for i in staged]
+        elif getattr(self.proposer, "accepts_uint8", False):  # e.g. RoiProposer: downscales before converting
+            inputs = [frames.images[i] for i in staged]
+        else:
+            inputs = [frames.full(i) for i in staged]
         if self.altitude_proposals:
             out = self.proposer(inputs, altitudes=[geometry[i][0] for i in staged],
                                 cameras=[geometry[i][1] for i in staged])

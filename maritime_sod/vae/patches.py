@@ -149,13 +149,18 @@ def patchify(images: Tensor, patch_size: int = 64, scaling: Scaling = "thesis") 
     """Resize a batch per Table 3.3 and cut it into non-overlapping square patches.
 
     Args:
-        images (Tensor[B, C, H, W] or Tensor[C, H, W]): float images (any device), C in (1, 3); B may be 0.
+        images (Tensor[B, C, H, W] or Tensor[C, H, W]): float images (any device), or uint8 images, C in (1, 3);
+            B may be 0. uint8 images are resized on their uint8 pixels (torch's uint8 kernel on a CPU, through
+            float elsewhere: `maritime_sod.tiling.scaling.resize_image`), within one level of the rounded float
+            resize, and the patches come back float32 in [0, 1] (``x / 255``), so a large frame is never
+            converted to float at its full size.
         patch_size: patch side P (the VAE's input size).
         scaling: "thesis" (Table 3.3), an int (scaled shorter side) or None (pad to a multiple of P).
 
     Returns:
         ``(patches, layout)``: ``patches (Tensor[B * rows * cols, C, P, P])`` ordered image-major then row-major
-        (image b's patch (i, j) is at ``b * rows * cols + i * cols + j``), and the :class:`PatchLayout`.
+        (image b's patch (i, j) is at ``b * rows * cols + i * cols + j``), in the images' float dtype (float32
+        for uint8 images), and the :class:`PatchLayout`.
     """
     if not isinstance(images, Tensor) or images.ndim not in (3, 4):
         shape = tuple(images.shape) if isinstance(images, Tensor) else type(images).__name__
@@ -169,16 +174,20 @@ def patchify(images: Tensor, patch_size: int = 64, scaling: Scaling = "thesis") 
     nh, nw = thesis_scaled_size(h, w, patch_size, scaling)
     padded = scaling is None
     layout = PatchLayout(b, c, (h, w), (nh, nw), patch_size, padded)
+    out_dtype = torch.float32 if x.dtype == torch.uint8 else x.dtype
     if b == 0:
-        return x.new_zeros((0, c, patch_size, patch_size)), layout
+        return x.new_zeros((0, c, patch_size, patch_size), dtype=out_dtype), layout
     if padded:
+        x = x.float().div_(255.0) if x.dtype == torch.uint8 else x  # replicate padding needs float
         if (nh, nw) != (h, w):
             x = F.pad(x, (0, nw - w, 0, nh - h), mode="replicate")
     elif (nh, nw) != (h, w):
         from maritime_sod.tiling.scaling import resize_image
 
-        dtype = x.dtype
-        x = resize_image(x.float(), (nh, nw))[0].to(dtype)
+        x = resize_image(x if x.dtype == torch.uint8 else x.float(), (nh, nw))[0]
+    if x.dtype == torch.uint8:
+        x = x.to(torch.float32).div_(255.0)  # maritime_sod.data.image.to_float_image's conversion, after the resize
+    x = x.to(out_dtype)
     rows, cols = layout.grid
     p = patch_size
     patches = x.reshape(b, c, rows, p, cols, p).permute(0, 2, 4, 1, 3, 5).reshape(b * rows * cols, c, p, p)

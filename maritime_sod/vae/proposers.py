@@ -98,6 +98,9 @@ _ANY_CAMERA = "dji_mavic_4k"
 class RoiProposer(nn.Module):
     """VAE anomaly ROI proposer (thesis 3.5 / 4.2.3), an `nn.Module`.
 
+    uint8 images are scaled to the patch grid on their uint8 pixels (`patchify`) and only then made float, so a
+    TwoStageDetector hands it uint8 frames as they are (`accepts_uint8`).
+
     Args:
         vae: a `maritime_sod.vae.ConvVAE`; None loads the shipped compact checkpoint (`load_vae`).
         threshold: "frame" (default), "yen", "otsu", "triangle", "percentile", "background" or a float (module
@@ -141,6 +144,9 @@ class RoiProposer(nn.Module):
     and `cameras` (a Camera, preset name or None per image, or one for all) switch an image to altitude-aware
     scaling (module docstring) when both are known.
     """
+
+    #: `maritime_sod.proposers.Proposer`: uint8 frames are passed as they are (see the class docstring).
+    accepts_uint8 = True
 
     def __init__(self, vae: Optional[nn.Module] = None, threshold: Union[str, float] = "frame", pool: int = 4,
                  smoothing: Optional[str] = None, smoothing_kwargs: Optional[dict] = None, samples: int = 1,
@@ -243,7 +249,7 @@ class RoiProposer(nn.Module):
         `map` is the block-max-pooled (`pool`) and smoothed feature-score map of the scaled image: one value
         per `pool x pool` block, `h = ceil(H' / pool)`. `altitudes`, `cameras`: as in `forward`.
         """
-        ims = proposer_images(images)
+        ims = proposer_images(images, keep_uint8=True)  # uint8 frames are downscaled before their float copy
         device = next(self.vae.parameters()).device
         layouts, chunks = [], []
         for im, scaling in zip(ims, self.scalings(ims, altitudes, cameras)):

@@ -70,9 +70,9 @@ def test_candidate_crops_uint8_within_one_level_of_float_and_small_boxes_get_min
     a = candidate_crops(img8, boxes, crop_size=12)
     b = candidate_crops(img8.float() / 255.0, boxes, crop_size=12)
     assert a.shape == b.shape == (2, 3, 12, 12) and a.dtype == torch.float32 and a.device.type == device.type
-    # the 60 x 50 frame's window shrunk to 12 px: on a CPU by the uint8 kernel, whole levels within one of the float
-    # result (on other devices through float, equal to it)
-    assert float((a - b).abs().max()) <= 1.0 / 255.0 + 1e-6
+    # the 60 x 50 frame's window shrunk to 12 px: on a CPU by the uint8 kernel, whole levels within one of the
+    # rounded float result, so 1.5 levels of the float result (on other devices through float, equal to it)
+    assert float((a - b).abs().max()) <= 1.5 / 255.0 + 1e-6
     if device.type == "cpu":
         assert torch.allclose(a * 255.0, (a * 255.0).round(), atol=1e-4)
     else:

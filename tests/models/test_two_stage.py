@@ -229,6 +229,25 @@ def test_uint8_frames_give_the_float_frames_detections(extract):
     assert det.last_stats["crops"] == 1
 
 
+def test_a_proposer_that_accepts_uint8_gets_the_uint8_frames_as_they_are():
+    img = _rect_image(2160, 3840, (1900, 1000, 2000, 1100))
+    u8 = (img * 255).to(torch.uint8)
+    seen = []
+
+    class Uint8Proposer:
+        accepts_uint8 = True
+
+        def __call__(self, images):
+            seen.extend((im.dtype, im.data_ptr()) for im in images)
+            return [{"boxes": torch.tensor([[1890.0, 990.0, 2010.0, 1110.0]]), "scores": torch.ones(1)}]
+
+    det = TwoStageDetector(Uint8Proposer(), BrightBoxModel(), proposer_input="original")
+    out_u8 = det([u8], altitudes=[45.0])[0]
+    out_f = det([img], altitudes=[45.0])[0]
+    assert seen == [(torch.uint8, u8.data_ptr()), (torch.float32, img.data_ptr())]  # no copy of either
+    torch.testing.assert_close(out_u8["boxes"], out_f["boxes"], atol=1 / 0.3, rtol=0)
+
+
 def test_proposer_on_the_scaled_frame():
     seen = []
 

@@ -36,6 +36,23 @@ def test_round_trip_exact_is_resized_image():
     assert torch.equal(p[1 * 24 + 2 * 6 + 3], resized[1, :, 128:192, 192:256])
 
 
+def test_uint8_images_are_resized_on_their_pixels_then_made_float():
+    g = torch.Generator().manual_seed(2)
+    u8 = torch.randint(0, 256, (1, 3, 300, 420), generator=g, dtype=torch.uint8)
+    cl = u8.contiguous(memory_format=torch.channels_last)  # as load_image's frames are laid out
+    p, layout = patchify(cl)
+    pf, layout_f = patchify(u8.float() / 255.0)
+    assert layout == layout_f and p.dtype == torch.float32 and p.shape == pf.shape == (24, 3, 64, 64)
+    # torch's uint8 kernel: whole levels, within one level of the rounded float resize (1.5 of the unrounded one)
+    assert torch.allclose(p * 255.0, (p * 255.0).round(), atol=1e-4)
+    assert float((p - pf).abs().max()) <= 1.5 / 255.0 + 1e-6
+    # no resize (a 512 px frame) or padding only: exactly the float patches
+    square = u8[:, :, :256, :256]
+    assert torch.equal(patchify(square)[0], patchify(square.float() / 255.0)[0])
+    assert torch.equal(patchify(u8, scaling=None)[0], patchify(u8.float() / 255.0, scaling=None)[0])
+    assert patchify(u8[:0])[0].dtype == torch.float32
+
+
 def test_no_scaling_pads_and_crops_back():
     x = torch.rand(1, 3, 70, 130)
     p, layout = patchify(x, scaling=None)

@@ -102,6 +102,24 @@ def test_shipped_weights_clean_sea_and_one_object():
     assert x1 <= 300 and y1 <= 200 and x2 >= 312 and y2 >= 212 and (x2 - x1) * (y2 - y1) < 30 * 30
 
 
+def test_shipped_weights_on_a_uint8_frame_find_what_the_float_frame_gives():
+    from maritime_sod.proposers import proposer_images
+
+    prop = RoiProposer()
+    assert prop.accepts_uint8
+    img = torch.from_numpy(sea(0, 540, 960)).permute(2, 0, 1).contiguous()
+    img[:, 200:212, 300:312] = torch.tensor([0.95, 0.4, 0.1])[:, None, None]
+    u8 = (img * 255).round().to(torch.uint8).permute(1, 2, 0).contiguous().permute(2, 0, 1)  # channels-last memory
+    (kept,) = proposer_images([u8], keep_uint8=True)
+    assert kept.data_ptr() == u8.data_ptr() and proposer_images([u8])[0].dtype == torch.float32
+    a, b = prop.heatmaps([u8])[0]["map"], prop.heatmaps([u8.float() / 255.0])[0]["map"]
+    # the 540 x 960 frame is shrunk to 512 x 896 on its uint8 pixels: one level of difference in the patches
+    assert a.shape == b.shape and float((a - b).abs().max()) < 0.01 * float(b.max())
+    found, found_f = prop([u8])[0], prop([u8.float() / 255.0])[0]
+    assert len(found["boxes"]) == len(found_f["boxes"]) == 1
+    assert torch.allclose(found["boxes"], found_f["boxes"], atol=5.0)  # one 4 px block (pool) at most
+
+
 def test_frame_threshold_is_the_frames_own_percentile(trained_ckpt):
     from maritime_sod.vae.thresholds import frame_quantile_threshold
 
