@@ -317,9 +317,10 @@ def to_uint8_image(image: ImageLike) -> Tensor:
 
     uint8 input is kept as it is (channels as in :func:`to_float_image`); a 3-channel uint8 input is returned
     itself, not copied, so the channels-last view :func:`load_image` returns keeps its memory layout (on which
-    :func:`maritime_sod.tiling.scaling.resize_image` is about 3x faster than on channels-first memory); uint16 and
-    float images (checked as :func:`to_float_image` does with `validate="full"`: every value, as the conversion
-    reads every value anyway) become ``round(x * 255)`` of their float version.
+    :func:`maritime_sod.tiling.scaling.resize_image` runs torch's faster uint8 kernel: `python -m
+    benchmarks.bench_overhead`'s conversions); uint16 and float images (checked as :func:`to_float_image` does
+    with `validate="full"`: every value, as the conversion reads every value anyway) become ``round(x * 255)`` of
+    their float version.
 
     Raises:
         ValueError: as :func:`to_float_image`.

@@ -144,7 +144,7 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
         a CPU is resized on its uint8 pixels (torch's uint8 kernel, as `ZoomVerifier.crops`; within one level of the
         rounded float result, and a multiple of 1 / 255, as the crops `maritime_sod.models.rescore_train` stores and
         trains on), not on a float copy of each window: a boat's window at low altitude is thousands of pixels a
-        side, whose float copy cost more than the classifier itself. Elsewhere the window is converted first.
+        side, and its float copy is made only to be shrunk to 32 px. Elsewhere the window is converted first.
     """
     if not isinstance(image, Tensor) or image.ndim != 3 or image.shape[0] != 3:
         raise ValueError(f"image: expected a Tensor[3, H, W], got {getattr(image, 'shape', type(image).__name__)}")
