@@ -45,19 +45,14 @@ def proposer_images(images: Any, keep_uint8: bool = False) -> List[Tensor]:
     `maritime_sod.data.image.to_float_image` accepts, or a Tensor[B, 3, H, W]). With `keep_uint8`, uint8 images
     come back as Tensor[3, H, W] uint8 instead (`maritime_sod.data.image.to_uint8_image`: a 3-channel one as it
     is), for a proposer that downscales before converting (`maritime_sod.vae.RoiProposer`)."""
-    from .data.image import to_float_image, to_uint8_image
+    from .data.image import is_uint8_image, to_float_image, to_uint8_image
 
     if isinstance(images, Tensor) and images.ndim == 4:
         images = list(images)
     if not isinstance(images, (list, tuple)):
         raise ValueError(f"images: expected a list of Tensor[3, H, W] (or a Tensor[B, 3, H, W]), got "
                          f"{type(images).__name__}")
-    return [to_uint8_image(im) if keep_uint8 and _is_uint8(im) else to_float_image(im) for im in images]
-
-
-def _is_uint8(image: Any) -> bool:
-    return (isinstance(image, Tensor) and image.dtype == torch.uint8) or (
-        isinstance(image, np.ndarray) and image.dtype == np.uint8)
+    return [to_uint8_image(im) if keep_uint8 and is_uint8_image(im) else to_float_image(im) for im in images]
 
 
 def check_proposals(out: Any, n: int, min_score: Optional[float] = None) -> List[Tuple[Tensor, Tensor]]:

@@ -40,15 +40,15 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Tuple, Union
+from typing import Any, Tuple, Union
 
 import cv2
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["load_image", "rgb_hwc_to_chw", "to_float_image", "to_uint8_image", "FLOAT_TOLERANCE", "SAMPLE_ROWS", "COLUMN_STRIDE",
-           "check_validate", "image_to_uint8_hwc", "save_image", "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
+__all__ = ["load_image", "rgb_hwc_to_chw", "to_float_image", "to_uint8_image", "is_uint8_image", "FLOAT_TOLERANCE",
+           "SAMPLE_ROWS", "COLUMN_STRIDE", "check_validate", "image_to_uint8_hwc", "save_image", "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
 
 PathLike = Union[str, os.PathLike]
 ImageLike = Union[Tensor, np.ndarray]
@@ -310,6 +310,12 @@ def _as_chw_tensor(image: ImageLike) -> Tensor:
             raise ValueError(f"image: expected dtype uint8, uint16 or float, got {_describe(image)}")
         return image
     raise ValueError(f"image: expected a torch.Tensor or numpy.ndarray, got {type(image).__name__}")
+
+
+def is_uint8_image(image: Any) -> bool:
+    """Whether `image` is a uint8 tensor or numpy array (the 8-bit pixels a decoder gives; any shape)."""
+    return (isinstance(image, Tensor) and image.dtype == torch.uint8) or (
+        isinstance(image, np.ndarray) and image.dtype == np.uint8)
 
 
 def to_uint8_image(image: ImageLike) -> Tensor:

@@ -36,11 +36,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple, Union
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..data.image import to_float_image, to_uint8_image
+from ..data.image import is_uint8_image, to_float_image, to_uint8_image
 from ..tiling.boxes import BOX_METRICS, clip_boxes, clip_to_windows
 from ..tiling.fragments import FragmentFilter
 from ..tiling.grid import check_tile_count, iter_tile_views, overlap_pixels, planned_tile_size, shift_boxes
@@ -99,7 +98,7 @@ def image_list(images: ImagesLike) -> Sequence[Any]:
 def _uint8_image(img: Any, device: Optional[torch.device]) -> Optional[Tensor]:
     """A uint8 image (tensor or numpy) as Tensor[3, H, W] uint8 on `device` (the compact pixels travel, not
     their float32 copy); None for any other input."""
-    if (isinstance(img, Tensor) and img.dtype == torch.uint8) or (isinstance(img, np.ndarray) and img.dtype == np.uint8):
+    if is_uint8_image(img):
         t = to_uint8_image(img)
         return t if device is None else t.to(device, non_blocking=True)
     return None

@@ -24,6 +24,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import torch
 from torch import Tensor, nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 from torchvision.models.detection import FCOS
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.fcos import FCOSClassificationHead, FCOSHead, FCOSRegressionHead
@@ -474,27 +475,12 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
         raise ValueError(f"model: expected eval mode to fold BatchNorm, got {training[0]!r} in training mode "
                          "(call model.eval() first)")
     for seq in [m for m in model.modules() if isinstance(m, nn.Sequential)]:
-        names = list(seq._modules)
-        for a, b in zip(names, names[1:]):
-            conv, bn = seq._modules[a], seq._modules[b]
-            if (isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d) and bn.track_running_stats
-                    and bn.running_var is not None and bn.num_features == conv.out_channels):
-                seq._modules[a] = _folded_conv(conv, bn)
-                seq._modules[b] = nn.Identity()
+        children = list(seq.named_children())
+        for (a, conv), (b, bn) in zip(children, children[1:]):
+            if (isinstance(conv, nn.Conv2d) and not conv.training and isinstance(bn, nn.BatchNorm2d)
+                    and bn.track_running_stats and bn.running_var is not None
+                    and bn.num_features == conv.out_channels):
+                setattr(seq, a, fuse_conv_bn_eval(conv, bn))  # torch's fold; keeps the weight's memory format
+                setattr(seq, b, nn.Identity())
     model.batchnorm_folded = True
     return model
-
-
-@torch.no_grad()
-def _folded_conv(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
-    """A copy of `conv` with `bn` (eval mode) folded into its weight and bias."""
-    w = conv.weight
-    g = (bn.weight if bn.affine else torch.ones_like(bn.running_var)) / torch.sqrt(bn.running_var + bn.eps)
-    beta = bn.bias if bn.affine else torch.zeros_like(bn.running_mean)
-    bias = conv.bias if conv.bias is not None else torch.zeros_like(bn.running_mean)
-    out = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
-                    conv.dilation, conv.groups, bias=True, padding_mode=conv.padding_mode,
-                    device=w.device, dtype=w.dtype)
-    out.weight = nn.Parameter(w * g.to(w.dtype).reshape(-1, 1, 1, 1))  # keeps the weight's memory format
-    out.bias = nn.Parameter(((bias - bn.running_mean) * g + beta).to(w.dtype))
-    return out.train(conv.training)

@@ -184,6 +184,14 @@ def test_rgb_hwc_to_chw_shares_memory_and_checks_its_input():
             rgb_hwc_to_chw(bad)
 
 
+def test_is_uint8_image():
+    from maritime_sod.data.image import is_uint8_image
+
+    assert is_uint8_image(torch.zeros(3, 2, 2, dtype=torch.uint8)) and is_uint8_image(np.zeros((2, 2, 3), np.uint8))
+    assert not is_uint8_image(torch.zeros(3, 2, 2)) and not is_uint8_image(np.zeros((2, 2, 3), np.uint16))
+    assert not is_uint8_image([[0, 1]]) and not is_uint8_image(None)
+
+
 def test_to_uint8_image_keeps_a_three_channel_uint8_image_without_a_copy():
     a = _rgb(4, 5, seed=4)
     view = torch.from_numpy(a).permute(2, 0, 1)  # channels-last memory, as load_image returns it
