@@ -54,6 +54,18 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="calibrate the operating threshold of the detector with this rescorer on these frames and "
                         "store it (maritime_sod.models.calibrate_operating_threshold)")
     p.add_argument("--val-images", default=None, metavar="DIR", help="the image folder of --val")
+    p.add_argument("--box-head", action="store_true",
+                   help="also train a box head that moves each looked-at box to the object's "
+                        "(RescorerConfig(box_head=True); the rescorer then refines boxes and merges the ones that "
+                        "come to overlap, CandidateRescorer(refine_boxes=...))")
+    p.add_argument("--part-cover", type=float, default=None, metavar="F",
+                   help="label a candidate with at least this share of its area inside an object (and IoU >= "
+                        "--part-iou) as that object, not as ignored or background (part boxes; with --box-head "
+                        "their box is regressed to the object's); default: as mined")
+    p.add_argument("--part-iou", type=float, default=0.15, metavar="U",
+                   help="the least IoU of a part box with its object (default 0.15)")
+    p.add_argument("--box-weight", type=float, default=5.0, metavar="B",
+                   help="the box loss's share with --box-head (default 5)")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="torch CPU threads")
     p.add_argument("--seed", type=int, default=0, help="jitter, initialisation and shuffling (default 0)")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N for the mining's detector (default cpu)")
@@ -98,16 +110,21 @@ def _ticker(name: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     import torch
 
     from ..checkpoint_io import write_checkpoint
     from ..models.rescore import CandidateRescorer, RescorerConfig, save_rescorer
-    from ..models.rescore_train import MINED_KEYS, merge_mined, mine_candidates, train_classifier
-    from ..validation import check_fraction
+    from ..models.rescore_train import MATCH_KEYS, MINED_KEYS, merge_mined, mine_candidates, train_classifier
+    from ..validation import check_fraction, check_number
     from ._common import resolve_device
 
     check_fraction("--weight", args.weight)
     check_fraction("--min-score", args.min_score)
+    check_fraction("--part-cover", args.part_cover, allow_none=True)
+    check_fraction("--part-iou", args.part_iou)
+    check_number("--box-weight", args.box_weight, 0.0)
     if not args.coco and not args.mined:
         raise ValueError("--coco / --mined: expected training frames to mine or mined sets to train on, got neither")
     if args.images and len(args.images) != len(args.coco):
@@ -129,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
             raise FileExistsError(f"{option}: {path!r} exists; remove it or choose another name")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    config = RescorerConfig()
+    config = RescorerConfig()  # the crop settings of mining (no box head: that is the training's)
     if args.coco:
         device = None if args.device is None else resolve_device(args.device)
         pipeline = mining_pipeline(args.weights, device)
@@ -153,15 +170,18 @@ def run(args: argparse.Namespace) -> int:
             from ..checkpoint_io import read_checkpoint
 
             blob = read_checkpoint(Path(path), MINED_FORMAT, label=f"--mined {str(path)!r}")
-            if RescorerConfig.from_dict(blob.get("config", {})) != config:
+            stored = RescorerConfig.from_dict(blob.get("config", {}))
+            if replace(stored, box_head=False) != config:
                 raise ValueError(f"--mined: {path!r} was mined with other crop settings {blob.get('config')}")
-            sets.append({k: blob[k] for k in MINED_KEYS})
+            sets.append({k: blob[k] for k in MINED_KEYS + MATCH_KEYS if k in blob})
         mined = merge_mined(sets)
     if args.out is None:
         return 0
     print(f"training on {int((mined['labels'] >= 0).sum())} labelled candidates", file=sys.stderr)
-    net = train_classifier(mined, config, epochs=args.epochs, max_minutes=args.max_minutes, seed=args.seed,
-                           log=lambda line: print(line, file=sys.stderr, flush=True))
+    net = train_classifier(mined, replace(config, box_head=args.box_head), epochs=args.epochs,
+                           max_minutes=args.max_minutes, seed=args.seed,
+                           log=lambda line: print(line, file=sys.stderr, flush=True), part_cover=args.part_cover,
+                           part_iou=args.part_iou, box_weight=args.box_weight)
     rescorer = CandidateRescorer(net, weight=args.weight, probability=args.probability)
     if args.val is not None:
         from ..models.pipeline import calibrate_operating_threshold
@@ -175,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
     save_rescorer(args.out, rescorer,
                   meta={"command": "maritime-sod train-rescorer " + " ".join(sys.argv[2:]),
                         "candidates": int((mined["labels"] >= 0).sum()), "epochs": args.epochs,
+                        "box_head": bool(args.box_head), "part_cover": args.part_cover,
                         "detector": str(args.weights) if args.weights else "shipped"})
     print(f"wrote {args.out}")
     return 0

@@ -43,7 +43,7 @@ from torch import Tensor, nn
 from ..classes import NUM_CLASSES
 from ..data.image import to_float_image
 from ..tiling.boxes import check_boxes, top_score_indices
-from ..validation import check_choice, check_fraction, check_int, check_number
+from ..validation import check_bool, check_choice, check_fraction, check_int, check_number
 from .factory import DetectorConfig
 from .verify import zoom_windows
 
@@ -51,7 +51,8 @@ __all__ = ["RescorerConfig", "CandidateClassifier", "CandidateRescorer", "candid
            "fuse_class_probability", "resolve_rescorer", "auto_rescorer", "is_shipped_detector", "rescorer_from_name",
            "check_rescorer_name", "describe_rescorer", "RESCORER_NAMES",
            "default_rescorer_path", "save_rescorer", "load_rescorer", "RESCORER_FORMAT", "PROBABILITIES",
-           "DEFAULT_MIN_SCORE"]
+           "DEFAULT_MIN_SCORE", "dihedral_views", "VIEWS", "candidate_windows", "encode_box_deltas",
+           "decode_box_deltas", "dihedral_box_deltas", "mirror_x_deltas", "mirror_y_deltas", "transpose_deltas"]
 
 #: `CandidateRescorer(probability=...)` choices.
 PROBABILITIES = ("class", "object")
@@ -64,6 +65,9 @@ RESCORER_NAMES = ("auto", "none", "default")
 #: a fraction of the crops where boxes go down to 0.1 (tracking). Chosen on the validation frames and flights
 #: against 0 and 0.1 (`maritime_sod/weights/README.md`, "The rescorer by default").
 DEFAULT_MIN_SCORE = 0.2
+#: `CandidateRescorer(views=...)` choices: how many of a crop's eight dihedral views (`dihedral_views`) the
+#: classifier's probabilities are averaged over.
+VIEWS = (1, 2, 4, 8)
 _VERSION = 1
 
 Result = Dict[str, Tensor]
@@ -80,6 +84,8 @@ class RescorerConfig:
         widths: channels of the three conv stages (two 3x3 convs each, 2x2 max-pool between stages).
         hidden: width of the hidden layer of the head.
         num_classes: outputs: background (index 0, the dataset's "ignored" id) and one per class id 1..
+        box_head: also regress each candidate's box (`CandidateClassifier.predict`): four offsets of its corners
+            in units of its window (`encode_box_deltas`), applied by `CandidateRescorer` (`refine_boxes`).
     """
 
     crop_size: int = 32
@@ -88,6 +94,7 @@ class RescorerConfig:
     widths: Tuple[int, int, int] = (24, 48, 96)
     hidden: int = 64
     num_classes: int = NUM_CLASSES
+    box_head: bool = False
 
     def __post_init__(self) -> None:
         check_int("crop_size", self.crop_size, minimum=8)
@@ -101,6 +108,7 @@ class RescorerConfig:
             check_int("widths", w, minimum=1)
         check_int("hidden", self.hidden, minimum=1)
         check_int("num_classes", self.num_classes, minimum=2)
+        check_bool("box_head", self.box_head)
 
     def to_dict(self) -> Dict[str, Any]:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -124,6 +132,87 @@ def box_log_side(boxes: Tensor) -> Tensor:
     """
     b = check_boxes(boxes).float()
     return torch.log2((b[:, 2:] - b[:, :2]).amax(dim=1).clamp(min=1.0))
+
+
+def candidate_windows(boxes: Tensor, height: int, width: int, context: float = 2.0, min_window: int = 12) -> Tensor:
+    """The window of the frame each candidate's crop is cut from (`candidate_crops`).
+
+    Args:
+        boxes (Tensor[K, 4]): x1, y1, x2, y2 in pixels of a `height` x `width` frame.
+        context, min_window: the window side is `max(min_window, ceil(context * long side))` px.
+
+    Returns:
+        LongTensor[K, 4]: x1, y1, x2, y2 of each window (`maritime_sod.models.verify.zoom_windows`: cut to the
+        frame where it is smaller, centred on the box where the frame allows, else moved inside it).
+    """
+    return zoom_windows(boxes, height, width, window=min_window, context=context)
+
+
+def _window_size(windows: Tensor) -> Tensor:
+    w = (windows[:, 2:] - windows[:, :2]).float().clamp(min=1.0)
+    return torch.cat([w, w], dim=1)
+
+
+def encode_box_deltas(boxes: Tensor, targets: Tensor, windows: Tensor) -> Tensor:
+    """The box head's regression target: how far each corner of `targets` lies from the candidate's, in units of
+    its window's width (x) and height (y).
+
+    Args:
+        boxes (Tensor[K, 4]), targets (Tensor[K, 4]): x1, y1, x2, y2 in frame pixels (candidate, object).
+        windows (Tensor[K, 4]): the candidates' windows (`candidate_windows`).
+
+    Returns:
+        Tensor[K, 4] float32: `(targets - boxes) / (window w, h, w, h)`.
+    """
+    check_boxes(boxes)
+    check_boxes(targets)
+    return (targets.float() - boxes.float()) / _window_size(windows).to(boxes.device)
+
+
+def decode_box_deltas(boxes: Tensor, deltas: Tensor, windows: Tensor) -> Tensor:
+    """The inverse of `encode_box_deltas`: `boxes + deltas * (window w, h, w, h)`, with x2 >= x1 and y2 >= y1
+    (a corner pair that crossed is set to its mean). Returns Tensor[K, 4] float32 in frame pixels."""
+    check_boxes(boxes)
+    b = boxes.float() + deltas.float() * _window_size(windows).to(boxes.device)
+    lo, hi = torch.minimum(b[:, :2], b[:, 2:]), torch.maximum(b[:, :2], b[:, 2:])
+    crossed = b[:, :2] > b[:, 2:]
+    mid = (b[:, :2] + b[:, 2:]) / 2
+    return torch.cat([torch.where(crossed, mid, lo), torch.where(crossed, mid, hi)], dim=1)
+
+
+def mirror_x_deltas(d: Tensor) -> Tensor:
+    """Box deltas (Tensor[K, 4], `encode_box_deltas`) of the crop mirrored left-right (x -> 1 - x)."""
+    return torch.stack([-d[:, 2], d[:, 1], -d[:, 0], d[:, 3]], dim=1)
+
+
+def mirror_y_deltas(d: Tensor) -> Tensor:
+    """Box deltas (Tensor[K, 4]) of the crop turned upside down (y -> 1 - y)."""
+    return torch.stack([d[:, 0], -d[:, 3], d[:, 2], -d[:, 1]], dim=1)
+
+
+def transpose_deltas(d: Tensor) -> Tensor:
+    """Box deltas (Tensor[K, 4]) of the transposed crop (x <-> y)."""
+    return d[:, [1, 0, 3, 2]]
+
+
+def dihedral_box_deltas(deltas: Tensor, view: int) -> Tensor:
+    """Box deltas (`encode_box_deltas`, Tensor[K, 4]) predicted on view `view` (0-7) of `dihedral_views`, mapped
+    back to the crop itself.
+
+    The view was made by (in this order) a transpose (views 4-7), a left-right mirror (1, 3, 5, 7) and an
+    upside-down flip (2, 3, 6, 7); each is its own inverse, and the deltas undo them in the reverse order.
+    Returns Tensor[K, 4] float32."""
+    check_int("view", view, minimum=0)
+    if view > 7:
+        raise ValueError(f"view: expected 0..7, got {view}")
+    d = deltas.float()
+    if view in (2, 3, 6, 7):
+        d = mirror_y_deltas(d)
+    if view in (1, 3, 5, 7):
+        d = mirror_x_deltas(d)
+    if view >= 4:
+        d = transpose_deltas(d)
+    return d
 
 
 def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: float = 2.0,
@@ -153,7 +242,7 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
     h, w = int(image.shape[-2]), int(image.shape[-1])
     if boxes.shape[0] == 0:
         return torch.zeros((0, 3, crop_size, crop_size), dtype=torch.float32, device=image.device)
-    windows = zoom_windows(boxes, h, w, window=min_window, context=context)
+    windows = candidate_windows(boxes, h, w, context=context, min_window=min_window)
     on_uint8 = image.dtype == torch.uint8 and image.device.type == "cpu"  # uint8 bilinear kernels are CPU-only
     out = []
     for x1, y1, x2, y2 in windows.tolist():  # one host read per frame
@@ -165,6 +254,30 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
     if on_uint8:
         return torch.stack(out).to(torch.float32).div_(255.0)  # to_float_image's uint8 conversion, batched
     return torch.stack(out).clamp_(0.0, 1.0)
+
+
+def dihedral_views(crops: Tensor, views: int = 8) -> Tensor:
+    """The first `views` of each crop's eight dihedral views (the rotations by 0, 90, 180, 270 degrees and their
+    mirror images): the sea seen from above has no up or left, and the classifier was trained on all eight
+    (`maritime_sod.models.rescore_train`'s augmentation).
+
+    Args:
+        crops (Tensor[K, C, S, S]): square crops.
+        views: 1 (the crops), 2 (+ mirrored left-right), 4 (+ upside down, + both: the 180 degree rotation) or 8
+            (+ the four transposed views: the 90 and 270 degree rotations and their mirror images).
+
+    Returns:
+        Tensor[views, K, C, S, S] on the crops' device and of their dtype; view 0 is the crops themselves.
+    """
+    views = check_choice("views", check_int("views", views, minimum=1), VIEWS)
+    if not isinstance(crops, Tensor) or crops.ndim != 4 or crops.shape[-1] != crops.shape[-2]:
+        got = tuple(crops.shape) if isinstance(crops, Tensor) else type(crops).__name__
+        raise ValueError(f"crops: expected a Tensor[K, C, S, S], got {got}")
+    out = [crops, crops.flip(-1), crops.flip(-2), crops.flip(-2, -1)][:views]
+    if views == 8:
+        t = crops.transpose(-2, -1)
+        out += [t, t.flip(-1), t.flip(-2), t.flip(-2, -1)]
+    return torch.stack(out)
 
 
 def fuse_class_probability(scores: Tensor, labels: Tensor, probs: Tensor, weight: float = 0.5) -> Tensor:
@@ -201,7 +314,8 @@ class CandidateClassifier(nn.Module):
 
     `forward(crops (Tensor[K, 3, S, S] float in [0, 1]), log_side (Tensor[K]: `box_log_side`)) -> Tensor[K, C]`
     logits (index 0: background). Three stages of two 3x3 conv-BN-ReLU (`config.widths`), 2x2 max-pooling between
-    them, global average pooling, the log side appended, a hidden layer, C outputs.
+    them, global average pooling, the log side appended, a hidden layer, C outputs. With `config.box_head` a
+    second head of the same shape gives four box deltas (`encode_box_deltas`); `predict` returns both.
     """
 
     def __init__(self, config: Optional[RescorerConfig] = None) -> None:
@@ -212,11 +326,17 @@ class CandidateClassifier(nn.Module):
                                       _stage(w[1], w[2]), nn.AdaptiveAvgPool2d(1))
         self.head = nn.Sequential(nn.Linear(w[2] + 1, self.config.hidden), nn.ReLU(inplace=True),
                                   nn.Linear(self.config.hidden, self.config.num_classes))
+        self.box = None
+        if self.config.box_head:
+            self.box = nn.Sequential(nn.Linear(w[2] + 1, self.config.hidden), nn.ReLU(inplace=True),
+                                     nn.Linear(self.config.hidden, 4))
+            nn.init.zeros_(self.box[-1].weight)  # starts at "the candidate's box"
+            nn.init.zeros_(self.box[-1].bias)
         norm = DetectorConfig()  # the detector's input normalisation (ImageNet statistics)
         self.register_buffer("mean", torch.tensor(norm.image_mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(norm.image_std).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, crops: Tensor, log_side: Tensor) -> Tensor:
+    def _embed(self, crops: Tensor, log_side: Tensor) -> Tensor:
         s = self.config.crop_size
         if crops.ndim != 4 or tuple(crops.shape[1:]) != (3, s, s):
             raise ValueError(f"crops: expected a Tensor[K, 3, {s}, {s}], got {tuple(crops.shape)}")
@@ -224,7 +344,18 @@ class CandidateClassifier(nn.Module):
             raise ValueError(f"log_side: expected a Tensor[{crops.shape[0]}], got {tuple(log_side.shape)}")
         x = (crops.float() - self.mean) / self.std
         z = self.features(x).flatten(1)
-        return self.head(torch.cat([z, ((log_side.float() - 4.0) / 2.0)[:, None]], dim=1))
+        return torch.cat([z, ((log_side.float() - 4.0) / 2.0)[:, None]], dim=1)
+
+    def forward(self, crops: Tensor, log_side: Tensor) -> Tensor:
+        return self.head(self._embed(crops, log_side))
+
+    def predict(self, crops: Tensor, log_side: Tensor) -> Tuple[Tensor, Optional[Tensor]]:
+        """(logits Tensor[K, C], box deltas Tensor[K, 4] or None without a box head), from one pass of the
+        features."""
+        if self.box is None:
+            return self(crops, log_side), None
+        z = self._embed(crops, log_side)
+        return self.head(z), self.box(z)
 
 
 class CandidateRescorer(nn.Module):
@@ -245,16 +376,27 @@ class CandidateRescorer(nn.Module):
         operating_threshold: the score threshold calibrated for the detector with this rescorer
             (`maritime-sod train-rescorer --val`), or None; the pipelines use it instead of the detector's own
             when the rescorer is on.
+        views: the classifier's probabilities of a candidate are the mean over this many of its crop's dihedral
+            views (`dihedral_views`: 1, 2, 4 or 8); each view costs one more classifier input per candidate.
+        refine_boxes: with a classifier that has a box head (`RescorerConfig.box_head`), move each looked-at
+            box to the one the head regresses (`decode_box_deltas`, cut to the frame; the mean over the views);
+            then boxes of one class that now overlap at IoU > `nms_iou` are merged by NMS (the best score kept),
+            since boxes of parts of one object become boxes of the whole object. None (the default): whenever the
+            classifier has a box head. False: scores only.
+        nms_iou: the IoU of that NMS (in (0, 1]).
 
     `images`: the frames at their original resolution (Tensor[3, H, W], uint8 or float in [0, 1]); `results`:
     one dict per frame with `boxes` (Tensor[N, 4] in that frame's pixels), `scores`, `labels`. Returns new dicts
-    (other keys kept) with `scores` replaced; boxes, labels and order unchanged. An `nn.Module`, so the pipeline
-    that holds it moves it with `.to(device)`; the crops are cut where the frames are and moved to the classifier.
+    (other keys kept) with `scores` replaced; boxes, labels and order unchanged unless boxes are refined (then
+    the boxes NMS keeps, in descending score order, with every per-box key indexed alike). An `nn.Module`, so the
+    pipeline that holds it moves it with `.to(device)`; the crops are cut where the frames are and moved to the
+    classifier.
     """
 
     def __init__(self, classifier: CandidateClassifier, weight: float = 0.5, max_candidates: int = 100,
                  batch_size: int = 256, probability: str = "class",
-                 operating_threshold: Optional[float] = None, min_score: float = DEFAULT_MIN_SCORE) -> None:
+                 operating_threshold: Optional[float] = None, min_score: float = DEFAULT_MIN_SCORE,
+                 views: int = 1, refine_boxes: Optional[bool] = None, nms_iou: float = 0.5) -> None:
         super().__init__()
         if not isinstance(classifier, CandidateClassifier):
             raise ValueError(f"classifier: expected a CandidateClassifier, got {type(classifier).__name__}")
@@ -265,44 +407,91 @@ class CandidateRescorer(nn.Module):
         self.probability = check_choice("probability", probability, PROBABILITIES)
         self.operating_threshold = check_fraction("operating_threshold", operating_threshold, allow_none=True)
         self.min_score = check_fraction("min_score", min_score)
+        self.views = check_choice("views", check_int("views", views, minimum=1), VIEWS)
+        has_head = bool(getattr(classifier.config, "box_head", False))
+        if refine_boxes is None:
+            refine_boxes = has_head
+        check_bool("refine_boxes", refine_boxes)
+        if refine_boxes and not has_head:
+            raise ValueError("refine_boxes: True needs a classifier with a box head (RescorerConfig(box_head=True)), "
+                             "got one without")
+        self.refine_boxes = bool(refine_boxes)
+        self.nms_iou = check_number("nms_iou", nms_iou, 0.0, 1.0, low_open=True)
 
     def extra_repr(self) -> str:
         return (f"weight={self.weight}, max_candidates={self.max_candidates}, min_score={self.min_score}, "
-                f"probability={self.probability!r}")
+                f"probability={self.probability!r}, views={self.views}, refine_boxes={self.refine_boxes}")
 
     def candidates(self, scores: Tensor) -> Tensor:
         """LongTensor[K]: indices of the boxes looked at (score >= `min_score`, the `max_candidates` best, by
         descending score; ties in order of appearance)."""
         return top_score_indices(scores, self.max_candidates, self.min_score)
 
-    def probabilities(self, images: Sequence[Tensor], boxes: Sequence[Tensor]) -> List[Tensor]:
-        """The classifier's probabilities (Tensor[K_i, C]) for `boxes[i]` (Tensor[K_i, 4]) of `images[i]`."""
+    def predictions(self, images: Sequence[Tensor], boxes: Sequence[Tensor]
+                    ) -> List[Tuple[Tensor, Optional[Tensor]]]:
+        """The classifier's view of `boxes[i]` (Tensor[K_i, 4]) of `images[i]`: (probabilities Tensor[K_i, C],
+        refined boxes Tensor[K_i, 4] in that frame's pixels, or None when boxes are not refined), each the mean
+        over the crop's first `views` dihedral views (the box deltas mapped back from each view,
+        `dihedral_box_deltas`)."""
         cfg = self.classifier.config
         device = next(self.classifier.parameters()).device
         crops = [candidate_crops(im, b, cfg.crop_size, cfg.context, cfg.min_window).to(device)
                  for im, b in zip(images, boxes)]
         sides = [box_log_side(b).to(device) for b in boxes]
         x, s = torch.cat(crops) if crops else torch.zeros(0), torch.cat(sides) if sides else torch.zeros(0)
+        k = len(x)
+        if self.views > 1 and k:
+            x, s = dihedral_views(x, self.views).flatten(0, 1), s.repeat(self.views)
         was_training = self.classifier.training
         self.classifier.eval()
         try:
             with torch.inference_mode():
-                parts = [self.classifier(x[i:i + self.batch_size], s[i:i + self.batch_size]).float().softmax(dim=1)
-                         for i in range(0, len(x), self.batch_size)]
+                if self.refine_boxes:
+                    outs = [self.classifier.predict(x[i:i + self.batch_size], s[i:i + self.batch_size])
+                            for i in range(0, len(x), self.batch_size)]
+                else:
+                    outs = [(self.classifier(x[i:i + self.batch_size], s[i:i + self.batch_size]), None)
+                            for i in range(0, len(x), self.batch_size)]
         finally:
             self.classifier.train(was_training)
-        probs = torch.cat(parts) if parts else torch.zeros((0, cfg.num_classes), device=device)
-        return list(probs.split([len(b) for b in boxes]))
+        probs = (torch.cat([o[0].float().softmax(dim=1) for o in outs]) if outs
+                 else torch.zeros((0, cfg.num_classes), device=device))
+        deltas = torch.cat([o[1].float() for o in outs]) if outs and self.refine_boxes else None
+        if self.views > 1 and k:
+            probs = probs.view(self.views, k, -1).mean(dim=0)
+            if deltas is not None:
+                deltas = torch.stack([dihedral_box_deltas(d, v)
+                                      for v, d in enumerate(deltas.view(self.views, k, 4))]).mean(dim=0)
+        sizes = [len(b) for b in boxes]
+        prob_parts = list(probs.split(sizes))
+        if not self.refine_boxes:
+            return [(p, None) for p in prob_parts]
+        if deltas is None:
+            deltas = torch.zeros((0, 4), device=device)
+        out = []
+        for im, b, p, d in zip(images, boxes, prob_parts, deltas.split(sizes)):
+            h, w = int(im.shape[-2]), int(im.shape[-1])
+            windows = candidate_windows(b, h, w, context=cfg.context, min_window=cfg.min_window)
+            refined = decode_box_deltas(b, d.to(b.device), windows)
+            refined[:, 0::2] = refined[:, 0::2].clamp(0, w)
+            refined[:, 1::2] = refined[:, 1::2].clamp(0, h)
+            out.append((p, refined.to(b.dtype) if b.is_floating_point() else refined))
+        return out
+
+    def probabilities(self, images: Sequence[Tensor], boxes: Sequence[Tensor]) -> List[Tensor]:
+        """The classifier's probabilities (Tensor[K_i, C]) for `boxes[i]` (Tensor[K_i, 4]) of `images[i]`: the
+        mean over the crop's first `views` dihedral views (`predictions` without the boxes)."""
+        return [p for p, _ in self.predictions(images, boxes)]
 
     def forward(self, images: Sequence[Tensor], results: Sequence[Result]) -> List[Result]:
         if len(images) != len(results):
             raise ValueError(f"results: expected one dict per image ({len(images)}), got {len(results)}")
-        if self.weight == 0.0:
+        if self.weight == 0.0 and not self.refine_boxes:
             return [dict(r) for r in results]
         picks = [self.candidates(r["scores"]) for r in results]
-        probs = self.probabilities(images, [r["boxes"][p] for r, p in zip(results, picks)])
+        preds = self.predictions(images, [r["boxes"][p] for r, p in zip(results, picks)])
         out = []
-        for r, pick, p in zip(results, picks, probs):
+        for r, pick, (p, refined) in zip(results, picks, preds):
             fused = r["scores"] * (1.0 - self.weight)
             if len(pick):
                 p = p.to(r["scores"].device)
@@ -310,8 +499,29 @@ class CandidateRescorer(nn.Module):
                     fused[pick] = (1.0 - self.weight) * r["scores"][pick] + self.weight * (1.0 - p[:, 0])
                 else:
                     fused[pick] = fuse_class_probability(r["scores"][pick], r["labels"][pick], p, self.weight)
-            out.append({**r, "scores": fused})
+            res = {**r, "scores": fused}
+            if refined is not None:
+                res = self._merge_refined(res, pick, refined)
+            out.append(res)
         return out
+
+    def _merge_refined(self, res: Result, pick: Tensor, refined: Tensor) -> Result:
+        """`res` with the looked-at boxes `pick` moved to `refined`, then class-wise NMS at `nms_iou`."""
+        from torchvision.ops import batched_nms
+
+        boxes = res["boxes"].clone()
+        boxes[pick] = refined.to(device=boxes.device, dtype=boxes.dtype)
+        n = int(boxes.shape[0])
+        keep = batched_nms(boxes.float(), res["scores"].float(), res["labels"], self.nms_iou)
+        merged = {}
+        for key, v in res.items():
+            if key == "boxes":
+                merged[key] = boxes[keep]
+            elif isinstance(v, Tensor) and v.ndim >= 1 and int(v.shape[0]) == n:
+                merged[key] = v[keep]
+            else:
+                merged[key] = v
+        return merged
 
 
 def default_rescorer_path() -> Path:
@@ -322,14 +532,15 @@ def default_rescorer_path() -> Path:
 def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
                   meta: Optional[Mapping[str, Any]] = None) -> Path:
     """Write `rescorer` (its classifier's config and weights, `weight`, `probability`, `operating_threshold`,
-    `min_score`) to
-    `path` (temporary name, then rename)."""
+    `min_score`, `views`, `refine_boxes`, `nms_iou`) to `path` (temporary name, then rename)."""
     from ..checkpoint_io import write_checkpoint
 
     net = rescorer.classifier
     blob = {"format": RESCORER_FORMAT, "version": _VERSION, "config": net.config.to_dict(),
             "weight": float(rescorer.weight), "probability": rescorer.probability,
             "operating_threshold": rescorer.operating_threshold, "min_score": float(rescorer.min_score),
+            "views": int(rescorer.views), "refine_boxes": bool(rescorer.refine_boxes),
+            "nms_iou": float(rescorer.nms_iou),
             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}, "meta": dict(meta or {})}
     return write_checkpoint(Path(path), blob)
 
@@ -338,7 +549,8 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
                   **overrides: Any) -> CandidateRescorer:
     """A `CandidateRescorer` from a checkpoint of `save_rescorer` (None: the shipped one); `overrides`: the
     rescorer's arguments (`weight`, `max_candidates`, `min_score`, `batch_size`, `probability`,
-    `operating_threshold`) instead of the stored ones."""
+    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`) instead of the stored ones (a checkpoint that
+    stores no `views` has 1; no `refine_boxes`: whenever its classifier has a box head)."""
     from ..checkpoint_io import read_checkpoint
 
     path = default_rescorer_path() if path is None else Path(path)
@@ -348,7 +560,8 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
     classifier.to(torch.device("cpu") if device is None else torch.device(device)).eval()
     options = {"weight": float(blob.get("weight", 0.5)), "probability": blob.get("probability", "class"),
                "operating_threshold": blob.get("operating_threshold"),
-               "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)), **overrides}
+               "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)), "views": int(blob.get("views", 1)),
+               "refine_boxes": blob.get("refine_boxes"), "nms_iou": float(blob.get("nms_iou", 0.5)), **overrides}
     return CandidateRescorer(classifier, **options)
 
 

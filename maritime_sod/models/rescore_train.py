@@ -5,30 +5,38 @@
    `min_score`, the `max_per_image` best), add `gt_copies` jittered copies of every ground-truth box (so objects
    the detector scores low still teach the classifier), crop them all (`candidate_crops`) and label them by IoU with
    the ground truth (`label_candidates`): the class of the best-matching object at IoU >= 0.5, background below 0.3,
-   ignored in between (part boxes of an object are neither).
+   ignored in between (part boxes of an object are neither). Each candidate also keeps its best match among the
+   objects (`match_candidates`: IoU, the share of the candidate inside it, its class, the box deltas to it), so
+   that training can relabel part boxes and regress boxes without mining again.
 2. `train_classifier`: cross-entropy (label smoothing 0.05) with AdamW and a one-cycle schedule, flips and
-   quarter turns (a nadir view has no up) and a brightness jitter.
+   quarter turns (a nadir view has no up) and a brightness jitter. With a box head (`RescorerConfig.box_head`)
+   also a smooth-L1 loss on the box deltas of candidates matched to an object, and with `part_cover` the part
+   boxes of an object (inside it, IoU >= `part_iou`) take its class: the refined box is then the object's.
 
 The frames must not be those the fusion weight or the benchmarks are chosen on.
 """
 from __future__ import annotations
 
 import time
-from typing import Callable, Dict, Iterable, Optional
+from typing import Callable, Dict, Iterable, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
 from ..validation import check_fraction, check_int, check_number
-from .rescore import CandidateClassifier, RescorerConfig, box_log_side, candidate_crops
+from .rescore import (CandidateClassifier, RescorerConfig, box_log_side, candidate_crops, candidate_windows,
+                      encode_box_deltas, mirror_x_deltas, mirror_y_deltas, transpose_deltas)
 
-__all__ = ["label_candidates", "jitter_boxes", "mine_candidates", "merge_mined", "train_classifier",
-           "MINED_KEYS"]
+__all__ = ["label_candidates", "match_candidates", "part_box_labels", "jitter_boxes", "mine_candidates",
+           "merge_mined", "train_classifier", "augment_crops", "MINED_KEYS", "MATCH_KEYS"]
 
 #: Keys of a mined set (`mine_candidates`): crops uint8 [N, 3, S, S], log_side [N], labels [N] (-1 ignored),
 #: scores [N] (-1 for a jittered ground-truth box), image_ids [N].
 MINED_KEYS = ("crops", "log_side", "labels", "scores", "image_ids")
+#: Keys of a mined set's matches (`match_candidates`; sets mined before them lack them): match_iou [N],
+#: match_cover [N], match_class [N] (0: no object overlaps), box_deltas [N, 4] (NaN where no object overlaps).
+MATCH_KEYS = ("match_iou", "match_cover", "match_class", "box_deltas")
 
 
 def label_candidates(boxes: Tensor, gt_boxes: Tensor, gt_labels: Tensor, positive_iou: float = 0.5,
@@ -61,6 +69,55 @@ def label_candidates(boxes: Tensor, gt_boxes: Tensor, gt_labels: Tensor, positiv
     pos = (best >= positive_iou) & (cls > 0)
     out[pos] = cls[pos]
     return out
+
+
+def match_candidates(boxes: Tensor, gt_boxes: Tensor, gt_labels: Tensor, windows: Tensor) -> Dict[str, Tensor]:
+    """Each candidate's best-matching object (highest IoU; ignored regions, label 0, are not objects).
+
+    Args:
+        boxes (Tensor[K, 4]), gt_boxes (Tensor[G, 4]): x1, y1, x2, y2 in pixels of one frame.
+        gt_labels (LongTensor[G]): class ids (0: an ignored region).
+        windows (Tensor[K, 4]): the candidates' windows (`candidate_windows`), the unit of the deltas.
+
+    Returns:
+        dict of `MATCH_KEYS` on the boxes' device: `match_iou` (Tensor[K]), `match_cover` (the share of the
+        candidate's area inside the object), `match_class` (LongTensor[K], 0 where no object overlaps) and
+        `box_deltas` (Tensor[K, 4], `encode_box_deltas` to the object; NaN where no object overlaps).
+    """
+    from torchvision.ops import box_iou
+
+    k = int(boxes.shape[0])
+    b = boxes.float()
+    keep = gt_labels.to(boxes.device) > 0
+    g, gl = gt_boxes.float().to(boxes.device)[keep], gt_labels.to(boxes.device).long()[keep]
+    out = {"match_iou": torch.zeros(k, device=boxes.device), "match_cover": torch.zeros(k, device=boxes.device),
+           "match_class": torch.zeros(k, dtype=torch.long, device=boxes.device),
+           "box_deltas": torch.full((k, 4), float("nan"), device=boxes.device)}
+    if k == 0 or g.shape[0] == 0:
+        return out
+    iou = box_iou(b, g)
+    best, arg = iou.max(dim=1)
+    m = g[arg]
+    inter = (torch.minimum(b[:, 2:], m[:, 2:]) - torch.maximum(b[:, :2], m[:, :2])).clamp(min=0).prod(dim=1)
+    area = (b[:, 2:] - b[:, :2]).clamp(min=0).prod(dim=1)
+    hit = best > 0
+    out["match_iou"] = best
+    out["match_cover"] = torch.where(area > 0, inter / area.clamp(min=1e-9), torch.zeros_like(area))
+    out["match_class"] = torch.where(hit, gl[arg], torch.zeros_like(arg))
+    deltas = encode_box_deltas(b, m, windows)
+    out["box_deltas"] = torch.where(hit[:, None], deltas, torch.full_like(deltas, float("nan")))
+    return out
+
+
+def part_box_labels(labels: Tensor, match_iou: Tensor, match_cover: Tensor, match_class: Tensor,
+                    part_cover: float = 0.7, part_iou: float = 0.15) -> Tensor:
+    """`labels` (LongTensor[N], `label_candidates`) with the part boxes of objects labelled as those objects: a
+    candidate with at least `part_cover` of its area inside its best-matching object and IoU >= `part_iou` with
+    it takes the object's class (`match_class`), as its refined box should become the object's box."""
+    part_cover = check_fraction("part_cover", part_cover)
+    part_iou = check_fraction("part_iou", part_iou)
+    part = (match_cover >= part_cover) & (match_iou >= part_iou) & (match_class > 0)
+    return torch.where(part, match_class, labels)
 
 
 def jitter_boxes(boxes: Tensor, copies: int = 2, scale_sigma: float = 0.15, shift_sigma: float = 0.1,
@@ -100,13 +157,13 @@ def mine_candidates(pipeline: Callable, frames: Iterable, config: Optional[Resco
         on_frame: called with the running frame count after each frame (progress).
 
     Returns:
-        dict of `MINED_KEYS` (CPU tensors).
+        dict of `MINED_KEYS` and `MATCH_KEYS` (CPU tensors).
     """
     config = config or RescorerConfig()
     check_fraction("min_score", min_score)
     check_int("max_per_image", max_per_image, minimum=1)
     gen = torch.Generator().manual_seed(int(seed))
-    parts: Dict[str, list] = {k: [] for k in MINED_KEYS}
+    parts: Dict[str, list] = {k: [] for k in MINED_KEYS + MATCH_KEYS}
     count = 0
     for image, meta, gt_boxes, gt_labels, image_id in frames:
         with torch.inference_mode():
@@ -124,18 +181,25 @@ def mine_candidates(pipeline: Callable, frames: Iterable, config: Optional[Resco
         parts["labels"].append(label_candidates(allb, gt_boxes.cpu(), gt_labels.cpu()))
         parts["scores"].append(torch.cat([scores[order], torch.full((len(jittered),), -1.0)]))
         parts["image_ids"].append(torch.full((len(allb),), int(image_id), dtype=torch.long))
+        h, w = int(image.shape[-2]), int(image.shape[-1])
+        windows = candidate_windows(allb, h, w, context=config.context, min_window=config.min_window)
+        for key, v in match_candidates(allb, gt_boxes.cpu(), gt_labels.cpu(), windows).items():
+            parts[key].append(v)
         count += 1
         if on_frame is not None:
             on_frame(count)
     s = config.crop_size
     empty = {"crops": torch.zeros((0, 3, s, s), dtype=torch.uint8), "log_side": torch.zeros(0),
              "labels": torch.zeros(0, dtype=torch.long), "scores": torch.zeros(0),
-             "image_ids": torch.zeros(0, dtype=torch.long)}
+             "image_ids": torch.zeros(0, dtype=torch.long), "match_iou": torch.zeros(0),
+             "match_cover": torch.zeros(0), "match_class": torch.zeros(0, dtype=torch.long),
+             "box_deltas": torch.zeros((0, 4))}
     return {k: torch.cat(v) if v else empty[k] for k, v in parts.items()}
 
 
 def merge_mined(sets: Iterable[Dict[str, Tensor]]) -> Dict[str, Tensor]:
-    """One mined set from several (`mine_candidates`' dicts, concatenated key by key)."""
+    """One mined set from several (`mine_candidates`' dicts, concatenated key by key; the `MATCH_KEYS` only when
+    every set has them)."""
     sets = list(sets)
     if not sets:
         raise ValueError("sets: expected at least one mined set, got none")
@@ -143,23 +207,44 @@ def merge_mined(sets: Iterable[Dict[str, Tensor]]) -> Dict[str, Tensor]:
         missing = [k for k in MINED_KEYS if k not in d]
         if missing:
             raise ValueError(f"sets[{i}]: expected the keys {list(MINED_KEYS)}, missing {missing}")
-    return {k: torch.cat([d[k] for d in sets]) for k in MINED_KEYS}
+    keys = MINED_KEYS + (MATCH_KEYS if all(k in d for d in sets for k in MATCH_KEYS) else ())
+    return {k: torch.cat([d[k] for d in sets]) for k in keys}
 
 
-def _augment(x: Tensor, gen: torch.Generator) -> Tensor:
+def augment_crops(x: Tensor, gen: torch.Generator, deltas: Optional[Tensor] = None
+                  ) -> Tuple[Tensor, Optional[Tensor]]:
+    """The training's augmentation of a batch of crops: a random left-right mirror, upside-down flip and quarter
+    turns (the same for the batch) and a brightness gain in [0.85, 1.15] per crop.
+
+    Args:
+        x (Tensor[B, 3, S, S]): crops, float in [0, 1].
+        gen: the random generator.
+        deltas (Tensor[B, 4] or None): box deltas (`encode_box_deltas`) that follow the crops (a quarter turn,
+            `rot90` from y towards x, moves a point (x, y) of the unit square to (y, 1 - x): a transpose, then an
+            upside-down flip).
+
+    Returns:
+        (crops Tensor[B, 3, S, S] in [0, 1], deltas Tensor[B, 4] or None).
+    """
     if torch.rand((), generator=gen) < 0.5:
         x = x.flip(3)
+        deltas = None if deltas is None else mirror_x_deltas(deltas)
     if torch.rand((), generator=gen) < 0.5:
         x = x.flip(2)
-    x = torch.rot90(x, int(torch.randint(0, 4, (), generator=gen)), (2, 3))
+        deltas = None if deltas is None else mirror_y_deltas(deltas)
+    turns = int(torch.randint(0, 4, (), generator=gen))
+    x = torch.rot90(x, turns, (2, 3))
+    for _ in range(turns if deltas is not None else 0):
+        deltas = mirror_y_deltas(transpose_deltas(deltas))
     gain = 0.85 + 0.3 * torch.rand((x.shape[0], 1, 1, 1), generator=gen)
-    return (x * gain).clamp(0.0, 1.0)
+    return (x * gain).clamp(0.0, 1.0), deltas
 
 
 def train_classifier(mined: Dict[str, Tensor], config: Optional[RescorerConfig] = None, epochs: int = 6,
                      batch_size: int = 256, lr: float = 2e-3, weight_decay: float = 1e-4,
                      max_minutes: Optional[float] = None, seed: int = 0,
-                     log: Optional[Callable[[str], None]] = None) -> CandidateClassifier:
+                     log: Optional[Callable[[str], None]] = None, part_cover: Optional[float] = None,
+                     part_iou: float = 0.15, box_weight: float = 5.0, box_iou: float = 0.3) -> CandidateClassifier:
     """A `CandidateClassifier` trained on a mined set (ignored samples, label -1, left out).
 
     Args:
@@ -169,6 +254,9 @@ def train_classifier(mined: Dict[str, Tensor], config: Optional[RescorerConfig] 
         max_minutes: stop after this much wall time (None: no limit); the schedule is not stretched.
         seed: initialisation, shuffling and augmentation.
         log: called with one line per epoch.
+        part_cover, part_iou: label part boxes as their objects (`part_box_labels`; None: as mined).
+        box_weight: the share of the box loss (smooth L1, beta 0.02, summed over the four deltas) with a box head.
+        box_iou: candidates regressed: matched to an object at IoU >= `box_iou`, and the part boxes.
 
     Returns:
         the classifier, in eval mode.
@@ -177,8 +265,26 @@ def train_classifier(mined: Dict[str, Tensor], config: Optional[RescorerConfig] 
     check_int("epochs", epochs, minimum=1)
     check_int("batch_size", batch_size, minimum=1)
     check_number("lr", lr, 0.0)
-    keep = mined["labels"] >= 0
-    x, s, y = mined["crops"][keep], mined["log_side"][keep].float(), mined["labels"][keep]
+    labels = mined["labels"]
+    has_match = all(k in mined for k in MATCH_KEYS)
+    if (part_cover is not None or config.box_head) and not has_match:
+        raise ValueError(f"mined: part boxes and a box head need the keys {list(MATCH_KEYS)} (mined by this version "
+                         "of mine_candidates); this set lacks them")
+    part = torch.zeros_like(labels, dtype=torch.bool)
+    if part_cover is not None:
+        relabelled = part_box_labels(labels, mined["match_iou"], mined["match_cover"], mined["match_class"],
+                                     part_cover, part_iou)
+        part = relabelled != labels
+        labels = relabelled
+    check_number("box_weight", box_weight, 0.0)
+    box_iou = check_fraction("box_iou", box_iou)
+    keep = labels >= 0
+    x, s, y = mined["crops"][keep], mined["log_side"][keep].float(), labels[keep]
+    if config.box_head:
+        regress = ((mined["match_iou"] >= box_iou) | part) & (mined["match_class"] > 0)
+        nan = torch.full_like(mined["box_deltas"], float("nan"))
+        d = torch.where(regress[:, None], mined["box_deltas"].float(), nan)
+        d = d[keep]
     if tuple(x.shape[1:]) != (3, config.crop_size, config.crop_size):
         raise ValueError(f"mined: expected crops of {config.crop_size} px (config.crop_size), got {tuple(x.shape[1:])}")
     n = int(y.shape[0])
@@ -202,9 +308,14 @@ def train_classifier(mined: Dict[str, Tensor], config: Optional[RescorerConfig] 
         loss_sum = 0.0
         for i in range(per_epoch):
             idx = perm[i * bs:(i + 1) * bs]
-            xb = _augment(x[idx].float() / 255.0, gen)
-            logits = net(xb, s[idx])
+            xb, db = augment_crops(x[idx].float() / 255.0, gen, d[idx] if config.box_head else None)
+            logits, pred = net.predict(xb, s[idx])
             loss = F.cross_entropy(logits, y[idx], label_smoothing=0.05)
+            if db is not None:
+                on = torch.isfinite(db).all(dim=1)
+                if bool(on.any()):
+                    box_loss = F.smooth_l1_loss(pred[on], db[on], beta=0.02, reduction="none").sum(dim=1).mean()
+                    loss = loss + box_weight * box_loss
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

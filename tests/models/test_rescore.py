@@ -8,10 +8,12 @@ import torch
 
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
 from maritime_sod.models.rescore import (CandidateClassifier, CandidateRescorer, RescorerConfig, box_log_side,
-                                         candidate_crops, fuse_class_probability, load_rescorer, resolve_rescorer,
-                                         save_rescorer)
-from maritime_sod.models.rescore_train import (jitter_boxes, label_candidates, merge_mined, mine_candidates,
-                                               train_classifier)
+                                         candidate_crops, decode_box_deltas, dihedral_box_deltas, dihedral_views,
+                                         encode_box_deltas, fuse_class_probability, load_rescorer,
+                                         mirror_x_deltas, mirror_y_deltas, resolve_rescorer, save_rescorer,
+                                         transpose_deltas)
+from maritime_sod.models.rescore_train import (augment_crops, jitter_boxes, label_candidates, match_candidates,
+                                               merge_mined, mine_candidates, part_box_labels, train_classifier)
 from maritime_sod.tiling.scaling import dss_policy
 
 from .stubs import BrightBoxModel
@@ -185,6 +187,67 @@ def test_rescorer_errors():
         resolve_rescorer(3)
 
 
+# ---------------------------------------------------------------------------------------------- dihedral views
+def test_dihedral_views_of_a_two_by_two_crop_by_hand(device):
+    # [[a, b], [c, d]] = [[1, 2], [3, 4]]: itself, mirrored left-right, upside down, both (180 degrees), then the
+    # transpose [[1, 3], [2, 4]] and its mirror, upside-down and 180-degree views
+    x = torch.tensor([[1.0, 2.0], [3.0, 4.0]], device=device).view(1, 1, 2, 2)
+    v = dihedral_views(x, 8)
+    assert v.shape == (8, 1, 1, 2, 2) and v.device == x.device and v.dtype == x.dtype
+    assert v[:, 0, 0].flatten(1).tolist() == [[1, 2, 3, 4], [2, 1, 4, 3], [3, 4, 1, 2], [4, 3, 2, 1],
+                                              [1, 3, 2, 4], [3, 1, 4, 2], [2, 4, 1, 3], [4, 2, 3, 1]]
+    assert torch.equal(dihedral_views(x, 2), v[:2]) and torch.equal(dihedral_views(x, 4), v[:4])
+    assert torch.equal(dihedral_views(x, 1)[0], x)
+    assert dihedral_views(torch.zeros(0, 3, 4, 4), 8).shape == (8, 0, 3, 4, 4)
+
+
+def test_dihedral_views_are_the_rotations_and_their_mirror_images():
+    x = torch.rand(3, 3, 5, 5)
+    want = [torch.rot90(y, k, (2, 3)) for y in (x, x.flip(3)) for k in range(4)]
+    got = dihedral_views(x, 8)
+    for w in want:  # every rotation and mirror image is one of the eight, and the eight are distinct
+        assert sum(bool(torch.equal(w, g)) for g in got) == 1
+
+
+def test_dihedral_views_errors():
+    with pytest.raises(ValueError, match=r"views: expected one of \[1, 2, 4, 8\], got 3"):
+        dihedral_views(torch.zeros(1, 3, 4, 4), 3)
+    with pytest.raises(ValueError, match="views"):
+        dihedral_views(torch.zeros(1, 3, 4, 4), True)
+    with pytest.raises(ValueError, match=r"crops: expected a Tensor\[K, C, S, S\], got \(1, 3, 4, 5\)"):
+        dihedral_views(torch.zeros(1, 3, 4, 5), 2)
+    with pytest.raises(ValueError, match=r"views: expected one of \[1, 2, 4, 8\], got 16"):
+        CandidateRescorer(CandidateClassifier(), views=16)
+
+
+class _Corner(CandidateClassifier):
+    """p(class 1) = the mean brightness of the crop's rows in its top half, columns in its left quarter: not the
+    same in every view."""
+
+    def forward(self, crops, log_side):
+        s = crops.shape[-1]
+        b = crops[:, :, :s // 2, :s // 4].mean(dim=(1, 2, 3)).clamp(1e-4, 1 - 1e-4)
+        p = torch.full((len(crops), 6), 1e-6)
+        p[:, 0], p[:, 1] = 1 - b, b
+        return p.log()
+
+
+@pytest.mark.parametrize("views, want", [(1, 1.0), (2, 0.5), (4, 0.25), (8, 0.3125)])
+def test_rescorer_averages_the_classifier_over_the_views(views, want):
+    # a 32 px frame whose box's window is the whole frame (16 px box, context 2), so the crop is the frame itself;
+    # bright: rows 0-15, columns 0-23. The classifier's region (rows 0-15, columns 0-7) in each view, by hand:
+    # itself all bright (1); mirrored (bright columns 8-31), upside down (rows 16-31), 180 degrees: 0; transposed
+    # (rows 0-23, columns 0-15) 1, its mirror (columns 16-31) 0, upside down (rows 8-31) 0.5, 180 degrees 0.
+    # Means: 1, 1 / 2, 1 / 4, 2.5 / 8.
+    img = torch.zeros(3, 32, 32)
+    img[:, :16, :24] = 1.0
+    rescorer = CandidateRescorer(_Corner(), weight=1.0, views=views)
+    (out,) = rescorer([img], [_res([[8, 8, 24, 24]], [0.5], [1])])
+    assert out["scores"].tolist() == pytest.approx([want], abs=1e-3)
+    (empty,) = rescorer([img], [_res([], [], [])])
+    assert empty["scores"].shape == (0,)
+
+
 def test_classifier_shapes_and_errors():
     net = CandidateClassifier().eval()
     out = net(torch.rand(5, 3, 32, 32), torch.rand(5))
@@ -201,11 +264,12 @@ def test_checkpoint_round_trip(tmp_path):
     torch.manual_seed(0)
     net = CandidateClassifier(RescorerConfig(widths=(4, 8, 8), hidden=8)).eval()
     path = save_rescorer(tmp_path / "r.pt", CandidateRescorer(net, weight=0.3, probability="object",
-                                                              operating_threshold=0.45, min_score=0.15),
+                                                              operating_threshold=0.45, min_score=0.15, views=4),
                         meta={"note": "test"})
     r = load_rescorer(path)
     assert r.weight == 0.3 and r.classifier.config == net.config
-    assert r.probability == "object" and r.operating_threshold == 0.45 and r.min_score == 0.15
+    assert r.probability == "object" and r.operating_threshold == 0.45 and r.min_score == 0.15 and r.views == 4
+    assert load_rescorer(path, views=8).views == 8
     x, s = torch.rand(3, 3, 32, 32), torch.rand(3)
     assert torch.allclose(r.classifier(x, s), net(x, s))
     assert load_rescorer(path, weight=0.7).weight == 0.7
@@ -370,3 +434,182 @@ def test_altitude_aware_detector_runs_the_rescorer_last():
     expected = 0.5 * a["scores"] + 0.5 * torch.tensor([0.0, 0.2, 0, 0, 0, 0.8])[lab]
     assert torch.allclose(b["scores"], expected, atol=1e-5)
     assert math.isfinite(float(b["scores"].sum()))
+
+
+# ------------------------------------------------------------------------------------------------ box refinement
+def test_box_deltas_by_hand_and_round_trip(device):
+    boxes = torch.tensor([[10.0, 10.0, 20.0, 20.0], [10.0, 10.0, 20.0, 20.0]], device=device)
+    targets = torch.tensor([[8.0, 6.0, 24.0, 22.0], [8.0, 6.0, 24.0, 22.0]], device=device)
+    windows = torch.tensor([[0, 0, 40, 40], [0, 0, 40, 20]], device=device)  # the second: 40 wide, 20 high
+    d = encode_box_deltas(boxes, targets, windows)
+    # (8 - 10) / 40, (6 - 10) / 40, (24 - 20) / 40, (22 - 20) / 40; the second's y offsets over 20
+    assert d.flatten().tolist() == pytest.approx([-0.05, -0.1, 0.1, 0.05, -0.05, -0.2, 0.1, 0.1])
+    assert torch.allclose(decode_box_deltas(boxes, d, windows), targets)
+    # corners that cross meet at their mean: x1 10 + 0.5 * 40 = 30 > x2 20 + 0 -> both 25
+    crossed = decode_box_deltas(boxes[:1], torch.tensor([[0.5, 0.0, 0.0, 0.0]], device=device), windows[:1])
+    assert crossed.tolist() == [[25.0, 10.0, 25.0, 20.0]]
+    assert encode_box_deltas(boxes[:0], targets[:0], windows[:0]).shape == (0, 4)
+
+
+def _unit_box_ops(box, op):
+    """A box of the unit square after the crop's mirror ("x"), flip ("y") or transpose ("t"), from its corners."""
+    x1, y1, x2, y2 = box
+    if op == "x":
+        return [1 - x2, y1, 1 - x1, y2]
+    if op == "y":
+        return [x1, 1 - y2, x2, 1 - y1]
+    return [y1, x1, y2, x2]
+
+
+@pytest.mark.parametrize("op, fn", [("x", mirror_x_deltas), ("y", mirror_y_deltas), ("t", transpose_deltas)])
+def test_delta_maps_follow_the_boxes(op, fn):
+    torch.manual_seed(0)
+    for _ in range(20):
+        b = torch.rand(2, 2).sort(dim=0)[0].T.flatten()[[0, 1, 2, 3]]  # x1 <= x2, y1 <= y2 (unit square)
+        b = torch.tensor([b[0], b[2], b[1], b[3]])
+        g = torch.rand(2, 2).sort(dim=0)[0].T.flatten()
+        g = torch.tensor([g[0], g[2], g[1], g[3]])
+        want = torch.tensor(_unit_box_ops(g.tolist(), op)) - torch.tensor(_unit_box_ops(b.tolist(), op))
+        assert torch.allclose(fn((g - b)[None])[0], want, atol=1e-6)
+
+
+def _bright_box(crop):
+    """x1, y1, x2, y2 of the bright pixels of a Tensor[3, S, S], in units of S."""
+    ys, xs = (crop[0] > 0.5).nonzero(as_tuple=True)
+    s = crop.shape[-1]
+    return torch.tensor([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=torch.float32) / s
+
+
+def test_dihedral_box_deltas_map_each_view_back():
+    # a bright rectangle in a 16 px crop whose candidate is the whole crop: its deltas are the rectangle - (0, 0, 1,
+    # 1); measured in every view and mapped back, they are the crop's own
+    crop = torch.zeros(1, 3, 16, 16)
+    crop[:, :, 2:7, 3:12] = 1.0  # rows 2-6, columns 3-11
+    whole = torch.tensor([0.0, 0.0, 1.0, 1.0])
+    want = _bright_box(crop[0]) - whole
+    for v, view in enumerate(dihedral_views(crop, 8)):
+        seen = (_bright_box(view[0]) - whole)[None]
+        assert torch.allclose(dihedral_box_deltas(seen, v)[0], want), v
+    with pytest.raises(ValueError, match="view: expected 0..7, got 8"):
+        dihedral_box_deltas(seen, 8)
+
+
+def test_augment_crops_moves_the_deltas_with_the_crop():
+    crop = torch.zeros(1, 3, 16, 16)
+    crop[:, :, 2:7, 3:12] = 1.0
+    whole = torch.tensor([0.0, 0.0, 1.0, 1.0])
+    d = (_bright_box(crop[0]) - whole)[None]
+    seen = set()
+    for seed in range(40):
+        x, dd = augment_crops(crop.clone(), torch.Generator().manual_seed(seed), d.clone())
+        assert torch.allclose(dd[0], _bright_box(x[0]) - whole), seed
+        seen.add(tuple(dd[0].tolist()))
+    assert len(seen) == 8  # every view of the eight turns up
+    x, none = augment_crops(crop.clone(), torch.Generator().manual_seed(0))
+    assert none is None and x.shape == crop.shape
+
+
+def test_match_candidates_and_part_box_labels_by_hand():
+    gt = torch.tensor([[0.0, 0.0, 10.0, 10.0], [50.0, 50.0, 60.0, 60.0], [20.0, 0.0, 30.0, 10.0]])
+    gl = torch.tensor([2, 1, 0])  # the third is an ignored region, not an object
+    boxes = torch.tensor([[0.0, 0.0, 5.0, 5.0],     # a quarter of object 0: IoU 0.25, all inside
+                          [50.0, 50.0, 60.0, 60.0],  # object 1 itself
+                          [20.0, 0.0, 30.0, 10.0],   # on the ignored region only: no match
+                          [5.0, 0.0, 15.0, 10.0]])   # half over object 0: IoU 50 / 150, half inside
+    windows = torch.tensor([[0, 0, 20, 20], [40, 40, 70, 70], [10, 0, 40, 30], [0, 0, 20, 20]])
+    m = match_candidates(boxes, gt, gl, windows)
+    assert m["match_iou"].tolist() == pytest.approx([0.25, 1.0, 0.0, 1 / 3])
+    assert m["match_cover"].tolist() == pytest.approx([1.0, 1.0, 0.0, 0.5])
+    assert m["match_class"].tolist() == [2, 1, 0, 2]
+    assert m["box_deltas"][0].tolist() == pytest.approx([0.0, 0.0, 0.25, 0.25])  # (10 - 5) / 20
+    assert m["box_deltas"][1].tolist() == [0.0, 0.0, 0.0, 0.0]
+    assert torch.isnan(m["box_deltas"][2]).all()
+    labels = label_candidates(boxes, gt, gl)
+    assert labels.tolist() == [0, 1, -1, -1]  # the ignored region's box: IoU 1 with it -> ignored
+    assert part_box_labels(labels, m["match_iou"], m["match_cover"], m["match_class"]).tolist() == [2, 1, -1, -1]
+    # the half box is not a part box (half inside < 0.7), nor is the quarter with part_iou above its IoU
+    assert part_box_labels(labels, m["match_iou"], m["match_cover"], m["match_class"],
+                           part_iou=0.3).tolist() == [0, 1, -1, -1]
+    empty = match_candidates(boxes[:0], gt, gl, windows[:0])
+    assert empty["box_deltas"].shape == (0, 4) and empty["match_class"].shape == (0,)
+
+
+class _Shift(CandidateClassifier):
+    """A box head that moves every box's x1 left by a quarter of its window; p(class 1) = 0.8."""
+
+    def __init__(self):
+        super().__init__(RescorerConfig(widths=(4, 8, 8), hidden=8, box_head=True))
+
+    def predict(self, crops, log_side):
+        p = torch.full((len(crops), 6), 1e-6)
+        p[:, 0], p[:, 1] = 0.2, 0.8
+        d = torch.zeros(len(crops), 4)
+        d[:, 0] = -0.25
+        return p.log(), d
+
+
+def test_rescorer_refines_the_looked_at_boxes_and_merges_the_ones_that_meet():
+    rescorer = CandidateRescorer(_Shift(), weight=0.5, max_candidates=2)
+    assert rescorer.refine_boxes
+    img = torch.zeros(3, 100, 100)
+    # boxes 0 (x 40-50) and 1 (x 44-54) overlap at IoU 60 / 140 = 0.43; both are 10 px, so their windows are 20
+    # px and x1 moves 5 px left: 35 and 39, and they overlap at IoU 110 / 190 = 0.58. Box 2 is not looked at (the
+    # third best) and stays.
+    res = _res([[40, 40, 50, 50], [44, 40, 54, 50], [0, 0, 4, 4]], [0.9, 0.7, 0.3], [1, 1, 1])
+    res["extra"] = torch.tensor([10, 11, 12])
+    (out,) = rescorer([img], [res])
+    # fused: (0.9 + 0.8) / 2 = 0.85, (0.7 + 0.8) / 2 = 0.75, 0.3 / 2; IoU 0.58 > 0.5: box 1 merged into box 0
+    assert out["boxes"].tolist() == [[35.0, 40.0, 50.0, 50.0], [0.0, 0.0, 4.0, 4.0]]
+    assert out["scores"].tolist() == pytest.approx([0.85, 0.15], abs=1e-5)
+    assert out["labels"].tolist() == [1, 1] and out["extra"].tolist() == [10, 12]
+    kept = CandidateRescorer(_Shift(), weight=0.5, max_candidates=2, nms_iou=0.6)([img], [res])[0]
+    assert kept["boxes"].tolist() == [[35.0, 40.0, 50.0, 50.0], [39.0, 40.0, 54.0, 50.0], [0.0, 0.0, 4.0, 4.0]]
+    scores_only = CandidateRescorer(_Shift(), weight=0.5, max_candidates=2, refine_boxes=False)([img], [res])[0]
+    assert torch.equal(scores_only["boxes"], res["boxes"])
+    with pytest.raises(ValueError, match="refine_boxes: True needs a classifier with a box head"):
+        CandidateRescorer(CandidateClassifier(), refine_boxes=True)
+    with pytest.raises(ValueError, match="nms_iou"):
+        CandidateRescorer(_Shift(), nms_iou=0.0)
+
+
+def test_box_head_learns_to_grow_part_boxes_on_a_toy_task():
+    """Bright 12 px squares; the detector boxes their top-left quarter. With the part boxes labelled as the
+    objects, the box head learns to move them to the whole square."""
+    from torchvision.ops import box_iou
+
+    def frame(k):
+        img = torch.full((3, 96, 96), 0.3)
+        gt, det = [], []
+        for j in range(3):
+            x, y = 10 + 28 * j + (k % 3), 10 + 40 * (k % 2) + (k % 4)
+            img[:, y:y + 12, x:x + 12] = 1.0
+            gt.append([x, y, x + 12, y + 12])
+            det.append([x, y, x + 6, y + 6])
+        return img, torch.tensor(det, dtype=torch.float32), torch.tensor(gt, dtype=torch.float32)
+
+    frames, dets = [], {}
+    for k in range(16):
+        img, det, gt = frame(k)
+        dets[k] = det
+        frames.append((img, None, gt, torch.ones(len(gt), dtype=torch.long), k))
+    calls = []
+
+    def pipeline(image, meta):
+        calls.append(1)
+        return {"boxes": dets[len(calls) - 1], "scores": torch.full((3,), 0.5),
+                "labels": torch.ones(3, dtype=torch.long)}
+
+    mined = mine_candidates(pipeline, frames, gt_copies=1, seed=0)
+    det_rows = mined["scores"] >= 0
+    assert (mined["labels"][det_rows] == 0).all()  # IoU 0.25: background as mined
+    config = RescorerConfig(widths=(8, 16, 16), hidden=16, box_head=True)
+    net = train_classifier(merge_mined([mined] * 4), config, epochs=30, batch_size=32, lr=1e-2, seed=0,
+                           part_cover=0.7)
+    rescorer = CandidateRescorer(net, weight=1.0, max_candidates=10, min_score=0.0)
+    img, det, gt = frame(1)
+    (out,) = rescorer([img], [{"boxes": det, "scores": torch.full((3,), 0.5),
+                               "labels": torch.ones(3, dtype=torch.long)}])
+    assert len(out["boxes"]) == 3
+    iou = box_iou(out["boxes"], gt).amax(dim=1)
+    assert float(iou.min()) >= 0.6, iou  # from 0.25
+    assert float(out["scores"].min()) >= 0.5  # part boxes are now the object
