@@ -177,7 +177,6 @@ def run(args: argparse.Namespace) -> int:
         mined = merge_mined(sets)
     if args.out is None:
         return 0
-    print(f"training on {int((mined['labels'] >= 0).sum())} labelled candidates", file=sys.stderr)
     net = train_classifier(mined, replace(config, box_head=args.box_head), epochs=args.epochs,
                            max_minutes=args.max_minutes, seed=args.seed,
                            log=lambda line: print(line, file=sys.stderr, flush=True), part_cover=args.part_cover,

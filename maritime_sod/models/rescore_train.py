@@ -292,6 +292,11 @@ def train_classifier(mined: Dict[str, Tensor], config: Optional[RescorerConfig] 
         raise ValueError("mined: no labelled candidates to train on")
     if int(y.max()) >= config.num_classes:
         raise ValueError(f"mined: labels up to {int(y.max())}, expected < num_classes {config.num_classes}")
+    if log is not None:
+        extra = f", {int(part.sum())} part boxes labelled as their objects" if part_cover is not None else ""
+        if config.box_head:
+            extra += f", {int(torch.isfinite(d).all(dim=1).sum())} with a box target"
+        log(f"training on {n} labelled candidates{extra}")
     torch.manual_seed(int(seed))
     gen = torch.Generator().manual_seed(int(seed))
     net = CandidateClassifier(config)

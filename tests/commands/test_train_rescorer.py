@@ -38,6 +38,16 @@ def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
     r = load_rescorer(out)
     assert r.weight == 0.4 and r.probability == "object" and 0.05 <= r.operating_threshold <= 1.0
 
+    # the candidates' matches are mined too: a box head and part boxes train from the same set
+    assert {"match_iou", "match_cover", "match_class", "box_deltas"} <= set(blob)
+    boxed = tmp_path / "boxed.pt"
+    assert main(["train-rescorer", "--mined", str(mined), "--epochs", "1", "--box-head", "--part-cover", "0.7",
+                 "--out", str(boxed), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "part boxes labelled as their objects" in err and "with a box target" in err
+    rb = load_rescorer(boxed)
+    assert rb.classifier.config.box_head and rb.refine_boxes
+
     det_out = tmp_path / "det"
     assert main(["detect", str(quick_set.parent / "images"), "--meta", str(quick_set), "--rescorer", str(out),
                  "--out", str(det_out)]) == 0
@@ -68,3 +78,8 @@ def test_train_rescorer_errors(tmp_path, quick_set, capsys):
     assert "expected a 'maritime_sod.mined_candidates' file" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--weight", "2", "--out", str(tmp_path / "o.pt")]) == 2
     assert "--weight" in capsys.readouterr().err
+    o = str(tmp_path / "o.pt")
+    assert main(["train-rescorer", "--mined", str(existing), "--part-cover", "1.5", "--out", o]) == 2
+    assert "--part-cover: expected a float in [0, 1], got 1.5" in capsys.readouterr().err
+    assert main(["train-rescorer", "--mined", str(existing), "--box-weight", "-1", "--out", o]) == 2
+    assert "--box-weight" in capsys.readouterr().err

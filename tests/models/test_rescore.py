@@ -417,6 +417,19 @@ def test_train_classifier_errors():
         merge_mined([])
     with pytest.raises(ValueError, match=r"sets\[0\]: expected the keys"):
         merge_mined([{"crops": torch.zeros(0)}])
+    old = {**mined, "crops": torch.zeros(2, 3, 32, 32, dtype=torch.uint8)}  # mined before the match keys
+    with pytest.raises(ValueError, match="mined: part boxes and a box head need the keys"):
+        train_classifier(old, part_cover=0.7)
+    with pytest.raises(ValueError, match="mined: part boxes and a box head need the keys"):
+        train_classifier(old, RescorerConfig(box_head=True))
+    matched = {**old, "match_iou": torch.zeros(2), "match_cover": torch.zeros(2),
+               "match_class": torch.zeros(2, dtype=torch.long), "box_deltas": torch.zeros(2, 4)}
+    assert set(merge_mined([matched, old])) == set(old)  # the match keys only when every set has them
+    assert "box_deltas" in merge_mined([matched, matched])
+    with pytest.raises(ValueError, match="part_cover"):
+        train_classifier(matched, part_cover=1.5)
+    with pytest.raises(ValueError, match="box_head"):
+        RescorerConfig(box_head="yes")
 
 
 # ------------------------------------------------------------------------------------------------- in the pipeline
