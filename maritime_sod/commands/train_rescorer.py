@@ -41,6 +41,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--weights", default=None, metavar="CKPT", help="detector whose candidates are mined (default: shipped)")
     p.add_argument("--max-images", type=positive_int, default=None, metavar="N", help="the first N frames of each set")
     p.add_argument("--min-score", type=float, default=0.1, metavar="S", help="candidates kept: score >= S (default 0.1)")
+    p.add_argument("--part-copies", type=int, default=0, metavar="N",
+                   help="also mine N boxes inside every ground-truth box (maritime_sod.models.rescore_train."
+                        "part_boxes: what a box of an object's visible part looks like; default 0)")
+    p.add_argument("--copies-only", action="store_true",
+                   help="mine only the copies of the ground truth (jittered and --part-copies), no detector run "
+                        "(fast; to add to a set mined with the detector)")
     p.add_argument("--mined-out", default=None, metavar="FILE", help="write the mined candidates here")
     p.add_argument("--mined", nargs="+", default=[], metavar="FILE", help="mined sets to train on (from --mined-out)")
     p.add_argument("--out", default=None, metavar="CKPT", help="rescorer checkpoint to write")
@@ -125,6 +131,10 @@ def run(args: argparse.Namespace) -> int:
     check_fraction("--part-cover", args.part_cover, allow_none=True)
     check_fraction("--part-iou", args.part_iou)
     check_number("--box-weight", args.box_weight, 0.0)
+    if args.part_copies < 0:
+        raise ValueError(f"--part-copies: expected a count >= 0, got {args.part_copies}")
+    if args.copies_only and not args.coco:
+        raise ValueError("--copies-only: needs --coco frames to copy the ground truth of")
     if not args.coco and not args.mined:
         raise ValueError("--coco / --mined: expected training frames to mine or mined sets to train on, got neither")
     if args.images and len(args.images) != len(args.coco):
@@ -149,13 +159,14 @@ def run(args: argparse.Namespace) -> int:
     config = RescorerConfig()  # the crop settings of mining (no box head: that is the training's)
     if args.coco:
         device = None if args.device is None else resolve_device(args.device)
-        pipeline = mining_pipeline(args.weights, device)
+        pipeline = None if args.copies_only else mining_pipeline(args.weights, device)
         sets = []
         for k, ann in enumerate(args.coco):
             image_dir = Path(args.images[k]) if args.images else None  # None: the dataset's default
             tick = None if args.no_progress else _ticker(Path(ann).name)
             sets.append(mine_candidates(pipeline, _frames(Path(ann), image_dir, args.max_images), config,
-                                        min_score=args.min_score, seed=args.seed + k, on_frame=tick))
+                                        min_score=args.min_score, seed=args.seed + k, on_frame=tick,
+                                        part_copies=args.part_copies))
             if tick is not None:
                 print(file=sys.stderr)
         mined = merge_mined(sets)

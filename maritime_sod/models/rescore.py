@@ -65,6 +65,8 @@ RESCORER_NAMES = ("auto", "none", "default")
 #: a fraction of the crops where boxes go down to 0.1 (tracking). Chosen on the validation frames and flights
 #: against 0 and 0.1 (`maritime_sod/weights/README.md`, "The rescorer by default").
 DEFAULT_MIN_SCORE = 0.2
+#: the box head's view of the last conv stage: a BOX_GRID x BOX_GRID average of it (`RescorerConfig.box_head`)
+BOX_GRID = 4
 #: `CandidateRescorer(views=...)` choices: how many of a crop's eight dihedral views (`dihedral_views`) the
 #: classifier's probabilities are averaged over.
 VIEWS = (1, 2, 4, 8)
@@ -315,7 +317,8 @@ class CandidateClassifier(nn.Module):
     `forward(crops (Tensor[K, 3, S, S] float in [0, 1]), log_side (Tensor[K]: `box_log_side`)) -> Tensor[K, C]`
     logits (index 0: background). Three stages of two 3x3 conv-BN-ReLU (`config.widths`), 2x2 max-pooling between
     them, global average pooling, the log side appended, a hidden layer, C outputs. With `config.box_head` a
-    second head of the same shape gives four box deltas (`encode_box_deltas`); `predict` returns both.
+    second head gives four box deltas (`encode_box_deltas`) from a 4 x 4 average of the last stage (where the
+    object lies in the crop) and the log side; `predict` returns both.
     """
 
     def __init__(self, config: Optional[RescorerConfig] = None) -> None:
@@ -323,12 +326,15 @@ class CandidateClassifier(nn.Module):
         self.config = config or RescorerConfig()
         w = self.config.widths
         self.features = nn.Sequential(_stage(3, w[0]), nn.MaxPool2d(2), _stage(w[0], w[1]), nn.MaxPool2d(2),
-                                      _stage(w[1], w[2]), nn.AdaptiveAvgPool2d(1))
+                                      _stage(w[1], w[2]))
+        self.pool = nn.AdaptiveAvgPool2d(1)
         self.head = nn.Sequential(nn.Linear(w[2] + 1, self.config.hidden), nn.ReLU(inplace=True),
                                   nn.Linear(self.config.hidden, self.config.num_classes))
         self.box = None
         if self.config.box_head:
-            self.box = nn.Sequential(nn.Linear(w[2] + 1, self.config.hidden), nn.ReLU(inplace=True),
+            # where the object lies in the crop: a 4 x 4 grid of the last stage (a global average has no position)
+            self.box_pool = nn.AdaptiveAvgPool2d(BOX_GRID)
+            self.box = nn.Sequential(nn.Linear(w[2] * BOX_GRID ** 2 + 1, self.config.hidden), nn.ReLU(inplace=True),
                                      nn.Linear(self.config.hidden, 4))
             nn.init.zeros_(self.box[-1].weight)  # starts at "the candidate's box"
             nn.init.zeros_(self.box[-1].bias)
@@ -336,26 +342,28 @@ class CandidateClassifier(nn.Module):
         self.register_buffer("mean", torch.tensor(norm.image_mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(norm.image_std).view(1, 3, 1, 1), persistent=False)
 
-    def _embed(self, crops: Tensor, log_side: Tensor) -> Tensor:
+    def _feature_map(self, crops: Tensor) -> Tensor:
         s = self.config.crop_size
         if crops.ndim != 4 or tuple(crops.shape[1:]) != (3, s, s):
             raise ValueError(f"crops: expected a Tensor[K, 3, {s}, {s}], got {tuple(crops.shape)}")
-        if log_side.shape != crops.shape[:1]:
-            raise ValueError(f"log_side: expected a Tensor[{crops.shape[0]}], got {tuple(log_side.shape)}")
-        x = (crops.float() - self.mean) / self.std
-        z = self.features(x).flatten(1)
+        return self.features((crops.float() - self.mean) / self.std)
+
+    def _with_side(self, z: Tensor, log_side: Tensor) -> Tensor:
+        if log_side.shape != z.shape[:1]:
+            raise ValueError(f"log_side: expected a Tensor[{z.shape[0]}], got {tuple(log_side.shape)}")
         return torch.cat([z, ((log_side.float() - 4.0) / 2.0)[:, None]], dim=1)
 
     def forward(self, crops: Tensor, log_side: Tensor) -> Tensor:
-        return self.head(self._embed(crops, log_side))
+        return self.head(self._with_side(self.pool(self._feature_map(crops)).flatten(1), log_side))
 
     def predict(self, crops: Tensor, log_side: Tensor) -> Tuple[Tensor, Optional[Tensor]]:
         """(logits Tensor[K, C], box deltas Tensor[K, 4] or None without a box head), from one pass of the
         features."""
         if self.box is None:
             return self(crops, log_side), None
-        z = self._embed(crops, log_side)
-        return self.head(z), self.box(z)
+        f = self._feature_map(crops)
+        logits = self.head(self._with_side(self.pool(f).flatten(1), log_side))
+        return logits, self.box(self._with_side(self.box_pool(f).flatten(1), log_side))
 
 
 class CandidateRescorer(nn.Module):

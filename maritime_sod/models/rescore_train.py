@@ -28,11 +28,11 @@ from ..validation import check_fraction, check_int, check_number
 from .rescore import (CandidateClassifier, RescorerConfig, box_log_side, candidate_crops, candidate_windows,
                       encode_box_deltas, mirror_x_deltas, mirror_y_deltas, transpose_deltas)
 
-__all__ = ["label_candidates", "match_candidates", "part_box_labels", "jitter_boxes", "mine_candidates",
+__all__ = ["label_candidates", "match_candidates", "part_box_labels", "jitter_boxes", "part_boxes", "mine_candidates",
            "merge_mined", "train_classifier", "augment_crops", "MINED_KEYS", "MATCH_KEYS"]
 
 #: Keys of a mined set (`mine_candidates`): crops uint8 [N, 3, S, S], log_side [N], labels [N] (-1 ignored),
-#: scores [N] (-1 for a jittered ground-truth box), image_ids [N].
+#: scores [N] (-1 for a copy of a ground-truth box: jittered or a part box), image_ids [N].
 MINED_KEYS = ("crops", "log_side", "labels", "scores", "image_ids")
 #: Keys of a mined set's matches (`match_candidates`; sets mined before them lack them): match_iou [N],
 #: match_cover [N], match_class [N] (0: no object overlaps), box_deltas [N, 4] (NaN where no object overlaps).
@@ -141,19 +141,43 @@ def jitter_boxes(boxes: Tensor, copies: int = 2, scale_sigma: float = 0.15, shif
     return torch.cat([centre - size / 2, centre + size / 2], dim=1)
 
 
-def mine_candidates(pipeline: Callable, frames: Iterable, config: Optional[RescorerConfig] = None,
+def part_boxes(boxes: Tensor, copies: int = 3, low: float = 0.4, high: float = 0.85,
+               generator: Optional[torch.Generator] = None) -> Tensor:
+    """`copies` random boxes inside each box, as a detector's boxes of the visible part of an object.
+
+    Each copy's width and height are the box's times a uniform factor in [`low`, `high`] each, at a uniform
+    position inside the box. Returns Tensor[K * copies, 4] (float32; copy j of box i at row i * copies + j).
+    """
+    copies = check_int("copies", copies, minimum=0)
+    low, high = check_fraction("low", low), check_fraction("high", high)
+    if low > high:
+        raise ValueError(f"low: expected <= high {high}, got {low}")
+    b = boxes.float().repeat_interleave(copies, dim=0)
+    if b.shape[0] == 0:
+        return b.reshape(0, 4)
+    u = torch.rand((b.shape[0], 4), generator=generator).to(b.device)
+    wh = b[:, 2:] - b[:, :2]
+    size = wh * (low + (high - low) * u[:, :2])
+    start = b[:, :2] + (wh - size) * u[:, 2:]
+    return torch.cat([start, start + size], dim=1)
+
+
+def mine_candidates(pipeline: Optional[Callable], frames: Iterable, config: Optional[RescorerConfig] = None,
                     min_score: float = 0.1, max_per_image: int = 150, gt_copies: int = 2, seed: int = 0,
-                    on_frame: Optional[Callable[[int], None]] = None) -> Dict[str, Tensor]:
+                    on_frame: Optional[Callable[[int], None]] = None, part_copies: int = 0) -> Dict[str, Tensor]:
     """Labelled crops of a pipeline's candidates on training frames.
 
     Args:
-        pipeline: `pipeline(image, meta) -> dict(boxes, scores, labels)` for one frame (boxes in its pixels).
+        pipeline: `pipeline(image, meta) -> dict(boxes, scores, labels)` for one frame (boxes in its pixels);
+            None: no detector candidates, only the copies of the ground truth below.
         frames: (image Tensor[3, H, W] uint8 or float, meta dict or None, gt_boxes Tensor[G, 4], gt_labels
             LongTensor[G], image_id int) per frame.
         config: the crop settings (`RescorerConfig`; default the default config).
         min_score, max_per_image: which candidates are kept (score >= min_score, the best max_per_image).
         gt_copies: jittered copies of every ground-truth box added (`jitter_boxes`).
-        seed: the jitter's generator seed.
+        part_copies: boxes inside every ground-truth box added (`part_boxes`: what a detector's box of the
+            visible part of an object looks like; labelled by IoU like the rest, `part_box_labels` relabels them).
+        seed: the generator seed of the jitter and the part boxes.
         on_frame: called with the running frame count after each frame (progress).
 
     Returns:
@@ -165,15 +189,21 @@ def mine_candidates(pipeline: Callable, frames: Iterable, config: Optional[Resco
     gen = torch.Generator().manual_seed(int(seed))
     parts: Dict[str, list] = {k: [] for k in MINED_KEYS + MATCH_KEYS}
     count = 0
+    check_int("part_copies", part_copies, minimum=0)
     for image, meta, gt_boxes, gt_labels, image_id in frames:
-        with torch.inference_mode():
-            out = pipeline(image, meta)
-        scores = out["scores"].float().cpu()
-        order = torch.sort(scores, descending=True, stable=True)[1]
-        order = order[scores[order] >= min_score][:max_per_image]
-        boxes = out["boxes"].float().cpu()[order]
+        if pipeline is None:
+            scores, order, boxes = torch.zeros(0), torch.zeros(0, dtype=torch.long), torch.zeros((0, 4))
+        else:
+            with torch.inference_mode():
+                out = pipeline(image, meta)
+            scores = out["scores"].float().cpu()
+            order = torch.sort(scores, descending=True, stable=True)[1]
+            order = order[scores[order] >= min_score][:max_per_image]
+            boxes = out["boxes"].float().cpu()[order]
         targets = gt_boxes.float().cpu()[gt_labels.cpu() > 0]
         jittered = jitter_boxes(targets, gt_copies, generator=gen)
+        if part_copies:
+            jittered = torch.cat([jittered, part_boxes(targets, part_copies, generator=gen)])
         allb = torch.cat([boxes, jittered])
         crops = candidate_crops(image.cpu(), allb, config.crop_size, config.context, config.min_window)
         parts["crops"].append((crops * 255.0).round().to(torch.uint8))

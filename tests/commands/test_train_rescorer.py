@@ -38,6 +38,14 @@ def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
     r = load_rescorer(out)
     assert r.weight == 0.4 and r.probability == "object" and 0.05 <= r.operating_threshold <= 1.0
 
+    copies = tmp_path / "copies.pt"
+    assert main(["train-rescorer", "--coco", str(quick_set), "--copies-only", "--part-copies", "3", "--mined-out",
+                 str(copies), "--no-progress"]) == 0
+    capsys.readouterr()
+    cblob = torch.load(copies, weights_only=True)
+    objects = sum(1 for a in gt if a["category_id"] > 0)
+    assert len(cblob["labels"]) == (2 + 3) * objects and (cblob["scores"] == -1).all()  # no detector candidate
+
     # the candidates' matches are mined too: a box head and part boxes train from the same set
     assert {"match_iou", "match_cover", "match_class", "box_deltas"} <= set(blob)
     boxed = tmp_path / "boxed.pt"
@@ -79,6 +87,10 @@ def test_train_rescorer_errors(tmp_path, quick_set, capsys):
     assert main(["train-rescorer", "--mined", str(existing), "--weight", "2", "--out", str(tmp_path / "o.pt")]) == 2
     assert "--weight" in capsys.readouterr().err
     o = str(tmp_path / "o.pt")
+    assert main(["train-rescorer", "--mined", str(existing), "--copies-only", "--out", o]) == 2
+    assert "--copies-only: needs --coco frames" in capsys.readouterr().err
+    assert main(["train-rescorer", "--coco", str(quick_set), "--part-copies", "-1", "--out", o]) == 2
+    assert "--part-copies: expected a count >= 0, got -1" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--part-cover", "1.5", "--out", o]) == 2
     assert "--part-cover: expected a float in [0, 1], got 1.5" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--box-weight", "-1", "--out", o]) == 2

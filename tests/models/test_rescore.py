@@ -13,7 +13,8 @@ from maritime_sod.models.rescore import (CandidateClassifier, CandidateRescorer,
                                          mirror_x_deltas, mirror_y_deltas, resolve_rescorer, save_rescorer,
                                          transpose_deltas)
 from maritime_sod.models.rescore_train import (augment_crops, jitter_boxes, label_candidates, match_candidates,
-                                               merge_mined, mine_candidates, part_box_labels, train_classifier)
+                                               merge_mined, mine_candidates, part_box_labels, part_boxes,
+                                               train_classifier)
 from maritime_sod.tiling.scaling import dss_policy
 
 from .stubs import BrightBoxModel
@@ -626,3 +627,30 @@ def test_box_head_learns_to_grow_part_boxes_on_a_toy_task():
     iou = box_iou(out["boxes"], gt).amax(dim=1)
     assert float(iou.min()) >= 0.6, iou  # from 0.25
     assert float(out["scores"].min()) >= 0.5  # part boxes are now the object
+
+
+def test_part_boxes_lie_inside_their_box_at_the_drawn_sizes():
+    boxes = torch.tensor([[10.0, 20.0, 30.0, 60.0], [0.0, 0.0, 8.0, 8.0]])
+    parts = part_boxes(boxes, copies=50, low=0.4, high=0.85, generator=torch.Generator().manual_seed(0))
+    assert parts.shape == (100, 4)
+    for i, b in enumerate(boxes):
+        p = parts[50 * i:50 * (i + 1)]
+        assert (p[:, :2] >= b[:2] - 1e-5).all() and (p[:, 2:] <= b[2:] + 1e-5).all()
+        share = (p[:, 2:] - p[:, :2]) / (b[2:] - b[:2])
+        assert float(share.min()) >= 0.4 - 1e-6 and float(share.max()) <= 0.85 + 1e-6
+    assert part_boxes(boxes[:0], 3).shape == (0, 4) and part_boxes(boxes, 0).shape == (0, 4)
+    with pytest.raises(ValueError, match="low: expected <= high 0.5, got 0.6"):
+        part_boxes(boxes, 2, low=0.6, high=0.5)
+
+
+def test_mining_without_a_detector_keeps_only_the_copies():
+    img = torch.full((3, 64, 64), 0.3)
+    img[:, 10:30, 10:30] = 1.0
+    gt = torch.tensor([[10.0, 10.0, 30.0, 30.0]])
+    frames = [(img, None, gt, torch.tensor([1]), 7)]
+    mined = mine_candidates(None, frames, gt_copies=2, part_copies=3, seed=0)
+    assert mined["crops"].shape == (5, 3, 32, 32) and (mined["scores"] == -1).all()
+    assert (mined["image_ids"] == 7).all()
+    # the three part boxes lie inside the object: all of them covered, IoU = their share of its area
+    assert mined["match_cover"][2:].tolist() == pytest.approx([1.0, 1.0, 1.0])
+    assert (mined["match_class"] == 1).all()
