@@ -16,6 +16,11 @@ Training needs no detector: `--mined` reads the sets written by `--mined-out`. W
 mines. The written checkpoint holds the classifier, its crop settings and the fusion `--weight`; the pipelines use
 the shipped one by default (`maritime_sod/weights/rescorer.pt`). Frames used here must not be the ones the
 operating threshold is calibrated on (`maritime-sod calibrate-detector`) or the benchmarks run on.
+
+With `--box-head` the classifier also regresses each candidate's box; `--part-copies N` (mining) adds boxes of
+the visible part of each object and `--part-cover F` (training) labels such part boxes as their objects, so the
+head learns to grow them to the object. `--calibrate CKPT --val COCO --out CKPT2` trains nothing: it calibrates
+an existing rescorer's operating threshold (with `--refine-min` / `--weight` given: after setting them).
 """
 from __future__ import annotations
 
@@ -52,7 +57,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="CKPT", help="rescorer checkpoint to write")
     p.add_argument("--epochs", type=positive_int, default=6, metavar="N", help="passes over the crops (default 6)")
     p.add_argument("--max-minutes", type=nonnegative_float, default=None, metavar="M", help="stop training after M minutes")
-    p.add_argument("--weight", type=float, default=0.5, metavar="W",
+    p.add_argument("--weight", type=float, default=None, metavar="W",
                    help="the classifier's share of the fused score stored in the checkpoint, in [0, 1] (default 0.5)")
     p.add_argument("--probability", choices=("class", "object"), default="class",
                    help="fuse the probability of the candidate's class (default) or of any object (stored)")
@@ -72,6 +77,12 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="the least IoU of a part box with its object (default 0.15)")
     p.add_argument("--box-weight", type=float, default=5.0, metavar="B",
                    help="the box loss's share with --box-head (default 5)")
+    p.add_argument("--refine-min", type=float, default=None, metavar="D",
+                   help="with --box-head: a box moves only when the head moves a corner by at least D of its "
+                        "window (CandidateRescorer(refine_min=D), stored; default 0)")
+    p.add_argument("--calibrate", default=None, metavar="CKPT",
+                   help="calibrate this rescorer checkpoint's operating threshold on --val instead of training "
+                        "one (with --refine-min or --weight given: set first); writes --out")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="torch CPU threads")
     p.add_argument("--seed", type=int, default=0, help="jitter, initialisation and shuffling (default 0)")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N for the mining's detector (default cpu)")
@@ -115,6 +126,46 @@ def _ticker(name: str):
     return tick
 
 
+def _calibrate(rescorer, args: argparse.Namespace) -> None:
+    """Store in `rescorer` the operating threshold calibrated with it on `--val` (printed)."""
+    from ..models.pipeline import calibrate_operating_threshold
+
+    result = calibrate_operating_threshold(args.weights, args.val, image_dir=args.val_images,
+                                           progress=not args.no_progress, rescorer=rescorer)
+    rescorer.operating_threshold = float(result["threshold"])
+    print(f"operating threshold with the rescorer {result['threshold']:.3f}: precision {result['precision']:.3f}, "
+          f"recall {result['recall']:.3f}, F1 {result['f1']:.3f} on {result['num_images']} frames",
+          file=sys.stderr)
+
+
+def _calibrate_only(args: argparse.Namespace) -> int:
+    """`--calibrate CKPT`: an existing rescorer's operating threshold on `--val`, written to `--out`."""
+    import torch
+
+    from ..checkpoint_io import read_checkpoint
+    from ..models.rescore import RESCORER_FORMAT, load_rescorer, save_rescorer
+
+    if args.coco or args.mined:
+        raise ValueError("--calibrate: trains nothing; give it without --coco / --mined")
+    if args.val is None or args.out is None:
+        raise ValueError("--calibrate: needs --val frames and an --out checkpoint")
+    for option, path in (("--calibrate", args.calibrate), ("--val", args.val)):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{option}: no such file {path!r}")
+    if Path(args.out).exists():
+        raise FileExistsError(f"--out: {args.out!r} exists; remove it or choose another name")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    overrides = {k: v for k, v in (("weight", args.weight), ("refine_min", args.refine_min)) if v is not None}
+    rescorer = load_rescorer(args.calibrate, **overrides)
+    _calibrate(rescorer, args)
+    meta = dict(read_checkpoint(Path(args.calibrate), RESCORER_FORMAT).get("meta", {}))
+    meta["calibrated"] = "maritime-sod train-rescorer " + " ".join(sys.argv[2:])
+    save_rescorer(args.out, rescorer, meta=meta)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -126,8 +177,11 @@ def run(args: argparse.Namespace) -> int:
     from ..validation import check_fraction, check_number
     from ._common import resolve_device
 
-    check_fraction("--weight", args.weight)
+    check_fraction("--weight", args.weight, allow_none=True)
+    check_fraction("--refine-min", args.refine_min, allow_none=True)
     check_fraction("--min-score", args.min_score)
+    if args.calibrate is not None:
+        return _calibrate_only(args)
     check_fraction("--part-cover", args.part_cover, allow_none=True)
     check_fraction("--part-iou", args.part_iou)
     check_number("--box-weight", args.box_weight, 0.0)
@@ -192,16 +246,11 @@ def run(args: argparse.Namespace) -> int:
                            max_minutes=args.max_minutes, seed=args.seed,
                            log=lambda line: print(line, file=sys.stderr, flush=True), part_cover=args.part_cover,
                            part_iou=args.part_iou, box_weight=args.box_weight)
-    rescorer = CandidateRescorer(net, weight=args.weight, probability=args.probability)
+    rescorer = CandidateRescorer(net, weight=0.5 if args.weight is None else args.weight,
+                                 probability=args.probability,
+                                 refine_min=0.0 if args.refine_min is None else args.refine_min)
     if args.val is not None:
-        from ..models.pipeline import calibrate_operating_threshold
-
-        result = calibrate_operating_threshold(args.weights, args.val, image_dir=args.val_images,
-                                               progress=not args.no_progress, rescorer=rescorer)
-        rescorer.operating_threshold = float(result["threshold"])
-        print(f"operating threshold with the rescorer {result['threshold']:.3f}: precision {result['precision']:.3f}, "
-              f"recall {result['recall']:.3f}, F1 {result['f1']:.3f} on {result['num_images']} frames",
-              file=sys.stderr)
+        _calibrate(rescorer, args)
     save_rescorer(args.out, rescorer,
                   meta={"command": "maritime-sod train-rescorer " + " ".join(sys.argv[2:]),
                         "candidates": int((mined["labels"] >= 0).sum()), "epochs": args.epochs,

@@ -12,9 +12,19 @@ exactly the clutter the detector scores high. Each candidate's score becomes
 
     score' = (1 - weight) * score + weight * p(label)
 
-(`fuse_class_probability`), where `p(label)` is the classifier's probability of the candidate's class. Boxes and
-labels are unchanged and nothing is dropped, so the merge, the size prior and the zoom verification work as before;
-the stage runs after them (`CandidateRescorer`, the `rescorer` of `AltitudeAwareDetector` and `TwoStageDetector`).
+(`fuse_class_probability`), where `p(label)` is the classifier's probability of the candidate's class. Without a
+box head, boxes and labels are unchanged and nothing is dropped. The stage runs after the merge, the size prior and
+the zoom verification (`CandidateRescorer`, the `rescorer` of `AltitudeAwareDetector` and `TwoStageDetector`).
+
+Box refinement (`RescorerConfig(box_head=True)`): most of the detector's confident false alarms on swimmers are
+boxes of the visible body inside the annotated box, which also takes in the faint limbs (IoU under 0.5: a false
+alarm and a miss at once). A second head regresses the object's box from a 4 x 4 grid of the crop's features, as
+offsets of its corners in units of the window (`encode_box_deltas` / `decode_box_deltas`); the rescorer moves
+each looked-at box whose largest offset is at least `refine_min`, then merges boxes of one class that now overlap
+(NMS at `nms_iou`). It is trained on candidates labelled as their object when they lie inside it
+(`maritime_sod.models.rescore_train.part_box_labels`), with part boxes of the ground truth added
+(`part_boxes`). `views` averages the classifier over a crop's dihedral views (`dihedral_views`,
+`dihedral_box_deltas`).
 
 Cost: one crop per looked-at box, about 22 M multiply-adds each (the six 3x3 convs at 32, 16 and 8 px): the
 `max_candidates` best boxes of a frame scoring at least `min_score` (the rest are scored as if the classifier gave
@@ -27,8 +37,9 @@ the shipped rescorer with the shipped detector, none with any other (`auto_resco
 that detector's candidates and calibrated with it. The building blocks (`AltitudeAwareDetector`,
 `TwoStageDetector`) take it only when given.
 
-The functions are pure tensor functions on any device (`candidate_crops`, `box_log_side`,
-`fuse_class_probability`); host copies: one read of the window corners per frame (Python slicing of the crops).
+The functions are pure tensor functions on any device (`candidate_crops`, `candidate_windows`, `box_log_side`,
+`fuse_class_probability`, the box-delta maps, `dihedral_views`); host copies: one read of the window corners per
+frame (Python slicing of the crops).
 """
 from __future__ import annotations
 
@@ -392,6 +403,10 @@ class CandidateRescorer(nn.Module):
             since boxes of parts of one object become boxes of the whole object. None (the default): whenever the
             classifier has a box head. False: scores only.
         nms_iou: the IoU of that NMS (in (0, 1]).
+        refine_min: a looked-at box moves only when the head moves one of its corners by at least this share of
+            its window (in [0, 1]; 0: every looked-at box): the head's small corrections of boxes that are right
+            already cost the fine localisation (AP at IoU 0.75 and above) more than they gain, its large ones are
+            boxes of the visible part of an object grown to the object.
 
     `images`: the frames at their original resolution (Tensor[3, H, W], uint8 or float in [0, 1]); `results`:
     one dict per frame with `boxes` (Tensor[N, 4] in that frame's pixels), `scores`, `labels`. Returns new dicts
@@ -404,7 +419,8 @@ class CandidateRescorer(nn.Module):
     def __init__(self, classifier: CandidateClassifier, weight: float = 0.5, max_candidates: int = 100,
                  batch_size: int = 256, probability: str = "class",
                  operating_threshold: Optional[float] = None, min_score: float = DEFAULT_MIN_SCORE,
-                 views: int = 1, refine_boxes: Optional[bool] = None, nms_iou: float = 0.5) -> None:
+                 views: int = 1, refine_boxes: Optional[bool] = None, nms_iou: float = 0.5,
+                 refine_min: float = 0.0) -> None:
         super().__init__()
         if not isinstance(classifier, CandidateClassifier):
             raise ValueError(f"classifier: expected a CandidateClassifier, got {type(classifier).__name__}")
@@ -425,6 +441,7 @@ class CandidateRescorer(nn.Module):
                              "got one without")
         self.refine_boxes = bool(refine_boxes)
         self.nms_iou = check_number("nms_iou", nms_iou, 0.0, 1.0, low_open=True)
+        self.refine_min = check_fraction("refine_min", refine_min)
 
     def extra_repr(self) -> str:
         return (f"weight={self.weight}, max_candidates={self.max_candidates}, min_score={self.min_score}, "
@@ -480,7 +497,10 @@ class CandidateRescorer(nn.Module):
         for im, b, p, d in zip(images, boxes, prob_parts, deltas.split(sizes)):
             h, w = int(im.shape[-2]), int(im.shape[-1])
             windows = candidate_windows(b, h, w, context=cfg.context, min_window=cfg.min_window)
-            refined = decode_box_deltas(b, d.to(b.device), windows)
+            d = d.to(b.device)
+            if self.refine_min > 0:  # small corrections left out: the box stays
+                d = torch.where(d.abs().amax(dim=1, keepdim=True) >= self.refine_min, d, torch.zeros_like(d))
+            refined = decode_box_deltas(b, d, windows)
             refined[:, 0::2] = refined[:, 0::2].clamp(0, w)
             refined[:, 1::2] = refined[:, 1::2].clamp(0, h)
             out.append((p, refined.to(b.dtype) if b.is_floating_point() else refined))
@@ -540,7 +560,7 @@ def default_rescorer_path() -> Path:
 def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
                   meta: Optional[Mapping[str, Any]] = None) -> Path:
     """Write `rescorer` (its classifier's config and weights, `weight`, `probability`, `operating_threshold`,
-    `min_score`, `views`, `refine_boxes`, `nms_iou`) to `path` (temporary name, then rename)."""
+    `min_score`, `views`, `refine_boxes`, `nms_iou`, `refine_min`) to `path` (temporary name, then rename)."""
     from ..checkpoint_io import write_checkpoint
 
     net = rescorer.classifier
@@ -548,7 +568,7 @@ def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
             "weight": float(rescorer.weight), "probability": rescorer.probability,
             "operating_threshold": rescorer.operating_threshold, "min_score": float(rescorer.min_score),
             "views": int(rescorer.views), "refine_boxes": bool(rescorer.refine_boxes),
-            "nms_iou": float(rescorer.nms_iou),
+            "nms_iou": float(rescorer.nms_iou), "refine_min": float(rescorer.refine_min),
             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}, "meta": dict(meta or {})}
     return write_checkpoint(Path(path), blob)
 
@@ -557,7 +577,7 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
                   **overrides: Any) -> CandidateRescorer:
     """A `CandidateRescorer` from a checkpoint of `save_rescorer` (None: the shipped one); `overrides`: the
     rescorer's arguments (`weight`, `max_candidates`, `min_score`, `batch_size`, `probability`,
-    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`) instead of the stored ones (a checkpoint that
+    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`, `refine_min`) instead of the stored ones (a checkpoint that
     stores no `views` has 1; no `refine_boxes`: whenever its classifier has a box head)."""
     from ..checkpoint_io import read_checkpoint
 
@@ -569,7 +589,8 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
     options = {"weight": float(blob.get("weight", 0.5)), "probability": blob.get("probability", "class"),
                "operating_threshold": blob.get("operating_threshold"),
                "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)), "views": int(blob.get("views", 1)),
-               "refine_boxes": blob.get("refine_boxes"), "nms_iou": float(blob.get("nms_iou", 0.5)), **overrides}
+               "refine_boxes": blob.get("refine_boxes"), "nms_iou": float(blob.get("nms_iou", 0.5)),
+               "refine_min": float(blob.get("refine_min", 0.0)), **overrides}
     return CandidateRescorer(classifier, **options)
 
 

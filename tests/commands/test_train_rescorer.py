@@ -54,7 +54,21 @@ def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
     err = capsys.readouterr().err
     assert "part boxes labelled as their objects" in err and "with a box target" in err
     rb = load_rescorer(boxed)
-    assert rb.classifier.config.box_head and rb.refine_boxes
+    assert rb.classifier.config.box_head and rb.refine_boxes and rb.refine_min == 0.0
+    # --calibrate trains nothing: the same classifier, the refine_min given, a threshold calibrated on --val
+    cal = tmp_path / "cal.pt"
+    assert main(["train-rescorer", "--calibrate", str(boxed), "--refine-min", "0.1", "--val", str(quick_set),
+                 "--out", str(cal), "--no-progress"]) == 0
+    assert "operating threshold with the rescorer" in capsys.readouterr().err
+    rc = load_rescorer(cal)
+    assert rc.refine_min == 0.1 and rc.weight == rb.weight and 0.05 <= rc.operating_threshold <= 1.0
+    x, side = torch.rand(2, 3, 32, 32), torch.rand(2)
+    assert torch.equal(rc.classifier(x, side), rb.classifier(x, side))
+    assert main(["train-rescorer", "--calibrate", str(boxed), "--mined", str(mined), "--val", str(quick_set),
+                 "--out", str(tmp_path / "c2.pt")]) == 2
+    assert "--calibrate: trains nothing" in capsys.readouterr().err
+    assert main(["train-rescorer", "--calibrate", str(boxed), "--out", str(tmp_path / "c2.pt")]) == 2
+    assert "--calibrate: needs --val frames and an --out checkpoint" in capsys.readouterr().err
 
     det_out = tmp_path / "det"
     assert main(["detect", str(quick_set.parent / "images"), "--meta", str(quick_set), "--rescorer", str(out),

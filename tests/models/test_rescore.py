@@ -270,6 +270,7 @@ def test_checkpoint_round_trip(tmp_path):
     r = load_rescorer(path)
     assert r.weight == 0.3 and r.classifier.config == net.config
     assert r.probability == "object" and r.operating_threshold == 0.45 and r.min_score == 0.15 and r.views == 4
+    assert r.refine_min == 0.0 and load_rescorer(path, refine_min=0.1).refine_min == 0.1
     assert load_rescorer(path, views=8).views == 8
     x, s = torch.rand(3, 3, 32, 32), torch.rand(3)
     assert torch.allclose(r.classifier(x, s), net(x, s))
@@ -578,6 +579,11 @@ def test_rescorer_refines_the_looked_at_boxes_and_merges_the_ones_that_meet():
     assert out["labels"].tolist() == [1, 1] and out["extra"].tolist() == [10, 12]
     kept = CandidateRescorer(_Shift(), weight=0.5, max_candidates=2, nms_iou=0.6)([img], [res])[0]
     assert kept["boxes"].tolist() == [[35.0, 40.0, 50.0, 50.0], [39.0, 40.0, 54.0, 50.0], [0.0, 0.0, 4.0, 4.0]]
+    # refine_min: the head's move of a quarter window is below 0.3 (the boxes stay), not below 0.25 (they move)
+    still = CandidateRescorer(_Shift(), weight=0.5, max_candidates=2, refine_min=0.3)([img], [res])[0]
+    assert torch.equal(still["boxes"], res["boxes"])
+    moved = CandidateRescorer(_Shift(), weight=0.5, max_candidates=2, refine_min=0.25)([img], [res])[0]
+    assert moved["boxes"].tolist() == out["boxes"].tolist()
     scores_only = CandidateRescorer(_Shift(), weight=0.5, max_candidates=2, refine_boxes=False)([img], [res])[0]
     assert torch.equal(scores_only["boxes"], res["boxes"])
     with pytest.raises(ValueError, match="refine_boxes: True needs a classifier with a box head"):

@@ -1,4 +1,4 @@
-"""Accuracy regression guard for the shipped detector weights (maritime_sod/weights/detector.pt).
+"""Accuracy regression guard for the shipped detector weights (maritime_sod/weights/detector.pt) and rescorer.
 
 Three fixed synthetic 1920 x 1080 frames (DJI M210 1080p camera at 20, 35 and 50 m, calm sea, 12 objects each:
 35 objects were placed) through the sliced detector of the benchmark (640 px tiles, 20 % overlap, NMS IoU 0.5,
@@ -83,3 +83,26 @@ def test_shipped_rescorer_tells_the_detectors_true_boxes_from_its_false_ones(fra
     t, f = torch.cat(true_p), torch.cat(false_p)
     assert len(t) >= 10 and len(f) >= 10
     assert float(t.mean()) > float(f.mean()) + 0.2, (float(t.mean()), float(f.mean()))
+
+
+def test_shipped_rescorer_grows_part_boxes_towards_their_objects(frames_and_predictions):
+    """The shipped rescorer's box head (round 13): boxes of the top-left 60 % of each object (IoU 0.36 with it,
+    what the detector's boxes of a swimmer's visible body look like) come out closer to the object on average, and
+    the boxes it is not sure to move stay where they are (`refine_min`)."""
+    from maritime_sod.models.rescore import load_rescorer
+
+    rescorer = load_rescorer()
+    assert rescorer.refine_boxes and rescorer.classifier.config.box_head and 0.0 < rescorer.refine_min < 0.5
+    frames, _ = frames_and_predictions
+    before, after = [], []
+    for image, anns in frames:
+        gt = torch.tensor([a["bbox"] for a in anns], dtype=torch.float32)
+        part = torch.cat([gt[:, :2], gt[:, :2] + 0.6 * (gt[:, 2:] - gt[:, :2])], dim=1)
+        ((_, refined),) = rescorer.predictions([torch.from_numpy(image).permute(2, 0, 1).contiguous()], [part])
+        before.append(box_iou(part, gt).diagonal())
+        after.append(box_iou(refined, gt).diagonal())
+    b, a = torch.cat(before), torch.cat(after)
+    assert torch.allclose(b, torch.full_like(b, 0.36), atol=1e-4)
+    # when written: IoU 0.36 -> 0.76 on average, 34 of the 35 boxes closer
+    assert float(a.mean()) > float(b.mean()) + 0.2, (float(b.mean()), float(a.mean()))
+    assert float((a > b).float().mean()) >= 0.8
