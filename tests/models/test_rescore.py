@@ -366,6 +366,25 @@ def test_jitter_boxes_keeps_boxes_near_and_zero_noise_is_identity():
     assert jitter_boxes(torch.zeros(0, 4)).shape == (0, 4)
 
 
+def _toy_task(frame, n):
+    """`n` frames of `frame(k) -> (image, detector boxes, ground-truth boxes)` as `mine_candidates` takes them, and
+    a stub pipeline that returns frame k's detector boxes (score 0.5, class 1) at its k-th call (`calls`)."""
+    frames, dets = [], {}
+    for k in range(n):
+        img, det, gt = frame(k)
+        dets[k] = det
+        frames.append((img, None, gt, torch.ones(len(gt), dtype=torch.long), k))
+    calls = []
+
+    def pipeline(image, meta):
+        k = len(calls)
+        calls.append(k)
+        return {"boxes": dets[k], "scores": torch.full((len(dets[k]),), 0.5),
+                "labels": torch.ones(len(dets[k]), dtype=torch.long)}
+
+    return frames, pipeline, calls
+
+
 def test_mine_and_train_on_a_toy_task():
     """Bright squares are objects, dark squares clutter: mining labels them and a short training separates them."""
     def frame(k):
@@ -380,17 +399,7 @@ def test_mine_and_train_on_a_toy_task():
                 gt.append([x, y, x + 10, y + 10])
         return img, torch.tensor(det, dtype=torch.float32), torch.tensor(gt, dtype=torch.float32).reshape(-1, 4)
 
-    frames, dets = [], {}
-    for k in range(12):
-        img, det, gt = frame(k)
-        dets[k] = det
-        frames.append((img, None, gt, torch.ones(len(gt), dtype=torch.long), k))
-    calls = []
-
-    def pipeline(image, meta):
-        k = len(calls)
-        calls.append(k)
-        return {"boxes": dets[k], "scores": torch.full((4,), 0.5), "labels": torch.ones(4, dtype=torch.long)}
+    frames, pipeline, calls = _toy_task(frame, 12)
 
     mined = mine_candidates(pipeline, frames, gt_copies=1, seed=0)
     assert len(calls) == 12
@@ -607,17 +616,7 @@ def test_box_head_learns_to_grow_part_boxes_on_a_toy_task():
             det.append([x, y, x + 6, y + 6])
         return img, torch.tensor(det, dtype=torch.float32), torch.tensor(gt, dtype=torch.float32)
 
-    frames, dets = [], {}
-    for k in range(16):
-        img, det, gt = frame(k)
-        dets[k] = det
-        frames.append((img, None, gt, torch.ones(len(gt), dtype=torch.long), k))
-    calls = []
-
-    def pipeline(image, meta):
-        calls.append(1)
-        return {"boxes": dets[len(calls) - 1], "scores": torch.full((3,), 0.5),
-                "labels": torch.ones(3, dtype=torch.long)}
+    frames, pipeline, _ = _toy_task(frame, 16)
 
     mined = mine_candidates(pipeline, frames, gt_copies=1, seed=0)
     det_rows = mined["scores"] >= 0
