@@ -58,7 +58,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=positive_int, default=6, metavar="N", help="passes over the crops (default 6)")
     p.add_argument("--max-minutes", type=nonnegative_float, default=None, metavar="M", help="stop training after M minutes")
     p.add_argument("--weight", type=float, default=None, metavar="W",
-                   help="the classifier's share of the fused score stored in the checkpoint, in [0, 1] (default 0.5)")
+                   help="the classifier's share of the fused score stored in the checkpoint, in [0, 1] (default 0.5; "
+                        "with --calibrate: the checkpoint's)")
     p.add_argument("--probability", choices=("class", "object"), default="class",
                    help="fuse the probability of the candidate's class (default) or of any object (stored)")
     p.add_argument("--val", default=None, metavar="COCO",

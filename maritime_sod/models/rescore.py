@@ -446,7 +446,8 @@ class CandidateRescorer(nn.Module):
 
     def extra_repr(self) -> str:
         return (f"weight={self.weight}, max_candidates={self.max_candidates}, min_score={self.min_score}, "
-                f"probability={self.probability!r}, views={self.views}, refine_boxes={self.refine_boxes}")
+                f"probability={self.probability!r}, views={self.views}, refine_boxes={self.refine_boxes}"
+                + (f", refine_min={self.refine_min}, nms_iou={self.nms_iou}" if self.refine_boxes else ""))
 
     def candidates(self, scores: Tensor) -> Tensor:
         """LongTensor[K]: indices of the boxes looked at (score >= `min_score`, the `max_candidates` best, by
