@@ -48,7 +48,8 @@ import torch
 from torch import Tensor
 
 __all__ = ["load_image", "rgb_hwc_to_chw", "to_float_image", "to_uint8_image", "is_uint8_image", "FLOAT_TOLERANCE",
-           "SAMPLE_ROWS", "COLUMN_STRIDE", "check_validate", "image_to_uint8_hwc", "save_image", "image_size", "check_image_file", "IMAGE_EXTENSIONS"]
+           "SAMPLE_ROWS", "COLUMN_STRIDE", "check_validate", "image_to_uint8_hwc", "save_image", "image_size",
+           "check_image_file", "IMAGE_EXTENSIONS"]
 
 PathLike = Union[str, os.PathLike]
 ImageLike = Union[Tensor, np.ndarray]

@@ -16,15 +16,15 @@ exactly the clutter the detector scores high. Each candidate's score becomes
 box head, boxes and labels are unchanged and nothing is dropped. The stage runs after the merge, the size prior and
 the zoom verification (`CandidateRescorer`, the `rescorer` of `AltitudeAwareDetector` and `TwoStageDetector`).
 
-Box refinement (`RescorerConfig(box_head=True)`): most of the detector's confident false alarms on swimmers are
-boxes of the visible body inside the annotated box, which also takes in the faint limbs (IoU under 0.5: a false
-alarm and a miss at once). A second head regresses the object's box from a 4 x 4 grid of the crop's features, as
-offsets of its corners in units of the window (`encode_box_deltas` / `decode_box_deltas`); the rescorer moves
-each looked-at box whose largest offset is at least `refine_min`, then merges boxes of one class that now overlap
-(NMS at `nms_iou`). It is trained on candidates labelled as their object when they lie inside it
-(`maritime_sod.models.rescore_train.part_box_labels`), with part boxes of the ground truth added
-(`part_boxes`). `views` averages the classifier over a crop's dihedral views (`dihedral_views`,
-`dihedral_box_deltas`).
+Box refinement (`RescorerConfig(box_head=True)`): many of the detector's confident false alarms on swimmers
+are boxes of the visible body inside the annotated box, which also takes in the faint limbs (IoU under 0.5: a
+false alarm and a miss at once; `benchmarks.swimmer_errors` counts them). A second head regresses the object's
+box from a 4 x 4 grid of the crop's features, as offsets of its corners in units of the window
+(`encode_box_deltas` / `decode_box_deltas`); the rescorer moves each looked-at box whose largest offset is at
+least `refine_min`, then merges boxes of one class that now overlap (NMS at `nms_iou`). It is trained on
+candidates labelled as their object when they lie inside it (`maritime_sod.models.rescore_train.part_box_labels`),
+with part boxes of the ground truth added (`part_boxes`). `views` averages the classifier over a crop's dihedral
+views (`dihedral_views`, `dihedral_box_deltas`).
 
 Cost: one crop per looked-at box, about 22 M multiply-adds each (the six 3x3 convs at 32, 16 and 8 px): the
 `max_candidates` best boxes of a frame scoring at least `min_score` (the rest are scored as if the classifier gave
@@ -54,7 +54,7 @@ from torch import Tensor, nn
 
 from ..classes import NUM_CLASSES
 from ..data.image import to_float_image
-from ..tiling.boxes import check_boxes, top_score_indices
+from ..tiling.boxes import check_boxes, clip_boxes, top_score_indices
 from ..validation import check_bool, check_choice, check_fraction, check_int, check_number
 from .factory import DetectorConfig
 from .verify import zoom_windows
@@ -230,7 +230,7 @@ def dihedral_box_deltas(deltas: Tensor, view: int) -> Tensor:
 
 
 def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: float = 2.0,
-                    min_window: int = 12) -> Tensor:
+                    min_window: int = 12, windows: Optional[Tensor] = None) -> Tensor:
     """The classifier's view of each candidate: a square window around it, resized to `crop_size`.
 
     Args:
@@ -240,6 +240,8 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
         context, min_window: the window side is `max(min_window, ceil(context * long side))` px, cut to the
             frame where the frame is smaller, centred on the box where the frame allows, else moved inside it
             (`maritime_sod.models.verify.zoom_windows`).
+        windows (LongTensor[K, 4] or None): the boxes' windows when the caller has them already
+            (`candidate_windows` with the same `context` and `min_window`); None: computed here.
 
     Returns:
         Tensor[K, 3, crop_size, crop_size] float32 in [0, 1] on the image's device: bilinear with antialiasing
@@ -256,7 +258,10 @@ def candidate_crops(image: Tensor, boxes: Tensor, crop_size: int = 32, context: 
     h, w = int(image.shape[-2]), int(image.shape[-1])
     if boxes.shape[0] == 0:
         return torch.zeros((0, 3, crop_size, crop_size), dtype=torch.float32, device=image.device)
-    windows = candidate_windows(boxes, h, w, context=context, min_window=min_window)
+    if windows is None:
+        windows = candidate_windows(boxes, h, w, context=context, min_window=min_window)
+    elif tuple(windows.shape) != tuple(boxes.shape):
+        raise ValueError(f"windows: expected a Tensor[{boxes.shape[0]}, 4] (one per box), got {tuple(windows.shape)}")
     on_uint8 = image.dtype == torch.uint8 and image.device.type == "cpu"  # uint8 bilinear kernels are CPU-only
     out = []
     for x1, y1, x2, y2 in windows.tolist():  # one host read per frame
@@ -365,8 +370,11 @@ class CandidateClassifier(nn.Module):
             raise ValueError(f"log_side: expected a Tensor[{z.shape[0]}], got {tuple(log_side.shape)}")
         return torch.cat([z, ((log_side.float() - 4.0) / 2.0)[:, None]], dim=1)
 
+    def _logits(self, f: Tensor, log_side: Tensor) -> Tensor:
+        return self.head(self._with_side(self.pool(f).flatten(1), log_side))
+
     def forward(self, crops: Tensor, log_side: Tensor) -> Tensor:
-        return self.head(self._with_side(self.pool(self._feature_map(crops)).flatten(1), log_side))
+        return self._logits(self._feature_map(crops), log_side)
 
     def predict(self, crops: Tensor, log_side: Tensor) -> Tuple[Tensor, Optional[Tensor]]:
         """(logits Tensor[K, C], box deltas Tensor[K, 4] or None without a box head), from one pass of the
@@ -374,8 +382,7 @@ class CandidateClassifier(nn.Module):
         if self.box is None:
             return self(crops, log_side), None
         f = self._feature_map(crops)
-        logits = self.head(self._with_side(self.pool(f).flatten(1), log_side))
-        return logits, self.box(self._with_side(self.box_pool(f).flatten(1), log_side))
+        return self._logits(f, log_side), self.box(self._with_side(self.box_pool(f).flatten(1), log_side))
 
 
 class CandidateRescorer(nn.Module):
@@ -462,8 +469,10 @@ class CandidateRescorer(nn.Module):
         `dihedral_box_deltas`)."""
         cfg = self.classifier.config
         device = next(self.classifier.parameters()).device
-        crops = [candidate_crops(im, b, cfg.crop_size, cfg.context, cfg.min_window).to(device)
-                 for im, b in zip(images, boxes)]
+        windows = [candidate_windows(b, int(im.shape[-2]), int(im.shape[-1]), context=cfg.context,
+                                     min_window=cfg.min_window) for im, b in zip(images, boxes)]
+        crops = [candidate_crops(im, b, cfg.crop_size, cfg.context, cfg.min_window, windows=win).to(device)
+                 for im, b, win in zip(images, boxes, windows)]
         sides = [box_log_side(b).to(device) for b in boxes]
         x, s = torch.cat(crops) if crops else torch.zeros(0), torch.cat(sides) if sides else torch.zeros(0)
         k = len(x)
@@ -496,15 +505,11 @@ class CandidateRescorer(nn.Module):
         if deltas is None:
             deltas = torch.zeros((0, 4), device=device)
         out = []
-        for im, b, p, d in zip(images, boxes, prob_parts, deltas.split(sizes)):
-            h, w = int(im.shape[-2]), int(im.shape[-1])
-            windows = candidate_windows(b, h, w, context=cfg.context, min_window=cfg.min_window)
+        for im, b, win, p, d in zip(images, boxes, windows, prob_parts, deltas.split(sizes)):
             d = d.to(b.device)
             if self.refine_min > 0:  # small corrections left out: the box stays
                 d = torch.where(d.abs().amax(dim=1, keepdim=True) >= self.refine_min, d, torch.zeros_like(d))
-            refined = decode_box_deltas(b, d, windows)
-            refined[:, 0::2] = refined[:, 0::2].clamp(0, w)
-            refined[:, 1::2] = refined[:, 1::2].clamp(0, h)
+            refined = clip_boxes(decode_box_deltas(b, d, win), int(im.shape[-2]), int(im.shape[-1]))
             out.append((p, refined.to(b.dtype) if b.is_floating_point() else refined))
         return out
 
@@ -579,8 +584,8 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
                   **overrides: Any) -> CandidateRescorer:
     """A `CandidateRescorer` from a checkpoint of `save_rescorer` (None: the shipped one); `overrides`: the
     rescorer's arguments (`weight`, `max_candidates`, `min_score`, `batch_size`, `probability`,
-    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`, `refine_min`) instead of the stored ones (a checkpoint that
-    stores no `views` has 1; no `refine_boxes`: whenever its classifier has a box head)."""
+    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`, `refine_min`) instead of the stored ones (a
+    checkpoint that stores no `views` has 1; no `refine_boxes`: whenever its classifier has a box head)."""
     from ..checkpoint_io import read_checkpoint
 
     path = default_rescorer_path() if path is None else Path(path)

@@ -205,14 +205,15 @@ def mine_candidates(pipeline: Optional[Callable], frames: Iterable, config: Opti
         if part_copies:
             jittered = torch.cat([jittered, part_boxes(targets, part_copies, generator=gen)])
         allb = torch.cat([boxes, jittered])
-        crops = candidate_crops(image.cpu(), allb, config.crop_size, config.context, config.min_window)
+        h, w = int(image.shape[-2]), int(image.shape[-1])
+        windows = candidate_windows(allb, h, w, context=config.context, min_window=config.min_window)
+        crops = candidate_crops(image.cpu(), allb, config.crop_size, config.context, config.min_window,
+                                windows=windows)
         parts["crops"].append((crops * 255.0).round().to(torch.uint8))
         parts["log_side"].append(box_log_side(allb))
         parts["labels"].append(label_candidates(allb, gt_boxes.cpu(), gt_labels.cpu()))
         parts["scores"].append(torch.cat([scores[order], torch.full((len(jittered),), -1.0)]))
         parts["image_ids"].append(torch.full((len(allb),), int(image_id), dtype=torch.long))
-        h, w = int(image.shape[-2]), int(image.shape[-1])
-        windows = candidate_windows(allb, h, w, context=config.context, min_window=config.min_window)
         for key, v in match_candidates(allb, gt_boxes.cpu(), gt_labels.cpu(), windows).items():
             parts[key].append(v)
         count += 1

@@ -8,7 +8,8 @@ import torch
 
 from maritime_sod.models import AltitudeAwareDetector, SlicedDetector
 from maritime_sod.models.rescore import (CandidateClassifier, CandidateRescorer, RescorerConfig, box_log_side,
-                                         candidate_crops, decode_box_deltas, dihedral_box_deltas, dihedral_views,
+                                         candidate_crops, candidate_windows, decode_box_deltas, dihedral_box_deltas,
+                                         dihedral_views,
                                          encode_box_deltas, fuse_class_probability, load_rescorer,
                                          mirror_x_deltas, mirror_y_deltas, resolve_rescorer, save_rescorer,
                                          transpose_deltas)
@@ -92,6 +93,21 @@ def test_candidate_crops_empty_and_errors():
         candidate_crops(torch.zeros(20, 20), torch.zeros(0, 4))
     with pytest.raises(ValueError, match=r"boxes: expected a Tensor\[N, 4\], got shape \(3,\)"):
         candidate_crops(img, torch.zeros(3))
+    boxes = torch.tensor([[2.0, 2.0, 6.0, 6.0]])
+    with pytest.raises(ValueError, match=r"windows: expected a Tensor\[1, 4\] \(one per box\), got \(2, 4\)"):
+        candidate_crops(img, boxes, windows=torch.zeros(2, 4, dtype=torch.long))
+
+
+def test_candidate_crops_take_the_windows_given():
+    torch.manual_seed(0)
+    img = torch.rand(3, 40, 40)
+    boxes = torch.tensor([[2.0, 2.0, 6.0, 6.0], [10.0, 12.0, 30.0, 20.0]])
+    own = candidate_windows(boxes, 40, 40)
+    assert torch.equal(candidate_crops(img, boxes, windows=own), candidate_crops(img, boxes))
+    # another window is what is cut: the whole frame for both boxes
+    whole = torch.tensor([[0, 0, 40, 40], [0, 0, 40, 40]])
+    got = candidate_crops(img, boxes, crop_size=40, windows=whole)
+    assert torch.allclose(got[0], img, atol=1e-6) and torch.allclose(got[1], img, atol=1e-6)
 
 
 # ------------------------------------------------------------------------------------------------- fusion
@@ -488,11 +504,13 @@ def _unit_box_ops(box, op):
 @pytest.mark.parametrize("op, fn", [("x", mirror_x_deltas), ("y", mirror_y_deltas), ("t", transpose_deltas)])
 def test_delta_maps_follow_the_boxes(op, fn):
     torch.manual_seed(0)
+
+    def unit_box():  # x1 <= x2, y1 <= y2 in the unit square
+        (x1, x2), (y1, y2) = torch.rand(2).sort()[0], torch.rand(2).sort()[0]
+        return torch.stack([x1, y1, x2, y2])
+
     for _ in range(20):
-        b = torch.rand(2, 2).sort(dim=0)[0].T.flatten()[[0, 1, 2, 3]]  # x1 <= x2, y1 <= y2 (unit square)
-        b = torch.tensor([b[0], b[2], b[1], b[3]])
-        g = torch.rand(2, 2).sort(dim=0)[0].T.flatten()
-        g = torch.tensor([g[0], g[2], g[1], g[3]])
+        b, g = unit_box(), unit_box()
         want = torch.tensor(_unit_box_ops(g.tolist(), op)) - torch.tensor(_unit_box_ops(b.tolist(), op))
         assert torch.allclose(fn((g - b)[None])[0], want, atol=1e-6)
 
