@@ -150,3 +150,58 @@ def test_prepare_adds_flight_frames_to_the_training_split_only(tmp_path, monkeyp
     assert not any(im["file_name"].startswith("flight") for im in val["images"])  # validation stays stills
     with pytest.raises(ValueError, match="flight_every: expected a positive int, got 0"):
         prepare_synthetic_data(root, flights=1, flight_every=0)
+
+
+@pytest.fixture
+def tiny_flights(monkeypatch):
+    """training_flights -> one 3-frame hover of 320 x 180 px per data seed (fast)."""
+    monkeypatch.setattr(ff, "training_flights",
+                        lambda n, seed: [ff.TrainingFlight(0, "hover", "dji_m210_1080p", 1000 + 100 * seed, 3)][:n])
+    small = plan_flight
+    monkeypatch.setattr(flight_mod, "plan_flight", lambda *a, **k: small(*a, size=SIZE, **k))
+
+
+def test_generate_dataset_adds_flight_frames_after_the_stills(tmp_path, tiny_flights):
+    from maritime_sod.data.synthetic import generate_dataset
+
+    plain = json.loads(generate_dataset(tmp_path / "plain", recipe="quick", seed=2, num_images=2).read_text())
+    ann = generate_dataset(tmp_path / "both", recipe="quick", seed=2, num_images=2, flights=1, flight_every=2)
+    both = json.loads(ann.read_text())
+    names = [im["file_name"] for im in both["images"]]
+    assert names == [im["file_name"] for im in plain["images"]] + [
+        "flight00_hover_dji_m210_1080p_s1200_00001.jpg", "flight00_hover_dji_m210_1080p_s1200_00003.jpg"]
+    assert [im["id"] for im in both["images"]] == [1, 2, 3, 4]
+    assert both["annotations"][:len(plain["annotations"])] == plain["annotations"]  # the stills are unchanged
+    frames = [a for a in both["annotations"] if a["image_id"] > 2]
+    assert frames and all(a["id"] > len(plain["annotations"]) for a in frames)
+    assert all((tmp_path / "both" / "images" / n).is_file() for n in names)
+    assert (tmp_path / "both" / "flights" / "flight00_hover_dji_m210_1080p_s1200" / "flight.mp4").is_file()
+    # num_images 0: the flight frames alone
+    only = json.loads(generate_dataset(tmp_path / "only", seed=2, num_images=0, flights=1).read_text())
+    assert [im["frame"] for im in only["images"]] == [1, 2, 3]
+
+
+def test_generate_dataset_flight_errors(tmp_path):
+    from maritime_sod.data.synthetic import generate_dataset
+
+    with pytest.raises(ValueError, match=r"num_images: expected a positive int \(0 only with flights\), got 0"):
+        generate_dataset(tmp_path, recipe="quick", num_images=0)
+    with pytest.raises(ValueError, match="flights: expected a non-negative int, got -1"):
+        generate_dataset(tmp_path, recipe="quick", num_images=1, flights=-1)
+    with pytest.raises(ValueError, match="flight_every: expected a positive int, got 0"):
+        generate_dataset(tmp_path, recipe="quick", num_images=1, flights=1, flight_every=0)
+
+
+def test_synth_cli_flights(tmp_path, tiny_flights, capsys):
+    from maritime_sod.cli import main
+
+    assert main(["synth", "--out", str(tmp_path / "f"), "--seed", "4", "--num-images", "0", "--flights", "1",
+                 "--no-progress"]) == 0
+    assert "wrote 3 images" in capsys.readouterr().out
+    data = json.loads((tmp_path / "f" / "annotations.json").read_text())
+    assert [im["file_name"] for im in data["images"]][0] == "flight00_hover_dji_m210_1080p_s1400_00001.jpg"
+    for argv, msg in ((["--flights", "-1"], "--flights: expected a non-negative int, got -1"),
+                      (["--flights", "1", "--flight-every", "0"], "--flight-every: expected a positive int, got 0"),
+                      (["--num-images", "0"], r"--num-images: expected a positive int \(0 only with --flights\), got 0")):
+        assert main(["synth", "--out", str(tmp_path / "e"), "--no-progress", *argv]) == 2
+        assert msg.replace("\\", "") in capsys.readouterr().err

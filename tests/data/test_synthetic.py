@@ -124,7 +124,7 @@ def test_background_recipe_has_no_annotations(tmp_path):
 def test_bad_input(tmp_path):
     with pytest.raises(ValueError, match="recipe: expected one of .*default.*got 'nope'"):
         generate_dataset(tmp_path, recipe="nope")
-    with pytest.raises(ValueError, match="num_images: expected a positive int, got 0"):
+    with pytest.raises(ValueError, match=r"num_images: expected a positive int \(0 only with flights\), got 0"):
         generate_dataset(tmp_path, recipe="quick", num_images=0)
     with pytest.raises(ValueError, match="seed: expected a non-negative int, got -1"):
         generate_dataset(tmp_path, recipe="quick", seed=-1)

@@ -123,7 +123,8 @@ def generate_annotations(recipe: str = "default", seed: int = 0, num_images: Opt
 
 
 def generate_dataset(out_dir: Union[str, Path], recipe: str = "default", seed: int = 0,
-                     num_images: Optional[int] = None, workers: int = 1, show_progress: bool = False) -> Path:
+                     num_images: Optional[int] = None, workers: int = 1, show_progress: bool = False,
+                     flights: int = 0, flight_every: int = 1) -> Path:
     """Render a synthetic dataset: ``out_dir/images/*.jpg`` (quality 90) and ``out_dir/annotations.json``.
 
     Deterministic: the same ``(recipe, seed, num_images)`` gives byte-identical files, whatever ``workers``.
@@ -132,23 +133,40 @@ def generate_dataset(out_dir: Union[str, Path], recipe: str = "default", seed: i
         out_dir (str or Path): output folder (created).
         recipe (str): a name of :data:`RECIPES` (``default``, ``train``, ``quick``, ``background``).
         seed (int): >= 0.
-        num_images (int, optional): > 0; default the recipe's.
+        num_images (int, optional): > 0; default the recipe's; 0 (no stills) only with ``flights``.
         workers (int): processes rendering in parallel (>= 1).
         show_progress (bool): a progress bar on stderr.
+        flights (int): also render the first ``flights`` training flights of ``seed``
+            (`maritime_sod.data.synthetic.flight_frames.training_flight_frames`: sweeps, descents and a hover
+            in the M210 cameras, seeds from ``TRAINING_FLIGHT_SEED_BASE + 100 * seed``) under
+            ``out_dir/flights/`` and add their decoded frames (``<flight>_<frame>.jpg``, with ``flight`` and
+            ``frame`` keys) after the stills; default 0. Rendered flights are reused by a rerun.
+        flight_every (int): with ``flights``, every ``flight_every``-th frame of each flight (default 1: all).
 
     Returns:
-        Path: the annotation file.
+        Path: the annotation file, written once, last, atomically (stills and flight frames together).
     """
+    from ..coco import merge_coco
+    from .flight_frames import training_flight_frames
+
     rec = get_recipe(recipe)
     seed = check_int("seed", seed, minimum=0, what="a non-negative int")
-    n = check_positive_int("num_images", num_images, allow_none=True, what="a positive int") or rec.num_images
+    flights = check_int("flights", flights, minimum=0, what="a non-negative int")
+    flight_every = check_positive_int("flight_every", flight_every)
+    if num_images == 0 and flights:
+        n = 0
+    else:
+        n = check_positive_int("num_images", num_images, allow_none=True,
+                               what="a positive int (0 only with flights)") or rec.num_images
     workers = check_positive_int("workers", workers)
     out = Path(out_dir)
     image_dir = out / "images"
     image_dir.mkdir(parents=True, exist_ok=True)
-    plans = plan_images(rec, seed, n)
+    parts = training_flight_frames(flights, seed, out / "flights", image_dir, every=flight_every,
+                                   show_progress=show_progress)
+    plans = plan_images(rec, seed, n) if n else []
     res = _run([(p, rec.name, str(image_dir), False) for p in plans], workers, show_progress, f"synth {rec.name}")
-    coco = _coco([e for e, _ in res], [a for _, a in res], rec.name, seed)
+    coco = merge_coco(_coco([e for e, _ in res], [a for _, a in res], rec.name, seed), parts)
     ann_file = out / "annotations.json"
     atomic_write_text(ann_file, json.dumps(coco))
     return ann_file

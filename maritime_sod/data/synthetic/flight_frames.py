@@ -24,14 +24,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Dict, List, NamedTuple, Optional, Union
+from typing import Callable, Dict, List, NamedTuple, Optional, Union
 
 from ...classes import coco_categories
 from ...meta import GIMBAL_PITCH_KEYS, RAW_ALTITUDE_KEYS
 from ...validation import check_int, check_positive_int
 
 __all__ = ["FLIGHT_JPEG_QUALITY", "TRAINING_FLIGHT_SEED_BASE", "TRAINING_FLIGHT_SCHEDULE", "TRAINING_FLIGHT_FRAMES",
-           "TrainingFlight", "training_flights", "flight_frames_coco"]
+           "TrainingFlight", "training_flights", "flight_frames_coco", "training_flight_frames"]
 
 PathLike = Union[str, Path]
 
@@ -150,3 +150,35 @@ def flight_frames_coco(flight_dir: PathLike, image_dir: PathLike, every: int = 1
     if not images:
         raise ValueError(f"{files['video']}: no frame could be decoded")
     return {"images": images, "annotations": annotations, "categories": coco_categories()}
+
+
+def training_flight_frames(count: int, seed: int, flight_root: PathLike, image_dir: PathLike, every: int = 1,
+                           show_progress: bool = False,
+                           log: Optional[Callable[[str], None]] = None) -> List[dict]:
+    """Render the first `count` training flights of data seed `seed` and decode their frames as COCO sets.
+
+    Each flight of `training_flights(count, seed)` is written under ``flight_root/<name>/``
+    (`maritime_sod.data.synthetic.flight.write_flight`; a folder that already holds its `flight.json` is reused,
+    so an interrupted run resumes), then every `every`-th frame goes to `image_dir` as
+    ``<name>_<frame:05d>.jpg`` (`flight_frames_coco`). What `prepare_synthetic_data(..., flights=count)` and
+    `maritime-sod synth --flights N` add to their stills.
+
+    Returns:
+        one COCO dict per flight, in schedule order (`maritime_sod.data.coco.merge_coco` appends them to a set);
+        `[]` for `count` 0.
+    """
+    from .flight import FLIGHT_FILES, plan_flight, write_flight
+
+    every = check_positive_int("every", every)
+    flight_root = Path(flight_root)
+    parts = []
+    for fl in training_flights(count, seed):
+        folder = flight_root / fl.name
+        if not (folder / FLIGHT_FILES["meta"]).is_file():
+            if log is not None:
+                log(f"rendering training flight {fl.index + 1}/{count} ({fl.scenario}, {fl.camera}, seed {fl.seed}, "
+                    f"{fl.frames} frames) under {folder}")
+            write_flight(plan_flight(fl.scenario, frames=fl.frames, seed=fl.seed, camera=fl.camera), folder,
+                         progress=show_progress)
+        parts.append(flight_frames_coco(folder, image_dir, every=every, prefix=fl.name))
+    return parts

@@ -96,20 +96,12 @@ def _with_flights(root: Path, train_split: Path, image_dir: Path, flights: int, 
                   out_json: Path, show_progress: bool) -> Path:
     """The training split plus the frames of `flights` training flights (see `prepare_synthetic_data`)."""
     from ..coco import load_coco, merge_coco, write_coco
-    from .flight import FLIGHT_FILES, plan_flight, write_flight
-    from .flight_frames import flight_frames_coco, training_flights
+    from .flight_frames import training_flight_frames
 
     if out_json.is_file():
         return out_json
-    parts = []
-    for fl in training_flights(flights, seed):
-        folder = root / "flights" / fl.name
-        if not (folder / FLIGHT_FILES["meta"]).is_file():
-            _log(f"rendering training flight {fl.index + 1}/{flights} ({fl.scenario}, {fl.camera}, seed {fl.seed}, "
-                 f"{fl.frames} frames) under {folder}")
-            write_flight(plan_flight(fl.scenario, frames=fl.frames, seed=fl.seed, camera=fl.camera), folder,
-                         progress=show_progress)
-        parts.append(flight_frames_coco(folder, image_dir, every=every, prefix=fl.name))
+    parts = training_flight_frames(flights, seed, root / "flights", image_dir, every=every,
+                                   show_progress=show_progress, log=_log)
     merged = merge_coco(load_coco(train_split), parts)
     n_frames = sum(len(p["images"]) for p in parts)
     _log(f"training split: {len(merged['images']) - n_frames} stills + {n_frames} flight frames -> {out_json}")
