@@ -20,7 +20,8 @@ operating threshold is calibrated on (`maritime-sod calibrate-detector`) or the 
 With `--box-head` the classifier also regresses each candidate's box; `--part-copies N` (mining) adds boxes of
 the visible part of each object and `--part-cover F` (training) labels such part boxes as their objects, so the
 head learns to grow them to the object. `--calibrate CKPT --val COCO --out CKPT2` trains nothing: it calibrates
-an existing rescorer's operating threshold (with `--refine-min` / `--weight` given: after setting them).
+an existing rescorer's operating threshold (with `--refine-min` / `--refine-steps` / `--weight` given: after
+setting them).
 """
 from __future__ import annotations
 
@@ -81,9 +82,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--refine-min", type=float, default=None, metavar="D",
                    help="with --box-head: a box moves only when the head moves a corner by at least D of its "
                         "window (CandidateRescorer(refine_min=D), stored; default 0)")
+    p.add_argument("--refine-steps", type=int, default=None, metavar="K",
+                   help="with --box-head: regress a moved box K times, each from a crop at its new position "
+                        "(CandidateRescorer(refine_steps=K), stored; default 1)")
     p.add_argument("--calibrate", default=None, metavar="CKPT",
                    help="calibrate this rescorer checkpoint's operating threshold on --val instead of training "
-                        "one (with --refine-min or --weight given: set first); writes --out")
+                        "one (with --refine-min, --refine-steps or --weight given: set first); writes --out")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="torch CPU threads")
     p.add_argument("--seed", type=int, default=0, help="jitter, initialisation and shuffling (default 0)")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N for the mining's detector (default cpu)")
@@ -157,7 +161,8 @@ def _calibrate_only(args: argparse.Namespace) -> int:
         raise FileExistsError(f"--out: {args.out!r} exists; remove it or choose another name")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    overrides = {k: v for k, v in (("weight", args.weight), ("refine_min", args.refine_min)) if v is not None}
+    overrides = {k: v for k, v in (("weight", args.weight), ("refine_min", args.refine_min),
+                                   ("refine_steps", args.refine_steps)) if v is not None}
     rescorer = load_rescorer(args.calibrate, **overrides)
     _calibrate(rescorer, args)
     meta = dict(read_checkpoint(Path(args.calibrate), RESCORER_FORMAT).get("meta", {}))
@@ -180,6 +185,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_fraction("--weight", args.weight, allow_none=True)
     check_fraction("--refine-min", args.refine_min, allow_none=True)
+    if args.refine_steps is not None and args.refine_steps < 1:
+        raise ValueError(f"--refine-steps: expected an int >= 1, got {args.refine_steps}")
     check_fraction("--min-score", args.min_score)
     if args.calibrate is not None:
         return _calibrate_only(args)
@@ -249,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
                            part_iou=args.part_iou, box_weight=args.box_weight)
     rescorer = CandidateRescorer(net, weight=0.5 if args.weight is None else args.weight,
                                  probability=args.probability,
-                                 refine_min=0.0 if args.refine_min is None else args.refine_min)
+                                 refine_min=0.0 if args.refine_min is None else args.refine_min,
+                                 refine_steps=1 if args.refine_steps is None else args.refine_steps)
     if args.val is not None:
         _calibrate(rescorer, args)
     save_rescorer(args.out, rescorer,

@@ -415,6 +415,11 @@ class CandidateRescorer(nn.Module):
             its window (in [0, 1]; 0: every looked-at box): the head's small corrections of boxes that are right
             already cost the fine localisation (AP at IoU 0.75 and above) more than they gain, its large ones are
             boxes of the visible part of an object grown to the object.
+        refine_steps: with `refine_boxes`, how many times a box is regressed (>= 1; 1: once). Each further step
+            crops every box the step before moved again, around its new position, and regresses it once more (an
+            iterative refinement: a box of a small part of an object sees more of the object from its grown
+            window); a moved box's class probabilities are then those of its last crop, which shows the box it
+            ends as.
 
     `images`: the frames at their original resolution (Tensor[3, H, W], uint8 or float in [0, 1]); `results`:
     one dict per frame with `boxes` (Tensor[N, 4] in that frame's pixels), `scores`, `labels`. Returns new dicts
@@ -428,7 +433,7 @@ class CandidateRescorer(nn.Module):
                  batch_size: int = 256, probability: str = "class",
                  operating_threshold: Optional[float] = None, min_score: float = DEFAULT_MIN_SCORE,
                  views: int = 1, refine_boxes: Optional[bool] = None, nms_iou: float = 0.5,
-                 refine_min: float = 0.0) -> None:
+                 refine_min: float = 0.0, refine_steps: int = 1) -> None:
         super().__init__()
         if not isinstance(classifier, CandidateClassifier):
             raise ValueError(f"classifier: expected a CandidateClassifier, got {type(classifier).__name__}")
@@ -450,11 +455,13 @@ class CandidateRescorer(nn.Module):
         self.refine_boxes = bool(refine_boxes)
         self.nms_iou = check_number("nms_iou", nms_iou, 0.0, 1.0, low_open=True)
         self.refine_min = check_fraction("refine_min", refine_min)
+        self.refine_steps = check_int("refine_steps", refine_steps, minimum=1)
 
     def extra_repr(self) -> str:
         return (f"weight={self.weight}, max_candidates={self.max_candidates}, min_score={self.min_score}, "
                 f"probability={self.probability!r}, views={self.views}, refine_boxes={self.refine_boxes}"
-                + (f", refine_min={self.refine_min}, nms_iou={self.nms_iou}" if self.refine_boxes else ""))
+                + (f", refine_min={self.refine_min}, refine_steps={self.refine_steps}, nms_iou={self.nms_iou}"
+                   if self.refine_boxes else ""))
 
     def candidates(self, scores: Tensor) -> Tensor:
         """LongTensor[K]: indices of the boxes looked at (score >= `min_score`, the `max_candidates` best, by
@@ -524,7 +531,10 @@ class CandidateRescorer(nn.Module):
         if self.weight == 0.0 and not self.refine_boxes:
             return [dict(r) for r in results]
         picks = [self.candidates(r["scores"]) for r in results]
-        preds = self.predictions(images, [r["boxes"][p] for r, p in zip(results, picks)])
+        looked = [r["boxes"][p] for r, p in zip(results, picks)]
+        preds = self.predictions(images, looked)
+        if self.refine_boxes and self.refine_steps > 1:
+            preds = self._refine_again(images, looked, preds)
         out = []
         for r, pick, (p, refined) in zip(results, picks, preds):
             fused = r["scores"] * (1.0 - self.weight)
@@ -539,6 +549,30 @@ class CandidateRescorer(nn.Module):
                 res = self._merge_refined(res, pick, refined)
             out.append(res)
         return out
+
+    def _refine_again(self, images: Sequence[Tensor], boxes: Sequence[Tensor],
+                      preds: List[Tuple[Tensor, Optional[Tensor]]]) -> List[Tuple[Tensor, Optional[Tensor]]]:
+        """Steps 2.. of `refine_steps`: the boxes the last step moved, cropped and regressed again (their
+        probabilities those of the new crop); the others as they are."""
+        probs = [p.clone() for p, _ in preds]
+        refined = [r.clone() for _, r in preds]
+        moved = [(r != b.to(r.dtype)).any(dim=1) if len(b) else torch.zeros(0, dtype=torch.bool, device=b.device)
+                 for b, r in zip(boxes, refined)]
+        for _ in range(self.refine_steps - 1):
+            if not any(bool(m.any()) for m in moved):
+                break
+            again = self.predictions(images, [r[m] for r, m in zip(refined, moved)])
+            for i, (m, (p2, r2)) in enumerate(zip(moved, again)):
+                if not bool(m.any()):
+                    continue
+                idx = m.nonzero().squeeze(1)
+                probs[i][idx.to(probs[i].device)] = p2.to(probs[i].device, probs[i].dtype)
+                before = refined[i][idx]
+                refined[i][idx] = r2.to(refined[i].dtype)
+                still = torch.zeros_like(m)
+                still[idx] = (r2.to(before.dtype) != before).any(dim=1)
+                moved[i] = still
+        return list(zip(probs, refined))
 
     def _merge_refined(self, res: Result, pick: Tensor, refined: Tensor) -> Result:
         """`res` with the looked-at boxes `pick` moved to `refined`, then class-wise NMS at `nms_iou`."""
@@ -567,7 +601,8 @@ def default_rescorer_path() -> Path:
 def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
                   meta: Optional[Mapping[str, Any]] = None) -> Path:
     """Write `rescorer` (its classifier's config and weights, `weight`, `probability`, `operating_threshold`,
-    `min_score`, `views`, `refine_boxes`, `nms_iou`, `refine_min`) to `path` (temporary name, then rename)."""
+    `min_score`, `views`, `refine_boxes`, `nms_iou`, `refine_min`, `refine_steps`) to `path` (temporary name,
+    then rename)."""
     from ..checkpoint_io import write_checkpoint
 
     net = rescorer.classifier
@@ -576,6 +611,7 @@ def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
             "operating_threshold": rescorer.operating_threshold, "min_score": float(rescorer.min_score),
             "views": int(rescorer.views), "refine_boxes": bool(rescorer.refine_boxes),
             "nms_iou": float(rescorer.nms_iou), "refine_min": float(rescorer.refine_min),
+            "refine_steps": int(rescorer.refine_steps),
             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}, "meta": dict(meta or {})}
     return write_checkpoint(Path(path), blob)
 
@@ -584,8 +620,9 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
                   **overrides: Any) -> CandidateRescorer:
     """A `CandidateRescorer` from a checkpoint of `save_rescorer` (None: the shipped one); `overrides`: the
     rescorer's arguments (`weight`, `max_candidates`, `min_score`, `batch_size`, `probability`,
-    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`, `refine_min`) instead of the stored ones (a
-    checkpoint that stores no `views` has 1; no `refine_boxes`: whenever its classifier has a box head)."""
+    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`, `refine_min`, `refine_steps`) instead of the stored
+    ones (a checkpoint that stores no `views` or `refine_steps` has 1; no `refine_boxes`: whenever its classifier
+    has a box head)."""
     from ..checkpoint_io import read_checkpoint
 
     path = default_rescorer_path() if path is None else Path(path)
@@ -597,7 +634,8 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
                "operating_threshold": blob.get("operating_threshold"),
                "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)), "views": int(blob.get("views", 1)),
                "refine_boxes": blob.get("refine_boxes"), "nms_iou": float(blob.get("nms_iou", 0.5)),
-               "refine_min": float(blob.get("refine_min", 0.0)), **overrides}
+               "refine_min": float(blob.get("refine_min", 0.0)), "refine_steps": int(blob.get("refine_steps", 1)),
+               **overrides}
     return CandidateRescorer(classifier, **options)
 
 

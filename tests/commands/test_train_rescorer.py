@@ -57,11 +57,12 @@ def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
     assert rb.classifier.config.box_head and rb.refine_boxes and rb.refine_min == 0.0
     # --calibrate trains nothing: the same classifier, the refine_min given, a threshold calibrated on --val
     cal = tmp_path / "cal.pt"
-    assert main(["train-rescorer", "--calibrate", str(boxed), "--refine-min", "0.1", "--val", str(quick_set),
-                 "--out", str(cal), "--no-progress"]) == 0
+    assert main(["train-rescorer", "--calibrate", str(boxed), "--refine-min", "0.1", "--refine-steps", "2",
+                 "--val", str(quick_set), "--out", str(cal), "--no-progress"]) == 0
     assert "operating threshold with the rescorer" in capsys.readouterr().err
     rc = load_rescorer(cal)
-    assert rc.refine_min == 0.1 and rc.weight == rb.weight and 0.05 <= rc.operating_threshold <= 1.0
+    assert rc.refine_min == 0.1 and rc.refine_steps == 2 and rb.refine_steps == 1
+    assert rc.weight == rb.weight and 0.05 <= rc.operating_threshold <= 1.0
     x, side = torch.rand(2, 3, 32, 32), torch.rand(2)
     assert torch.equal(rc.classifier(x, side), rb.classifier(x, side))
     assert main(["train-rescorer", "--calibrate", str(boxed), "--mined", str(mined), "--val", str(quick_set),
@@ -107,5 +108,7 @@ def test_train_rescorer_errors(tmp_path, quick_set, capsys):
     assert "--part-copies: expected a count >= 0, got -1" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--part-cover", "1.5", "--out", o]) == 2
     assert "--part-cover: expected a float in [0, 1], got 1.5" in capsys.readouterr().err
+    assert main(["train-rescorer", "--mined", str(existing), "--refine-steps", "0", "--out", o]) == 2
+    assert "--refine-steps: expected an int >= 1, got 0" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--box-weight", "-1", "--out", o]) == 2
     assert "--box-weight" in capsys.readouterr().err

@@ -677,3 +677,45 @@ def test_mining_without_a_detector_keeps_only_the_copies():
     # the three part boxes lie inside the object: all of them covered, IoU = their share of its area
     assert mined["match_cover"][2:].tolist() == pytest.approx([1.0, 1.0, 1.0])
     assert (mined["match_class"] == 1).all()
+
+
+class _ShiftBySide(_Shift):
+    """_Shift whose p(class 1) is 0.9 for a box longer than 2 ** 3.5 = 11.3 px, else 0.6."""
+
+    def predict(self, crops, log_side):
+        logp, d = super().predict(crops, log_side)
+        p = logp.exp()
+        p[:, 1] = torch.where(log_side > 3.5, 0.9, 0.6)
+        p[:, 0] = 1.0 - p[:, 1]
+        return p.log(), d
+
+
+def test_refine_steps_regress_the_moved_boxes_again_from_their_new_crop():
+    img = torch.zeros(3, 100, 100)
+    res = _res([[40, 40, 50, 50], [80, 80, 90, 90]], [0.9, 0.1], [1, 1])
+    # one step: the 10 px box (window 20) moves x1 by -5 -> 35; its crop is of the 10 px box: p = 0.6
+    one = CandidateRescorer(_ShiftBySide(), weight=0.5, max_candidates=1)([img], [res])[0]
+    assert one["boxes"][0].tolist() == [35.0, 40.0, 50.0, 50.0]
+    assert one["scores"].tolist() == pytest.approx([(0.9 + 0.6) / 2, 0.1 / 2], abs=1e-5)
+    # two steps: the 15 px box (window 30) moves by -7.5 -> 27.5, and its probability is its new crop's, 0.9
+    two = CandidateRescorer(_ShiftBySide(), weight=0.5, max_candidates=1, refine_steps=2)([img], [res])[0]
+    assert two["boxes"].tolist() == [[27.5, 40.0, 50.0, 50.0], [80.0, 80.0, 90.0, 90.0]]  # the other stays
+    assert two["scores"].tolist() == pytest.approx([(0.9 + 0.9) / 2, 0.1 / 2], abs=1e-5)
+    # three: the 22.5 px box (window 45) by -11.25 -> 16.25
+    three = CandidateRescorer(_ShiftBySide(), weight=0.5, max_candidates=1, refine_steps=3)([img], [res])[0]
+    assert three["boxes"][0].tolist() == pytest.approx([16.25, 40.0, 50.0, 50.0])
+    # a box the first step leaves (refine_min above the move) is not looked at again
+    still = CandidateRescorer(_ShiftBySide(), weight=0.5, max_candidates=1, refine_min=0.3,
+                              refine_steps=3)([img], [res])[0]
+    assert torch.equal(still["boxes"], res["boxes"])
+    assert still["scores"].tolist() == pytest.approx([(0.9 + 0.6) / 2, 0.1 / 2], abs=1e-5)
+    empty = CandidateRescorer(_ShiftBySide(), refine_steps=2)([img], [_res([], [], [])])[0]
+    assert empty["boxes"].shape == (0, 4)
+    with pytest.raises(ValueError, match="refine_steps: expected an int >= 1, got 0"):
+        CandidateRescorer(_Shift(), refine_steps=0)
+
+
+def test_refine_steps_is_saved_and_loaded(tmp_path):
+    path = save_rescorer(tmp_path / "r.pt", CandidateRescorer(_Shift(), refine_steps=2))
+    assert load_rescorer(path).refine_steps == 2 and load_rescorer(path, refine_steps=1).refine_steps == 1
+    assert "refine_steps=2" in repr(load_rescorer(path))
