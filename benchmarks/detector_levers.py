@@ -4,6 +4,7 @@ Usage::
 
     python -m benchmarks.detector_levers                                  # shipped weights, seeds 2023 and 7
     python -m benchmarks.detector_levers --weights A.pt --baseline B.pt   # two checkpoints side by side
+    python -m benchmarks.detector_levers --rescorer runs/r.pt             # another rescorer's `+ rescorer` row
 
 For each checkpoint and each synthetic test set (recipe `default`; seed 2023 is the benchmark set of
 `benchmarks.fps_vs_map`, seed 7 a fresh set no training run uses) the detector runs once per setting and the
@@ -29,8 +30,8 @@ levers are replayed exactly on its outputs:
   AltitudeAwareDetector default) on the boxes of the row above: its best boxes looked at again at native
   resolution and re-scored;
 * `+ rescorer`: the candidate classifier's re-scoring (`maritime_sod.models.rescore`) of the row above's boxes, as
-  the pipelines run it after the verification by default with the shipped detector (`rescorer="auto"`; no row for
-  other weights);
+  the pipelines run it after the verification by default with the shipped detector (`--rescorer auto`, the
+  default: no row for other weights; `--rescorer CKPT` names another classifier, `none` drops the row);
 * `detect defaults`: `build_field_detector()`'s post-processing (one box per object, the operating threshold: the
   rescorer's when it is on, else the checkpoint's) on the last row: boxes shown per ground-truth object and the
   AP50 of exactly those boxes.
@@ -56,7 +57,8 @@ from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_chec
 from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, prepare_images
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD,
                                           FieldDetector, stored_operating_threshold)
-from maritime_sod.models.rescore import auto_rescorer, resolve_rescorer
+from maritime_sod.commands._common import add_rescorer_arg
+from maritime_sod.models.rescore import check_rescorer_name, resolve_rescorer, rescorer_from_name
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
 from maritime_sod.models.verify import ZoomVerifier, first_look_scales
 from maritime_sod.outputs import atomic_write_json
@@ -97,13 +99,16 @@ def score_predictions(gt: dict, preds: List[Dict[str, Any]]) -> Dict[str, Any]:
 
 
 def run_levers(weights: Path, ann: Path, limit: Optional[int] = None,
-               verifier: Optional[ZoomVerifier] = None) -> Dict[str, Any]:
+               verifier: Optional[ZoomVerifier] = None, rescorer: object = "auto") -> Dict[str, Any]:
     """The table's rows for one checkpoint and set; `verifier`: the zoom verification row's (default
-    `ZoomVerifier()`, the pipelines')."""
+    `ZoomVerifier()`, the pipelines'); `rescorer`: the `+ rescorer` row's ("auto": the pipelines' default for
+    these weights, `maritime_sod.models.rescore.auto_rescorer`; None: no such row; a checkpoint path or a
+    `CandidateRescorer`)."""
     model, ckpt = load_checkpoint(weights)
     model.score_thresh = 0.05
     threshold = stored_operating_threshold(ckpt)
-    rescorer = resolve_rescorer(auto_rescorer("auto", weights))  # the pipelines' default for these weights
+    rescorer = (rescorer_from_name(rescorer, weights) if rescorer is None or isinstance(rescorer, str)
+                else resolve_rescorer(rescorer))
     if rescorer is not None and rescorer.operating_threshold is not None:
         threshold = rescorer.operating_threshold
     merge = dict(merge="nms", match_metric="iou", match_threshold=0.5)
@@ -206,8 +211,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", type=Path, default=RESULTS / "detector_levers.json")
     add_zoom_args(p)  # the settings of the `+ zoom verification` row and of `detect defaults`
+    add_rescorer_arg(p, "the `+ rescorer` row's candidates (and `detect defaults`')",
+                     "the checkpoint's as `detect defaults`' threshold")
     args = p.parse_args(argv)
     check_zoom_magnify(p, args)
+    try:
+        check_rescorer_name(args.rescorer)
+    except FileNotFoundError as exc:
+        p.error(f"--rescorer: {exc}")
     if args.threads:
         torch.set_num_threads(args.threads)
     from maritime_sod.models.checkpoint import default_weights_path
@@ -219,9 +230,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         for wpath in weights:
             print(f"{wpath} on seed {seed} ...", file=sys.stderr, flush=True)
             runs.append(run_levers(wpath, ann, args.limit, ZoomVerifier(take_box=args.zoom_take_box,
-                                                                        magnify=args.zoom_magnify)))
+                                                                        magnify=args.zoom_magnify),
+                                   rescorer=args.rescorer))
     result = {"machine": machine_info(), "zoom_take_box": args.zoom_take_box, "zoom_magnify": args.zoom_magnify,
-              "runs": runs}
+              "rescorer": args.rescorer, "runs": runs}
     atomic_write_json(args.out, result, indent=1)
     print(markdown(result))
     print(f"wrote {args.out}")
