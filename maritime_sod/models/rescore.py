@@ -28,8 +28,8 @@ views (`dihedral_views`, `dihedral_box_deltas`).
 
 Cost: one crop per looked-at box, about 22 M multiply-adds each (the six 3x3 convs at 32, 16 and 8 px): the
 `max_candidates` best boxes of a frame scoring at least `min_score` (the rest are scored as if the classifier gave
-them `p = 0`, so they keep their order below every looked-at box they were below). With the shipped weight 0.25
-and threshold 0.513 any `min_score` up to 0.351 leaves the boxes above the threshold exactly as they are (boxes
+them `p = 0`, so they keep their order below every looked-at box they were below). With the shipped weight 0.35
+and threshold 0.545 any `min_score` up to 0.300 leaves the boxes above the threshold exactly as they are (boxes
 not looked at are not moved either).
 
 The assembled pipelines (`maritime_sod.models.pipeline.build_field_detector`, `maritime_sod.video.
@@ -73,9 +73,9 @@ RESCORER_FORMAT = "maritime_sod.rescorer"
 #: the names a command-line `--rescorer` takes besides a checkpoint path (`rescorer_from_name`).
 RESCORER_NAMES = ("auto", "none", "default")
 #: `CandidateRescorer(min_score=...)` by default (and of checkpoints that store none): with the shipped weight
-#: 0.25 and threshold 0.513 (round 12's: 0.442) the boxes above the threshold are those of 0 exactly (up to 0.351
-#: they would be), at a fraction of the crops where boxes go down to 0.1 (tracking). Chosen on the validation
-#: frames and flights against 0 and 0.1 (`maritime_sod/weights/README.md`, "The rescorer by default").
+#: 0.35 and threshold 0.545 (round 12's: 0.25 and 0.442) the boxes above the threshold are those of 0 exactly (up
+#: to 0.300 they would be), at a fraction of the crops where boxes go down to 0.1 (tracking). Chosen on the
+#: validation frames and flights against 0 and 0.1 (`maritime_sod/weights/README.md`, "The rescorer by default").
 DEFAULT_MIN_SCORE = 0.2
 #: the box head's view of the last conv stage: a BOX_GRID x BOX_GRID average of it (`RescorerConfig.box_head`)
 BOX_GRID = 4

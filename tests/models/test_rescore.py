@@ -307,8 +307,9 @@ def test_auto_is_the_shipped_rescorer_only_with_the_shipped_detector(tmp_path):
     assert auto_rescorer(None, None) is None and auto_rescorer("x.pt", tmp_path / "mine.pt") == "x.pt"
     shipped = rescorer_from_name("auto", None)
     assert isinstance(shipped, CandidateRescorer) and describe_rescorer("auto", shipped) == "shipped"
-    # the shipped file stores no min_score: the documented default 0.2 (<= 0.256: its threshold's boxes exact)
-    assert shipped.min_score == 0.2 and shipped.weight == 0.25
+    # the shipped file stores min_score 0.2, the documented default (<= (0.545 - 0.35) / 0.65 = 0.300: the boxes
+    # above its threshold exact)
+    assert shipped.min_score == 0.2 and shipped.weight == 0.35
     assert rescorer_from_name("auto", str(tmp_path / "mine.pt")) is None
     # the record says why "auto" is off with another detector
     assert describe_rescorer("auto", None) == "off (auto: the detector is not the shipped one)"

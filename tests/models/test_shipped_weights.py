@@ -65,7 +65,7 @@ def test_shipped_rescorer_tells_the_detectors_true_boxes_from_its_false_ones(fra
     from maritime_sod.models.rescore import load_rescorer
 
     rescorer = load_rescorer()
-    assert rescorer.weight == 0.25 and rescorer.probability == "class"
+    assert rescorer.weight == 0.35 and rescorer.probability == "class"
     assert rescorer.operating_threshold is not None and 0.05 < rescorer.operating_threshold < 1.0
     frames, outs = frames_and_predictions
     true_p, false_p = [], []
