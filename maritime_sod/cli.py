@@ -97,8 +97,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.print_help()
         return 0 if not args_list else 2
     prefix = f"maritime-sod {args.command}"
+    from .commands._common import running_command
+
     try:
-        code = int(args.func(args) or 0)
+        with running_command(args_list):  # what run.json and checkpoints record as the command
+            code = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, inside the handler below, not at interpreter exit
         return code
     except KeyboardInterrupt:

@@ -72,6 +72,13 @@ SHARDS_DIR = ".shards"
 _DEFAULT_TIMEOUT_S = 1800.0
 
 
+def _command() -> str:
+    """The command a sharded run records (`maritime_sod.commands._common.command_line`)."""
+    from .commands._common import command_line
+
+    return command_line()
+
+
 @dataclass(frozen=True)
 class DistInfo:
     """Where this process stands in a torchrun job (one process: rank 0 of 1).
@@ -409,7 +416,7 @@ def run_sharded(args: argparse.Namespace, run_fn: Callable[[argparse.Namespace],
                 for name in command.results:  # a failed run must not leave an old result
                     out_dir.target(name).unlink(missing_ok=True)
                 shutil.rmtree(out_dir.path / SHARDS_DIR, ignore_errors=True)
-                out_dir.write_json("run.json", {"command": "maritime-sod " + " ".join(sys.argv[1:]),
+                out_dir.write_json("run.json", {"command": _command(),
                                                 "status": "running", "inputs": len(files),
                                                 "world_size": info.world_size}, indent=1)
                 payload = {"files": [str(f) for f in files], "out": str(out_dir.path)}
@@ -498,7 +505,7 @@ def _prepare_detect(args: argparse.Namespace) -> Tuple[List[Path], Any]:
 def _write_failed(out_dir: Any, files: List[Path], info: DistInfo, error: str,
                   statuses: List[Dict[str, Any]]) -> None:
     """OUT/run.json of a failed sharded run (the command's final files are not written)."""
-    record = {"command": "maritime-sod " + " ".join(sys.argv[1:]), "status": "failed", "inputs": len(files),
+    record = {"command": _command(), "status": "failed", "inputs": len(files),
               "done": 0, "skipped": [], "world_size": info.world_size, "error": error, "ranks": statuses,
               "partial_results": str(out_dir.path / SHARDS_DIR),
               "started": min(s["started"] for s in statuses),
@@ -662,7 +669,7 @@ def gather_detect_shards(out_dir: Any, files: Sequence[Path], shard_dirs: Sequen
     status = ("interrupted" if "interrupted" in states else "complete_with_skips" if skipped else "complete")
     now = datetime.datetime.now().isoformat(timespec="seconds")
     started = min((r["started"] for r in records if r.get("started")), default=now)
-    record.update({"command": "maritime-sod " + " ".join(sys.argv[1:]), "status": status, "inputs": len(files),
+    record.update({"command": _command(), "status": status, "inputs": len(files),
                    "done": done, "skipped": skipped, "started": started, "finished": now,
                    "world_size": len(shard_dirs)})
     if done or skipped or status == "interrupted":  # as one process: nothing done, nothing skipped -> no results

@@ -21,9 +21,42 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, TypeVar
 from ..outputs import EXIT_INTERRUPTED, EXIT_OK, EXIT_SKIPPED
 
 __all__ = ["finite_float", "positive_int", "nonnegative_float", "resolve_device", "check_unit_interval",
-           "check_tile_options", "tile_limit_message", "one_line", "BatchRun", "image_file_option"]
+           "check_tile_options", "tile_limit_message", "one_line", "BatchRun", "image_file_option",
+           "command_line", "running_command"]
 
 T = TypeVar("T")
+
+#: the arguments `maritime_sod.cli.main` runs (None: not inside `main`; `command_line` then reads `sys.argv`)
+_RUNNING: Optional[List[str]] = None
+
+
+class running_command:
+    """`with running_command(args):` — what `command_line` records while a command runs (`maritime_sod.cli.main`
+    sets it to the arguments it was given, so `main([...])` called from Python records those, not the caller's
+    `sys.argv`); the previous value is restored on exit."""
+
+    def __init__(self, args: Sequence[str]) -> None:
+        self.args = [str(a) for a in args]
+        self._before: Optional[List[str]] = None
+
+    def __enter__(self) -> "running_command":
+        global _RUNNING
+        self._before, _RUNNING = _RUNNING, self.args
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        global _RUNNING
+        _RUNNING = self._before
+
+
+def command_line() -> str:
+    """The command being run, as recorded in `run.json`, checkpoints and lock files: `maritime-sod ARGS...`, each
+    argument shell-quoted (`shlex.quote`), ARGS those `maritime_sod.cli.main` was given (outside `main`:
+    `sys.argv[1:]`)."""
+    import shlex
+
+    args = _RUNNING if _RUNNING is not None else sys.argv[1:]
+    return "maritime-sod " + " ".join(shlex.quote(a) for a in args)
 
 
 def one_line(exc: BaseException) -> str:
@@ -176,7 +209,7 @@ class BatchRun:
 
     def record(self, total: int, **extra: Any) -> Dict[str, Any]:
         """The `run.json` content."""
-        rec = {"command": "maritime-sod " + " ".join(sys.argv[1:]), "status": self.status, "inputs": total,
+        rec = {"command": command_line(), "status": self.status, "inputs": total,
                "done": self.done, "skipped": self.skipped, "started": self.started,
                "finished": datetime.datetime.now().isoformat(timespec="seconds"), **extra}
         if self.failed is not None:

@@ -49,8 +49,8 @@ from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from ..distributed import ShardedCommand
 from ..models.rescore import describe_rescorer
-from ._common import (add_rescorer_arg, check_rescorer_option, finite_float, positive_int, rescorer_option,
-                      resolve_device)
+from ._common import (add_rescorer_arg, check_rescorer_option, command_line, finite_float, positive_int,
+                      rescorer_option, resolve_device)
 
 __all__ = ["register", "run", "TrackVideoWriter", "draw_tracks", "check_options", "list_inputs", "input_folders",
            "srt_candidates", "srt_beside", "gather_track_shards", "SHARDED_TRACK", "INDEX_NAME"]
@@ -599,7 +599,7 @@ def gather_track_shards(out_dir: Any, inputs: Sequence[Path], shard_dirs: Sequen
                                                                      for r in records)
     now = datetime.datetime.now().isoformat(timespec="seconds")
     record: Dict[str, Any] = {
-        "command": "maritime-sod " + " ".join(sys.argv[1:]),
+        "command": command_line(),
         "status": "interrupted" if interrupted else "complete_with_skips" if skipped else "complete",
         "inputs": len(inputs), "done": len(done), "skipped": skipped,
         "started": min((r["started"] for r in records if r.get("started")), default=now), "finished": now,

@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 
@@ -103,10 +101,10 @@ def run(args: argparse.Namespace) -> int:
     from ..distributed import is_main_process
     from ..models.checkpoint import CHECKPOINT_FORMAT
     from ..outputs import RunLock, check_output_file
-    from ._common import resolve_device
+    from ._common import command_line, resolve_device
 
     started = time.perf_counter()
-    command = "maritime-sod " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    command = command_line()
     # pre-flight: every place the run will write, the device and the resumed checkpoint, before any work
     inputs = [p for p in (args.train, args.val, args.test, args.resume, args.init) if p]
     out = check_output_file(args.out, "--out", inputs=inputs)

@@ -21,13 +21,15 @@ With `--box-head` the classifier also regresses each candidate's box; `--part-co
 the visible part of each object and `--part-cover F` (training) labels such part boxes as their objects, so the
 head learns to grow them to the object. `--calibrate CKPT --val COCO --out CKPT2` trains nothing: it calibrates
 an existing rescorer's operating threshold (with `--refine-min` / `--refine-steps` / `--weight` given: after
-setting them).
+setting them); the command is stored in the checkpoint's meta (`calibrated`, earlier ones in `calibrated_before`).
 """
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
+
+from ._common import command_line
 
 __all__ = ["register", "run", "mining_pipeline", "MINED_FORMAT"]
 
@@ -166,7 +168,9 @@ def _calibrate_only(args: argparse.Namespace) -> int:
     rescorer = load_rescorer(args.calibrate, **overrides)
     _calibrate(rescorer, args)
     meta = dict(read_checkpoint(Path(args.calibrate), RESCORER_FORMAT).get("meta", {}))
-    meta["calibrated"] = "maritime-sod train-rescorer " + " ".join(sys.argv[2:])
+    if "calibrated" in meta:  # an earlier calibration's command is kept, not replaced
+        meta["calibrated_before"] = [*meta.get("calibrated_before", []), meta["calibrated"]]
+    meta["calibrated"] = command_line()
     save_rescorer(args.out, rescorer, meta=meta)
     print(f"wrote {args.out}")
     return 0
@@ -261,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
     if args.val is not None:
         _calibrate(rescorer, args)
     save_rescorer(args.out, rescorer,
-                  meta={"command": "maritime-sod train-rescorer " + " ".join(sys.argv[2:]),
+                  meta={"command": command_line(),
                         "candidates": int((mined["labels"] >= 0).sum()), "epochs": args.epochs,
                         "box_head": bool(args.box_head), "part_cover": args.part_cover,
                         "detector": str(args.weights) if args.weights else "shipped"})

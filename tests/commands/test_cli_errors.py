@@ -206,3 +206,22 @@ def test_unknown_camera_in_meta_is_an_error(run, image, tmp_path, stub):
     rc, _, err = run("detect", image, "--meta", path, "--out", tmp_path / "o", *FAST)
     assert rc == 2
     assert "image 'a.jpg' (id 1): image['camera']: expected a camera preset name" in error_line(err, "detect")
+
+
+def test_the_recorded_command_is_the_one_main_runs(tmp_path, monkeypatch):
+    """run.json and checkpoints record `maritime-sod ARGS` of the arguments main() was given (not the caller's
+    sys.argv), shell-quoted; outside main: sys.argv."""
+    from maritime_sod.commands import _common
+
+    monkeypatch.setattr(sys, "argv", ["pytest", "-k", "x"])
+    assert _common.command_line() == "maritime-sod -k x"
+    with _common.running_command(["detect", "a b.jpg", "--out", "o"]):
+        assert _common.command_line() == "maritime-sod detect 'a b.jpg' --out o"
+        with _common.running_command(["evaluate"]):
+            assert _common.command_line() == "maritime-sod evaluate"
+        assert _common.command_line() == "maritime-sod detect 'a b.jpg' --out o"
+    assert _common.command_line() == "maritime-sod -k x"
+    seen = []
+    monkeypatch.setattr("maritime_sod.commands.synth.run", lambda args: seen.append(_common.command_line()) or 0)
+    assert main(["synth", "--out", str(tmp_path / "s"), "--seed", "2"]) == 0
+    assert seen == [f"maritime-sod synth --out {tmp_path / 's'} --seed 2"]

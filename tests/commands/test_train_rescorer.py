@@ -65,6 +65,14 @@ def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
     assert rc.weight == rb.weight and 0.05 <= rc.operating_threshold <= 1.0
     x, side = torch.rand(2, 3, 32, 32), torch.rand(2)
     assert torch.equal(rc.classifier(x, side), rb.classifier(x, side))
+    # calibrating again keeps the first calibration's command in the meta
+    cal2 = tmp_path / "cal2.pt"
+    assert main(["train-rescorer", "--calibrate", str(cal), "--weight", "0.4", "--val", str(quick_set),
+                 "--out", str(cal2), "--no-progress"]) == 0
+    capsys.readouterr()
+    meta = torch.load(cal2, weights_only=False)["meta"]
+    assert "--weight 0.4" in meta["calibrated"] and "--refine-steps 2" in meta["calibrated_before"][0]
+    assert len(meta["calibrated_before"]) == 1 and load_rescorer(cal2).weight == 0.4
     assert main(["train-rescorer", "--calibrate", str(boxed), "--mined", str(mined), "--val", str(quick_set),
                  "--out", str(tmp_path / "c2.pt")]) == 2
     assert "--calibrate: trains nothing" in capsys.readouterr().err
