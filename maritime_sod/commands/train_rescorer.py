@@ -20,8 +20,9 @@ operating threshold is calibrated on (`maritime-sod calibrate-detector`) or the 
 With `--box-head` the classifier also regresses each candidate's box; `--part-copies N` (mining) adds boxes of
 the visible part of each object and `--part-cover F` (training) labels such part boxes as their objects, so the
 head learns to grow them to the object. `--calibrate CKPT --val COCO --out CKPT2` trains nothing: it calibrates
-an existing rescorer's operating threshold (with `--refine-min` / `--refine-steps` / `--weight` given: after
-setting them); the command is stored in the checkpoint's meta (`calibrated`, earlier ones in `calibrated_before`).
+an existing rescorer's operating threshold (with `--refine-min` / `--refine-steps` / `--views` / `--weight`
+given: after setting them); the command is stored in the checkpoint's meta (`calibrated`, earlier ones in
+`calibrated_before`).
 """
 from __future__ import annotations
 
@@ -87,9 +88,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--refine-steps", type=int, default=None, metavar="K",
                    help="with --box-head: regress a moved box K times, each from a crop at its new position "
                         "(CandidateRescorer(refine_steps=K), stored; default 1)")
+    p.add_argument("--views", type=int, default=None, metavar="N",
+                   help="average the classifier over N of a crop's dihedral views, 1, 2, 4 or 8 "
+                        "(CandidateRescorer(views=N), stored; default 1; each view is one more classifier input)")
     p.add_argument("--calibrate", default=None, metavar="CKPT",
                    help="calibrate this rescorer checkpoint's operating threshold on --val instead of training "
-                        "one (with --refine-min, --refine-steps or --weight given: set first); writes --out")
+                        "one (with --refine-min, --refine-steps, --views or --weight given: set first); writes --out")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="torch CPU threads")
     p.add_argument("--seed", type=int, default=0, help="jitter, initialisation and shuffling (default 0)")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N for the mining's detector (default cpu)")
@@ -164,7 +168,7 @@ def _calibrate_only(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     overrides = {k: v for k, v in (("weight", args.weight), ("refine_min", args.refine_min),
-                                   ("refine_steps", args.refine_steps)) if v is not None}
+                                   ("refine_steps", args.refine_steps), ("views", args.views)) if v is not None}
     rescorer = load_rescorer(args.calibrate, **overrides)
     _calibrate(rescorer, args)
     meta = dict(read_checkpoint(Path(args.calibrate), RESCORER_FORMAT).get("meta", {}))
@@ -182,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from ..checkpoint_io import write_checkpoint
-    from ..models.rescore import CandidateRescorer, RescorerConfig, save_rescorer
+    from ..models.rescore import VIEWS, CandidateRescorer, RescorerConfig, save_rescorer
     from ..models.rescore_train import MATCH_KEYS, MINED_KEYS, merge_mined, mine_candidates, train_classifier
     from ..validation import check_fraction, check_number
     from ._common import resolve_device
@@ -191,6 +195,8 @@ def run(args: argparse.Namespace) -> int:
     check_fraction("--refine-min", args.refine_min, allow_none=True)
     if args.refine_steps is not None and args.refine_steps < 1:
         raise ValueError(f"--refine-steps: expected an int >= 1, got {args.refine_steps}")
+    if args.views is not None and args.views not in VIEWS:
+        raise ValueError(f"--views: expected one of {', '.join(map(str, VIEWS))}, got {args.views}")
     check_fraction("--min-score", args.min_score)
     if args.calibrate is not None:
         return _calibrate_only(args)
@@ -261,7 +267,8 @@ def run(args: argparse.Namespace) -> int:
     rescorer = CandidateRescorer(net, weight=0.5 if args.weight is None else args.weight,
                                  probability=args.probability,
                                  refine_min=0.0 if args.refine_min is None else args.refine_min,
-                                 refine_steps=1 if args.refine_steps is None else args.refine_steps)
+                                 refine_steps=1 if args.refine_steps is None else args.refine_steps,
+                                 views=1 if args.views is None else args.views)
     if args.val is not None:
         _calibrate(rescorer, args)
     save_rescorer(args.out, rescorer,

@@ -67,12 +67,13 @@ def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
     assert torch.equal(rc.classifier(x, side), rb.classifier(x, side))
     # calibrating again keeps the first calibration's command in the meta
     cal2 = tmp_path / "cal2.pt"
-    assert main(["train-rescorer", "--calibrate", str(cal), "--weight", "0.4", "--val", str(quick_set),
+    assert main(["train-rescorer", "--calibrate", str(cal), "--weight", "0.4", "--views", "2", "--val", str(quick_set),
                  "--out", str(cal2), "--no-progress"]) == 0
     capsys.readouterr()
     meta = torch.load(cal2, weights_only=False)["meta"]
     assert "--weight 0.4" in meta["calibrated"] and "--refine-steps 2" in meta["calibrated_before"][0]
     assert len(meta["calibrated_before"]) == 1 and load_rescorer(cal2).weight == 0.4
+    assert load_rescorer(cal2).views == 2 and rc.views == 1
     assert main(["train-rescorer", "--calibrate", str(boxed), "--mined", str(mined), "--val", str(quick_set),
                  "--out", str(tmp_path / "c2.pt")]) == 2
     assert "--calibrate: trains nothing" in capsys.readouterr().err
@@ -116,6 +117,8 @@ def test_train_rescorer_errors(tmp_path, quick_set, capsys):
     assert "--part-copies: expected a count >= 0, got -1" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--part-cover", "1.5", "--out", o]) == 2
     assert "--part-cover: expected a float in [0, 1], got 1.5" in capsys.readouterr().err
+    assert main(["train-rescorer", "--mined", str(existing), "--views", "3", "--out", o]) == 2
+    assert "--views: expected one of 1, 2, 4, 8, got 3" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--refine-steps", "0", "--out", o]) == 2
     assert "--refine-steps: expected an int >= 1, got 0" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--box-weight", "-1", "--out", o]) == 2
