@@ -38,7 +38,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--num-images", type=int, default=None, metavar="N", help="number of images (default: recipe's)")
     p.add_argument("--workers", type=int, default=1, help="rendering processes (default 1)")
     p.add_argument("--flights", type=int, default=0, metavar="N",
-                   help="also add the frames of the first N training flights of --seed (default 0)")
+                   help="also add the frames of the first N training flights of --seed (default 0; rendered "
+                        "one after the other in this process, --workers renders the stills)")
     p.add_argument("--flight-every", type=int, default=1, metavar="K",
                    help="with --flights: every K-th frame of each flight (default 1: all)")
     p.add_argument("--contact-sheet", metavar="PNG", default=None, help="also write a contact sheet PNG")
