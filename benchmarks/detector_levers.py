@@ -57,8 +57,8 @@ from maritime_sod.models import AltitudeAwareDetector, SlicedDetector, load_chec
 from maritime_sod.models.core import MergeSpec, merge_per_image, model_device, prepare_images
 from maritime_sod.models.pipeline import (DEFAULT_MAX_STRETCH, DEFAULT_MERGE_IOU, FALLBACK_THRESHOLD,
                                           FieldDetector, stored_operating_threshold)
-from maritime_sod.commands._common import add_rescorer_arg
-from maritime_sod.models.rescore import check_rescorer_name, resolve_rescorer, rescorer_from_name
+from maritime_sod.commands._common import add_rescorer_arg, check_rescorer_option
+from maritime_sod.models.rescore import resolve_rescorer, rescorer_from_name
 from maritime_sod.models.size_prior import SizePrior, frame_box_gsd
 from maritime_sod.models.verify import ZoomVerifier, first_look_scales
 from maritime_sod.outputs import atomic_write_json
@@ -216,9 +216,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = p.parse_args(argv)
     check_zoom_magnify(p, args)
     try:
-        check_rescorer_name(args.rescorer)
+        check_rescorer_option(args.rescorer)
     except FileNotFoundError as exc:
-        p.error(f"--rescorer: {exc}")
+        p.error(str(exc))
     if args.threads:
         torch.set_num_threads(args.threads)
     from maritime_sod.models.checkpoint import default_weights_path

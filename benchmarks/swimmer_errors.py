@@ -60,7 +60,7 @@ def swimmer_errors(gt: Mapping[str, Any], preds: Sequence[Mapping[str, Any]], or
     from maritime_sod.data.coco import predictions_to_coco_results
     from maritime_sod.eval.matching import FALSE_POSITIVE, TRUE_POSITIVE, coco_match
     from maritime_sod.eval.rescue import SWIMMER_ID, recall_at_fppi
-    from maritime_sod.tiling import box_iou, xywh_to_xyxy
+    from maritime_sod.tiling import box_cover, box_iou, xywh_to_xyxy
 
     results = predictions_to_coco_results(list(preds))
     rescue = recall_at_fppi(gt, results)
@@ -84,10 +84,8 @@ def swimmer_errors(gt: Mapping[str, Any], preds: Sequence[Mapping[str, Any]], or
         if best >= 0.5:
             causes["duplicate"] += 1
         elif best >= 0.1:
-            g = _gt_boxes(swim)[int(iou_s.argmax())]
-            inter = (torch.minimum(box[0, 2:], g[2:]) - torch.maximum(box[0, :2], g[:2])).clamp(min=0).prod()
-            area = (box[0, 2:] - box[0, :2]).prod().clamp(min=1e-9)
-            causes["inside_swimmer" if float(inter / area) >= 0.8 else "on_swimmer"] += 1
+            g = _gt_boxes(swim)[int(iou_s.argmax())][None]
+            causes["inside_swimmer" if float(box_cover(box, g)[0]) >= 0.8 else "on_swimmer"] += 1
         elif other and float(box_iou(box, _gt_boxes(other)).max()) >= 0.1:
             causes["other_class"] += 1
         else:

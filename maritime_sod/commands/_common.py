@@ -50,7 +50,7 @@ class running_command:
 
 
 def command_line() -> str:
-    """The command being run, as recorded in `run.json`, checkpoints and lock files: `maritime-sod ARGS...`, each
+    """The command being run, as `run.json` and checkpoints record it: `maritime-sod ARGS...`, each
     argument shell-quoted (`shlex.quote`), ARGS those `maritime_sod.cli.main` was given (outside `main`:
     `sys.argv[1:]`)."""
     import shlex

@@ -149,12 +149,20 @@ def _calibrate(rescorer, args: argparse.Namespace) -> None:
           file=sys.stderr)
 
 
+def _rescorer_options(args: argparse.Namespace) -> dict:
+    """The `CandidateRescorer` settings the command line gives (`--weight`, `--refine-min`, `--refine-steps`,
+    `--views`); those left out keep the checkpoint's (`--calibrate`) or the rescorer's defaults (training)."""
+    given = {"weight": args.weight, "refine_min": args.refine_min, "refine_steps": args.refine_steps,
+             "views": args.views}
+    return {k: v for k, v in given.items() if v is not None}
+
+
 def _calibrate_only(args: argparse.Namespace) -> int:
     """`--calibrate CKPT`: an existing rescorer's operating threshold on `--val`, written to `--out`."""
     import torch
 
     from ..checkpoint_io import read_checkpoint
-    from ..models.rescore import RESCORER_FORMAT, load_rescorer, save_rescorer
+    from ..models.rescore import RESCORER_FORMAT, rescorer_from_checkpoint, save_rescorer
 
     if args.coco or args.mined:
         raise ValueError("--calibrate: trains nothing; give it without --coco / --mined")
@@ -167,11 +175,10 @@ def _calibrate_only(args: argparse.Namespace) -> int:
         raise FileExistsError(f"--out: {args.out!r} exists; remove it or choose another name")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    overrides = {k: v for k, v in (("weight", args.weight), ("refine_min", args.refine_min),
-                                   ("refine_steps", args.refine_steps), ("views", args.views)) if v is not None}
-    rescorer = load_rescorer(args.calibrate, **overrides)
+    blob = read_checkpoint(Path(args.calibrate), RESCORER_FORMAT, label=f"--calibrate {args.calibrate!r}")
+    rescorer = rescorer_from_checkpoint(blob, **_rescorer_options(args))
     _calibrate(rescorer, args)
-    meta = dict(read_checkpoint(Path(args.calibrate), RESCORER_FORMAT).get("meta", {}))
+    meta = dict(blob.get("meta", {}))
     if "calibrated" in meta:  # an earlier calibration's command is kept, not replaced
         meta["calibrated_before"] = [*meta.get("calibrated_before", []), meta["calibrated"]]
     meta["calibrated"] = command_line()
@@ -188,15 +195,14 @@ def run(args: argparse.Namespace) -> int:
     from ..checkpoint_io import write_checkpoint
     from ..models.rescore import VIEWS, CandidateRescorer, RescorerConfig, save_rescorer
     from ..models.rescore_train import MATCH_KEYS, MINED_KEYS, merge_mined, mine_candidates, train_classifier
-    from ..validation import check_fraction, check_number
+    from ..validation import check_choice, check_fraction, check_int, check_number
     from ._common import resolve_device
 
     check_fraction("--weight", args.weight, allow_none=True)
     check_fraction("--refine-min", args.refine_min, allow_none=True)
-    if args.refine_steps is not None and args.refine_steps < 1:
-        raise ValueError(f"--refine-steps: expected an int >= 1, got {args.refine_steps}")
-    if args.views is not None and args.views not in VIEWS:
-        raise ValueError(f"--views: expected one of {', '.join(map(str, VIEWS))}, got {args.views}")
+    check_int("--refine-steps", args.refine_steps, minimum=1, allow_none=True, what="an int >= 1")
+    if args.views is not None:
+        check_choice("--views", args.views, VIEWS)
     check_fraction("--min-score", args.min_score)
     if args.calibrate is not None:
         return _calibrate_only(args)
@@ -264,11 +270,7 @@ def run(args: argparse.Namespace) -> int:
                            max_minutes=args.max_minutes, seed=args.seed,
                            log=lambda line: print(line, file=sys.stderr, flush=True), part_cover=args.part_cover,
                            part_iou=args.part_iou, box_weight=args.box_weight)
-    rescorer = CandidateRescorer(net, weight=0.5 if args.weight is None else args.weight,
-                                 probability=args.probability,
-                                 refine_min=0.0 if args.refine_min is None else args.refine_min,
-                                 refine_steps=1 if args.refine_steps is None else args.refine_steps,
-                                 views=1 if args.views is None else args.views)
+    rescorer = CandidateRescorer(net, probability=args.probability, **_rescorer_options(args))
     if args.val is not None:
         _calibrate(rescorer, args)
     save_rescorer(args.out, rescorer,

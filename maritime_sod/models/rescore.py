@@ -61,8 +61,8 @@ from .verify import zoom_windows
 
 __all__ = ["RescorerConfig", "CandidateClassifier", "CandidateRescorer", "candidate_crops", "box_log_side",
            "fuse_class_probability", "resolve_rescorer", "auto_rescorer", "is_shipped_detector", "rescorer_from_name",
-           "check_rescorer_name", "describe_rescorer", "RESCORER_NAMES",
-           "default_rescorer_path", "save_rescorer", "load_rescorer", "RESCORER_FORMAT", "PROBABILITIES",
+           "check_rescorer_name", "describe_rescorer", "RESCORER_NAMES", "default_rescorer_path", "save_rescorer",
+           "load_rescorer", "rescorer_from_checkpoint", "RESCORER_FORMAT", "PROBABILITIES",
            "DEFAULT_MIN_SCORE", "dihedral_views", "VIEWS", "candidate_windows", "encode_box_deltas",
            "decode_box_deltas", "dihedral_box_deltas", "mirror_x_deltas", "mirror_y_deltas", "transpose_deltas"]
 
@@ -555,24 +555,18 @@ class CandidateRescorer(nn.Module):
         """Steps 2.. of `refine_steps`: the boxes the last step moved, cropped and regressed again (their
         probabilities those of the new crop); the others as they are."""
         probs = [p.clone() for p, _ in preds]
-        refined = [r.clone() for _, r in preds]
-        moved = [(r != b.to(r.dtype)).any(dim=1) if len(b) else torch.zeros(0, dtype=torch.bool, device=b.device)
-                 for b, r in zip(boxes, refined)]
+        now = [r.clone() for _, r in preds]
+        before = [b.to(r.dtype) for b, (_, r) in zip(boxes, preds)]
         for _ in range(self.refine_steps - 1):
+            moved = [(r != b).any(dim=1) for r, b in zip(now, before)]
             if not any(bool(m.any()) for m in moved):
                 break
-            again = self.predictions(images, [r[m] for r, m in zip(refined, moved)])
-            for i, (m, (p2, r2)) in enumerate(zip(moved, again)):
-                if not bool(m.any()):
-                    continue
-                idx = m.nonzero().squeeze(1)
-                probs[i][idx.to(probs[i].device)] = p2.to(probs[i].device, probs[i].dtype)
-                before = refined[i][idx]
-                refined[i][idx] = r2.to(refined[i].dtype)
-                still = torch.zeros_like(m)
-                still[idx] = (r2.to(before.dtype) != before).any(dim=1)
-                moved[i] = still
-        return list(zip(probs, refined))
+            again = self.predictions(images, [r[m] for r, m in zip(now, moved)])
+            before = [r.clone() for r in now]
+            for p, r, m, (p2, r2) in zip(probs, now, moved, again):
+                p[m.to(p.device)] = p2.to(p.device, p.dtype)
+                r[m] = r2.to(r.dtype)
+        return list(zip(probs, now))
 
     def _merge_refined(self, res: Result, pick: Tensor, refined: Tensor) -> Result:
         """`res` with the looked-at boxes `pick` moved to `refined`, then class-wise NMS at `nms_iou`."""
@@ -627,6 +621,13 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
 
     path = default_rescorer_path() if path is None else Path(path)
     blob = read_checkpoint(path, RESCORER_FORMAT, label=f"rescorer checkpoint {str(path)!r}")
+    return rescorer_from_checkpoint(blob, device, **overrides)
+
+
+def rescorer_from_checkpoint(blob: Mapping[str, Any], device: Union[str, torch.device, None] = None,
+                             **overrides: Any) -> CandidateRescorer:
+    """`load_rescorer` of a checkpoint already read (`maritime_sod.checkpoint_io.read_checkpoint` with
+    `RESCORER_FORMAT`), for a caller that also needs its other keys (its `meta`)."""
     classifier = CandidateClassifier(RescorerConfig.from_dict(blob["config"]))
     classifier.load_state_dict(blob["state_dict"])
     classifier.to(torch.device("cpu") if device is None else torch.device(device)).eval()

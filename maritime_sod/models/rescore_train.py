@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from ..tiling.boxes import box_cover
 from ..validation import check_fraction, check_int, check_number
 from .rescore import (CandidateClassifier, RescorerConfig, box_log_side, candidate_crops, candidate_windows,
                       encode_box_deltas, mirror_x_deltas, mirror_y_deltas, transpose_deltas)
@@ -98,11 +99,9 @@ def match_candidates(boxes: Tensor, gt_boxes: Tensor, gt_labels: Tensor, windows
     iou = box_iou(b, g)
     best, arg = iou.max(dim=1)
     m = g[arg]
-    inter = (torch.minimum(b[:, 2:], m[:, 2:]) - torch.maximum(b[:, :2], m[:, :2])).clamp(min=0).prod(dim=1)
-    area = (b[:, 2:] - b[:, :2]).clamp(min=0).prod(dim=1)
     hit = best > 0
     out["match_iou"] = best
-    out["match_cover"] = torch.where(area > 0, inter / area.clamp(min=1e-9), torch.zeros_like(area))
+    out["match_cover"] = box_cover(b, m)
     out["match_class"] = torch.where(hit, gl[arg], torch.zeros_like(arg))
     deltas = encode_box_deltas(b, m, windows)
     out["box_deltas"] = torch.where(hit[:, None], deltas, torch.full_like(deltas, float("nan")))

@@ -31,6 +31,7 @@ __all__ = [
     "box_iou",
     "box_ios",
     "box_pair_metric",
+    "box_cover",
     "clip_boxes",
     "clip_to_windows",
     "check_boxes",
@@ -111,7 +112,9 @@ def box_area(boxes: Tensor) -> Tensor:
 
 def broadcast_metric(a: Tensor, b: Tensor, metric: str) -> Tensor:
     """IoU or IoS of broadcastable box tensors `a (Tensor[..., 4])` and `b (Tensor[..., 4])`: the one arithmetic
-    path behind `box_iou`, `box_ios`, `box_pair_metric` and the merging code (no shape checks: callers check).
+    path behind `box_iou`, `box_ios`, `box_pair_metric`, `box_cover` and the merging code (no shape checks:
+    callers check). `metric` "ioa", the intersection over `a`'s area (asymmetric, so not one of `BOX_METRICS`),
+    is `box_cover`'s.
 
     Returns:
         Tensor[...]: the metric of each broadcast pair; 0 where the denominator is 0.
@@ -128,6 +131,8 @@ def broadcast_metric(a: Tensor, b: Tensor, metric: str) -> Tensor:
         denom = area_a + area_b - inter
     elif metric == "ios":
         denom = torch.min(area_a, area_b)
+    elif metric == "ioa":
+        denom = area_a.expand_as(inter)
     else:
         raise BOX_METRICS.error(metric)
     positive = denom > 0
@@ -182,6 +187,22 @@ def box_pair_metric(boxes1: Tensor, boxes2: Tensor, metric: str = "iou") -> Tens
             f"boxes2: expected {boxes1.shape[0]} rows like boxes1, got {boxes2.shape[0]}"
         )
     return broadcast_metric(boxes1, boxes2, metric)
+
+
+def box_cover(boxes1: Tensor, boxes2: Tensor) -> Tensor:
+    """The share of each box's area inside its partner: ``area(boxes1[i] & boxes2[i]) / area(boxes1[i])``.
+
+    Args:
+        boxes1 (Tensor[N, 4]), boxes2 (Tensor[N, 4]): x1, y1, x2, y2, aligned pairs.
+
+    Returns:
+        Tensor[N]: in [0, 1]; 0 where `boxes1[i]` has no area.
+    """
+    _check_shape(boxes1, "boxes1")
+    _check_shape(boxes2, "boxes2")
+    if boxes1.shape[0] != boxes2.shape[0]:
+        raise ValueError(f"boxes2: expected {boxes1.shape[0]} rows like boxes1, got {boxes2.shape[0]}")
+    return broadcast_metric(boxes1, boxes2, "ioa")
 
 
 def batched_nms_topk(boxes: Tensor, scores: Tensor, idxs: Tensor, iou_threshold: float, k: int,

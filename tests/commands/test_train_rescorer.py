@@ -118,7 +118,7 @@ def test_train_rescorer_errors(tmp_path, quick_set, capsys):
     assert main(["train-rescorer", "--mined", str(existing), "--part-cover", "1.5", "--out", o]) == 2
     assert "--part-cover: expected a float in [0, 1], got 1.5" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--views", "3", "--out", o]) == 2
-    assert "--views: expected one of 1, 2, 4, 8, got 3" in capsys.readouterr().err
+    assert "--views: expected one of [1, 2, 4, 8], got 3" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--refine-steps", "0", "--out", o]) == 2
     assert "--refine-steps: expected an int >= 1, got 0" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--box-weight", "-1", "--out", o]) == 2

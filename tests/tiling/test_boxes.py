@@ -5,6 +5,7 @@ import torchvision
 
 from maritime_sod.tiling.boxes import (
     box_area,
+    box_cover,
     box_ios,
     box_iou,
     box_pair_metric,
@@ -228,3 +229,17 @@ def test_top_score_indices_by_hand(device):
     assert out.shape == (0,) and out.dtype == torch.int64 and out.device.type == device.type
     with pytest.raises(ValueError, match="k: expected an int >= 1"):
         top_score_indices(scores, 0)
+
+
+def test_box_cover_by_hand():
+    a = torch.tensor([[0.0, 0.0, 10.0, 10.0],    # a quarter of it inside [5, 15]^2: 25 / 100
+                      [2.0, 2.0, 4.0, 4.0],      # all inside the big box
+                      [0.0, 0.0, 10.0, 10.0],    # the big box around a small one: 4 / 100 (IoS would say 1)
+                      [3.0, 3.0, 3.0, 8.0],      # no area: 0
+                      [0.0, 0.0, 2.0, 2.0]])     # disjoint
+    b = torch.tensor([[5.0, 5.0, 15.0, 15.0], [0.0, 0.0, 10.0, 10.0], [2.0, 2.0, 4.0, 4.0],
+                      [0.0, 0.0, 10.0, 10.0], [5.0, 5.0, 6.0, 6.0]])
+    assert box_cover(a, b).tolist() == pytest.approx([0.25, 1.0, 0.04, 0.0, 0.0])
+    assert box_cover(a[:0], b[:0]).shape == (0,)
+    with pytest.raises(ValueError, match="boxes2: expected 5 rows like boxes1, got 2"):
+        box_cover(a, b[:2])
