@@ -27,8 +27,9 @@ frame in memory) and detector inputs (tiles) per frame. The operating threshold 
 so a box found with too low a score tells itself from one never boxed well).
 
 Sweep: the whole `maritime-sod track` pipeline (`maritime_sod.video.track_video` with `build_video_detector`:
-dss_v2, ground-coordinate tracking) against the MOTChallenge ground truth: MOTA, IDF1, ID switches (and per 100
-frames) with `maritime_sod.eval.mot.evaluate_mot` (CLEAR MOT / IDF1, IoU >= 0.5); the time per frame of
+dss_v2, ground-coordinate tracking, tracks started at `track`'s threshold, the JSON's `sweep.operating_threshold`:
+the rescorer's track threshold where it stores one) against the MOTChallenge ground truth: MOTA, IDF1, ID switches
+(and per 100 frames) with `maritime_sod.eval.mot.evaluate_mot` (CLEAR MOT / IDF1, IoU >= 0.5); the time per frame of
 georeferencing + tracking against the detector's; and the georeferencing error: the distance in metres between each
 tracked box's position (the tracker's filtered position) and the true position of the object it covers (matched
 per frame at IoU >= 0.5), as median / mean / 95th percentile / max, also relative to the altitude. Two diagnostics
@@ -689,8 +690,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                         "(default camera, seed and frames, not --quick), else runs/descent_<what differs>/, so such "
                         "a run never replaces the shipped results)")
     p.add_argument("--track-threshold", type=float, default=None, metavar="S",
-                   help="sweep: the score a detection needs to start or re-find a track, in (0.1, 1] (default: the "
-                        "checkpoint's operating threshold, as maritime-sod track --track-threshold)")
+                   help="sweep: the score a detection needs to start or re-find a track, in (0.1, 1] (default: "
+                        "as maritime-sod track: the rescorer's track threshold, else its operating threshold, else "
+                        "the checkpoint's)")
     p.add_argument("--replay-thresholds", type=float, nargs="+", default=(), metavar="S",
                    help="sweep: track the same detections again at each of these thresholds, in (0.1, 1] (the "
                         "detector runs once; MOT figures per threshold in the JSON's sweep.threshold_replay)")

@@ -319,7 +319,7 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
                          batch_size: Optional[int] = None, max_stretch: Optional[float] = None,
                          verifier: Any = "default", max_tile_side: Optional[int] = None,
                          rescorer: Any = "auto") -> Tuple[torch.nn.Module, float]:
-    """The detector of `maritime-sod track` and its operating threshold.
+    """The detector of `maritime-sod track` and the score from which its tracks start.
 
     `AltitudeAwareDetector(SlicedDetector(...), policy, camera)` with the settings of `maritime-sod detect` (640 px
     tiles, 20 % overlap, fitted with `max_stretch` (None: `maritime_sod.models.pipeline.DEFAULT_MAX_STRETCH`), or
@@ -333,10 +333,10 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     re-scoring).
 
     Returns:
-        (detector, operating threshold): the rescorer's calibrated threshold when a rescorer is given and stores
-        one, else the threshold stored in the checkpoint by `maritime-sod calibrate-detector`, else
-        `maritime_sod.models.pipeline.FALLBACK_THRESHOLD`; `VideoTracker` starts tracks
-        from detections above it.
+        (detector, track threshold): the score from which `VideoTracker` starts tracks: the rescorer's
+        `track_threshold` when a rescorer is given and stores one (chosen on validation flights), else its
+        calibrated operating threshold when it stores one, else the threshold stored in the checkpoint by
+        `maritime-sod calibrate-detector`, else `maritime_sod.models.pipeline.FALLBACK_THRESHOLD`.
     """
     from .models import AltitudeAwareDetector, SlicedDetector
     from .models.checkpoint import default_weights_path, load_checkpoint
@@ -351,8 +351,11 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device,
                                   fold_batchnorm=True)
     stored = stored_operating_threshold(ckpt)
-    if rescorer is not None and rescorer.operating_threshold is not None:
-        stored = rescorer.operating_threshold
+    if rescorer is not None:
+        for stored_by_rescorer in (rescorer.track_threshold, rescorer.operating_threshold):
+            if stored_by_rescorer is not None:
+                stored = stored_by_rescorer
+                break
     operating = float(stored if stored is not None else FALLBACK_THRESHOLD)
     low = min(float(low_threshold), operating)
     if hasattr(model, "score_thresh"):

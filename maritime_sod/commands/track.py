@@ -74,7 +74,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-verify", action="store_true",
                    help="skip the zoom verification of each frame's best boxes at native resolution (default: on, "
                         "as in maritime-sod detect)")
-    add_rescorer_arg(p, "each frame's best boxes", "the detector checkpoint's as the track threshold")
+    add_rescorer_arg(p, "each frame's best boxes", "the detector checkpoint's as the track threshold (its "
+                     "track threshold, where it stores one, comes first)")
     p.add_argument("--max-tile-side", type=positive_int, default=None, metavar="N",
                    help="cut each (scaled) frame into the fewest tiles of at most N px a side instead of 640 px "
                         "tiles, the overlap in pixels kept, as maritime-sod detect --max-tile-side (faster on a "
@@ -90,7 +91,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--anchor", default="center", choices=["center", "bottom"],
                    help="box point taken as the object's position (default center; bottom: for upright objects)")
     p.add_argument("--track-threshold", type=finite_float, default=None, metavar="S",
-                   help="score that starts a track (default: the checkpoint's operating threshold, else 0.4)")
+                   help="score that starts a track (default: the rescorer's track threshold, else its operating "
+                        "threshold, else the detector checkpoint's, else 0.4)")
     p.add_argument("--min-score", type=finite_float, default=0.1, metavar="S",
                    help="weakest detection kept; below --track-threshold it only continues tracks (default 0.1)")
     p.add_argument("--trail", type=int, default=20, metavar="N", help="trail length in the video (default 20)")

@@ -20,15 +20,17 @@ operating threshold is calibrated on (`maritime-sod calibrate-detector`) or the 
 With `--box-head` the classifier also regresses each candidate's box; `--part-copies N` (mining) adds boxes of
 the visible part of each object and `--part-cover F` (training) labels such part boxes as their objects, so the
 head learns to grow them to the object. `--calibrate CKPT --val COCO --out CKPT2` trains nothing: it calibrates
-an existing rescorer's operating threshold (with `--refine-min` / `--refine-steps` / `--views` / `--weight`
-given: after setting them); the command is stored in the checkpoint's meta (`calibrated`, earlier ones in
-`calibrated_before`).
+an existing rescorer's operating threshold (with `--refine-min` / `--refine-steps` / `--views` / `--weight` /
+`--track-threshold` given: after setting them; `--track-threshold T` without `--val` sets only the score that
+starts a track in `maritime-sod track`); the command is stored in the checkpoint's meta (`calibrated`, earlier
+ones in `calibrated_before`).
 """
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
+from typing import Optional
 
 from ._common import command_line
 
@@ -91,9 +93,15 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--views", type=int, default=None, metavar="N",
                    help="average the classifier over N of a crop's dihedral views, 1, 2, 4 or 8 "
                         "(CandidateRescorer(views=N), stored; default 1; each view is one more classifier input)")
+    p.add_argument("--track-threshold", type=float, default=None, metavar="T",
+                   help="the score that starts a track in maritime-sod track with this rescorer, in [0, 1] "
+                        "(CandidateRescorer(track_threshold=T), stored; chosen on validation flights, e.g. with "
+                        "python -m benchmarks.descent --scenario sweep --replay-thresholds; default: none, tracks "
+                        "start at the operating threshold)")
     p.add_argument("--calibrate", default=None, metavar="CKPT",
                    help="calibrate this rescorer checkpoint's operating threshold on --val instead of training "
-                        "one (with --refine-min, --refine-steps, --views or --weight given: set first); writes --out")
+                        "one (with --refine-min, --refine-steps, --views, --weight or --track-threshold given: set "
+                        "first; with --track-threshold and no --val only that is set); writes --out")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="torch CPU threads")
     p.add_argument("--seed", type=int, default=0, help="jitter, initialisation and shuffling (default 0)")
     p.add_argument("--device", default=None, help="cpu | cuda | cuda:N for the mining's detector (default cpu)")
@@ -149,16 +157,22 @@ def _calibrate(rescorer, args: argparse.Namespace) -> None:
           file=sys.stderr)
 
 
+def _text(value: Optional[float]) -> str:
+    return "none" if value is None else f"{value:.3f}"
+
+
 def _rescorer_options(args: argparse.Namespace) -> dict:
     """The `CandidateRescorer` settings the command line gives (`--weight`, `--refine-min`, `--refine-steps`,
-    `--views`); those left out keep the checkpoint's (`--calibrate`) or the rescorer's defaults (training)."""
+    `--views`, `--track-threshold`); those left out keep the checkpoint's (`--calibrate`) or the rescorer's
+    defaults (training)."""
     given = {"weight": args.weight, "refine_min": args.refine_min, "refine_steps": args.refine_steps,
-             "views": args.views}
+             "views": args.views, "track_threshold": args.track_threshold}
     return {k: v for k, v in given.items() if v is not None}
 
 
 def _calibrate_only(args: argparse.Namespace) -> int:
-    """`--calibrate CKPT`: an existing rescorer's operating threshold on `--val`, written to `--out`."""
+    """`--calibrate CKPT`: an existing rescorer's operating threshold on `--val` (or, with `--track-threshold`
+    and no `--val`, only its track threshold set), written to `--out`."""
     import torch
 
     from ..checkpoint_io import read_checkpoint
@@ -166,9 +180,13 @@ def _calibrate_only(args: argparse.Namespace) -> int:
 
     if args.coco or args.mined:
         raise ValueError("--calibrate: trains nothing; give it without --coco / --mined")
-    if args.val is None or args.out is None:
-        raise ValueError("--calibrate: needs --val frames and an --out checkpoint")
+    if args.val is None and args.track_threshold is None:
+        raise ValueError("--calibrate: needs --val frames (or --track-threshold to set only that), got neither")
+    if args.out is None:
+        raise ValueError("--calibrate: needs an --out checkpoint to write")
     for option, path in (("--calibrate", args.calibrate), ("--val", args.val)):
+        if path is None:
+            continue
         if not Path(path).is_file():
             raise FileNotFoundError(f"{option}: no such file {path!r}")
     if Path(args.out).exists():
@@ -177,7 +195,11 @@ def _calibrate_only(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     blob = read_checkpoint(Path(args.calibrate), RESCORER_FORMAT, label=f"--calibrate {args.calibrate!r}")
     rescorer = rescorer_from_checkpoint(blob, **_rescorer_options(args))
-    _calibrate(rescorer, args)
+    if args.val is not None:
+        _calibrate(rescorer, args)
+    if rescorer.track_threshold is not None:
+        print(f"track threshold {rescorer.track_threshold:.3f} (maritime-sod track starts tracks there; operating "
+              f"threshold {_text(rescorer.operating_threshold)})", file=sys.stderr)
     meta = dict(blob.get("meta", {}))
     if "calibrated" in meta:  # an earlier calibration's command is kept, not replaced
         meta["calibrated_before"] = [*meta.get("calibrated_before", []), meta["calibrated"]]
@@ -201,6 +223,7 @@ def run(args: argparse.Namespace) -> int:
     check_fraction("--weight", args.weight, allow_none=True)
     check_fraction("--refine-min", args.refine_min, allow_none=True)
     check_int("--refine-steps", args.refine_steps, minimum=1, allow_none=True, what="an int >= 1")
+    check_fraction("--track-threshold", args.track_threshold, allow_none=True)
     if args.views is not None:
         check_choice("--views", args.views, VIEWS)
     check_fraction("--min-score", args.min_score)

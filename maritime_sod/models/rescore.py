@@ -28,9 +28,9 @@ views (`dihedral_views`, `dihedral_box_deltas`).
 
 Cost: one crop per looked-at box, about 22 M multiply-adds each (the six 3x3 convs at 32, 16 and 8 px): the
 `max_candidates` best boxes of a frame scoring at least `min_score` (the rest are scored as if the classifier gave
-them `p = 0`, so they keep their order below every looked-at box they were below). With the shipped weight 0.35
-and threshold 0.545 any `min_score` up to 0.300 leaves the boxes above the threshold exactly as they are (boxes
-not looked at are not moved either).
+them `p = 0`, so they keep their order below every looked-at box they were below). With the shipped weight 0.35,
+operating threshold 0.627 and track threshold 0.56 any `min_score` up to 0.323 leaves the boxes above either
+threshold exactly as they are (boxes not looked at are not moved either).
 
 The assembled pipelines (`maritime_sod.models.pipeline.build_field_detector`, `maritime_sod.video.
 build_video_detector`, `maritime-sod detect` and `track`, the benchmarks) take `rescorer="auto"` by default:
@@ -73,9 +73,10 @@ RESCORER_FORMAT = "maritime_sod.rescorer"
 #: the names a command-line `--rescorer` takes besides a checkpoint path (`rescorer_from_name`).
 RESCORER_NAMES = ("auto", "none", "default")
 #: `CandidateRescorer(min_score=...)` by default (and of checkpoints that store none): with the shipped weight
-#: 0.35 and threshold 0.545 (round 12's: 0.25 and 0.442) the boxes above the threshold are those of 0 exactly (up
-#: to 0.300 they would be), at a fraction of the crops where boxes go down to 0.1 (tracking). Chosen on the
-#: validation frames and flights against 0 and 0.1 (`maritime_sod/weights/README.md`, "The rescorer by default").
+#: 0.35 and thresholds 0.627 / 0.56 (operating / track; round 12's: 0.25 and 0.442) the boxes above them are
+#: those of 0 exactly (up to 0.323 they would be), at a fraction of the crops where boxes go down to 0.1
+#: (tracking). Chosen on the validation frames and flights against 0 and 0.1 (`maritime_sod/weights/README.md`,
+#: "The rescorer by default").
 DEFAULT_MIN_SCORE = 0.2
 #: the box head's view of the last conv stage: a BOX_GRID x BOX_GRID average of it (`RescorerConfig.box_head`)
 BOX_GRID = 4
@@ -403,6 +404,11 @@ class CandidateRescorer(nn.Module):
         operating_threshold: the score threshold calibrated for the detector with this rescorer
             (`maritime-sod train-rescorer --val`), or None; the pipelines use it instead of the detector's own
             when the rescorer is on.
+        track_threshold: the score a detection needs to start a track in `maritime-sod track`
+            (`maritime_sod.video.build_video_detector`), chosen on validation flights and stored with
+            `maritime-sod train-rescorer --calibrate CKPT --track-threshold T`, or None (the default): tracks
+            start at `operating_threshold`. A tracker continues its tracks with weaker detections, so the score
+            that best starts tracks can lie below the still frames' F1 point.
         views: the classifier's probabilities of a candidate are the mean over this many of its crop's dihedral
             views (`dihedral_views`: 1, 2, 4 or 8); each view costs one more classifier input per candidate.
         refine_boxes: with a classifier that has a box head (`RescorerConfig.box_head`), move each looked-at
@@ -433,7 +439,8 @@ class CandidateRescorer(nn.Module):
                  batch_size: int = 256, probability: str = "class",
                  operating_threshold: Optional[float] = None, min_score: float = DEFAULT_MIN_SCORE,
                  views: int = 1, refine_boxes: Optional[bool] = None, nms_iou: float = 0.5,
-                 refine_min: float = 0.0, refine_steps: int = 1) -> None:
+                 refine_min: float = 0.0, refine_steps: int = 1,
+                 track_threshold: Optional[float] = None) -> None:
         super().__init__()
         if not isinstance(classifier, CandidateClassifier):
             raise ValueError(f"classifier: expected a CandidateClassifier, got {type(classifier).__name__}")
@@ -443,6 +450,7 @@ class CandidateRescorer(nn.Module):
         self.batch_size = check_int("batch_size", batch_size, minimum=1)
         self.probability = check_choice("probability", probability, PROBABILITIES)
         self.operating_threshold = check_fraction("operating_threshold", operating_threshold, allow_none=True)
+        self.track_threshold = check_fraction("track_threshold", track_threshold, allow_none=True)
         self.min_score = check_fraction("min_score", min_score)
         self.views = check_choice("views", check_int("views", views, minimum=1), VIEWS)
         has_head = bool(getattr(classifier.config, "box_head", False))
@@ -595,14 +603,15 @@ def default_rescorer_path() -> Path:
 def save_rescorer(path: Union[str, Path], rescorer: CandidateRescorer,
                   meta: Optional[Mapping[str, Any]] = None) -> Path:
     """Write `rescorer` (its classifier's config and weights, `weight`, `probability`, `operating_threshold`,
-    `min_score`, `views`, `refine_boxes`, `nms_iou`, `refine_min`, `refine_steps`) to `path` (temporary name,
-    then rename)."""
+    `track_threshold`, `min_score`, `views`, `refine_boxes`, `nms_iou`, `refine_min`, `refine_steps`) to `path`
+    (temporary name, then rename)."""
     from ..checkpoint_io import write_checkpoint
 
     net = rescorer.classifier
     blob = {"format": RESCORER_FORMAT, "version": _VERSION, "config": net.config.to_dict(),
             "weight": float(rescorer.weight), "probability": rescorer.probability,
-            "operating_threshold": rescorer.operating_threshold, "min_score": float(rescorer.min_score),
+            "operating_threshold": rescorer.operating_threshold, "track_threshold": rescorer.track_threshold,
+            "min_score": float(rescorer.min_score),
             "views": int(rescorer.views), "refine_boxes": bool(rescorer.refine_boxes),
             "nms_iou": float(rescorer.nms_iou), "refine_min": float(rescorer.refine_min),
             "refine_steps": int(rescorer.refine_steps),
@@ -614,9 +623,9 @@ def load_rescorer(path: Union[str, Path, None] = None, device: Union[str, torch.
                   **overrides: Any) -> CandidateRescorer:
     """A `CandidateRescorer` from a checkpoint of `save_rescorer` (None: the shipped one); `overrides`: the
     rescorer's arguments (`weight`, `max_candidates`, `min_score`, `batch_size`, `probability`,
-    `operating_threshold`, `views`, `refine_boxes`, `nms_iou`, `refine_min`, `refine_steps`) instead of the stored
-    ones (a checkpoint that stores no `views` or `refine_steps` has 1; no `refine_boxes`: whenever its classifier
-    has a box head)."""
+    `operating_threshold`, `track_threshold`, `views`, `refine_boxes`, `nms_iou`, `refine_min`, `refine_steps`)
+    instead of the stored ones (a checkpoint that stores no `views` or `refine_steps` has 1; no `refine_boxes`:
+    whenever its classifier has a box head; no `track_threshold`: None)."""
     from ..checkpoint_io import read_checkpoint
 
     path = default_rescorer_path() if path is None else Path(path)
@@ -632,7 +641,7 @@ def rescorer_from_checkpoint(blob: Mapping[str, Any], device: Union[str, torch.d
     classifier.load_state_dict(blob["state_dict"])
     classifier.to(torch.device("cpu") if device is None else torch.device(device)).eval()
     options = {"weight": float(blob.get("weight", 0.5)), "probability": blob.get("probability", "class"),
-               "operating_threshold": blob.get("operating_threshold"),
+               "operating_threshold": blob.get("operating_threshold"), "track_threshold": blob.get("track_threshold"),
                "min_score": float(blob.get("min_score", DEFAULT_MIN_SCORE)), "views": int(blob.get("views", 1)),
                "refine_boxes": blob.get("refine_boxes"), "nms_iou": float(blob.get("nms_iou", 0.5)),
                "refine_min": float(blob.get("refine_min", 0.0)), "refine_steps": int(blob.get("refine_steps", 1)),

@@ -78,7 +78,28 @@ def test_mine_train_calibrate_and_detect(tmp_path, quick_set, capsys):
                  "--out", str(tmp_path / "c2.pt")]) == 2
     assert "--calibrate: trains nothing" in capsys.readouterr().err
     assert main(["train-rescorer", "--calibrate", str(boxed), "--out", str(tmp_path / "c2.pt")]) == 2
-    assert "--calibrate: needs --val frames and an --out checkpoint" in capsys.readouterr().err
+    assert "--calibrate: needs --val frames (or --track-threshold to set only that), got neither" in \
+        capsys.readouterr().err
+    assert main(["train-rescorer", "--calibrate", str(boxed), "--val", str(quick_set)]) == 2
+    assert "--calibrate: needs an --out checkpoint to write" in capsys.readouterr().err
+    # --track-threshold without --val: only the score that starts tracks is set, the rest as it was
+    tracked = tmp_path / "tracked.pt"
+    assert main(["train-rescorer", "--calibrate", str(cal2), "--track-threshold", "0.55", "--out", str(tracked),
+                 "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "operating threshold with the rescorer" not in err  # nothing calibrated
+    assert f"track threshold 0.550 (maritime-sod track starts tracks there; operating threshold " \
+           f"{load_rescorer(cal2).operating_threshold:.3f})" in err
+    rt = load_rescorer(tracked)
+    assert rt.track_threshold == 0.55 and load_rescorer(cal2).track_threshold is None
+    assert rt.operating_threshold == load_rescorer(cal2).operating_threshold and rt.views == 2
+    meta = torch.load(tracked, weights_only=False)["meta"]
+    assert "--track-threshold 0.55" in meta["calibrated"] and len(meta["calibrated_before"]) == 2
+    for bad in ("1.5", "-0.1", "nan"):
+        assert main(["train-rescorer", "--calibrate", str(cal2), "--track-threshold", bad, "--out",
+                     str(tmp_path / "t2.pt")]) == 2
+        assert "--track-threshold" in capsys.readouterr().err
+    assert not (tmp_path / "t2.pt").exists()
 
     det_out = tmp_path / "det"
     assert main(["detect", str(quick_set.parent / "images"), "--meta", str(quick_set), "--rescorer", str(out),

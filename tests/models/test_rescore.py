@@ -286,6 +286,11 @@ def test_checkpoint_round_trip(tmp_path):
     r = load_rescorer(path)
     assert r.weight == 0.3 and r.classifier.config == net.config
     assert r.probability == "object" and r.operating_threshold == 0.45 and r.min_score == 0.15 and r.views == 4
+    assert r.track_threshold is None and load_rescorer(path, track_threshold=0.4).track_threshold == 0.4
+    tracked = save_rescorer(tmp_path / "t.pt", CandidateRescorer(net, operating_threshold=0.6, track_threshold=0.55))
+    assert load_rescorer(tracked).track_threshold == 0.55 and load_rescorer(tracked).operating_threshold == 0.6
+    with pytest.raises(ValueError, match="track_threshold: expected"):
+        CandidateRescorer(net, track_threshold=1.2)
     assert r.refine_min == 0.0 and load_rescorer(path, refine_min=0.1).refine_min == 0.1
     assert load_rescorer(path, views=8).views == 8
     x, s = torch.rand(3, 3, 32, 32), torch.rand(3)
@@ -307,9 +312,11 @@ def test_auto_is_the_shipped_rescorer_only_with_the_shipped_detector(tmp_path):
     assert auto_rescorer(None, None) is None and auto_rescorer("x.pt", tmp_path / "mine.pt") == "x.pt"
     shipped = rescorer_from_name("auto", None)
     assert isinstance(shipped, CandidateRescorer) and describe_rescorer("auto", shipped) == "shipped"
-    # the shipped file stores min_score 0.2, the documented default (<= (0.545 - 0.35) / 0.65 = 0.300: the boxes
-    # above its threshold exact)
+    # the shipped file stores min_score 0.2, the documented default (<= (0.56 - 0.35) / 0.65 = 0.323: the boxes
+    # above its track threshold 0.56 and its operating threshold exact)
     assert shipped.min_score == 0.2 and shipped.weight == 0.35
+    lowest = min(shipped.operating_threshold, shipped.track_threshold)
+    assert shipped.min_score <= (lowest - shipped.weight) / (1 - shipped.weight)
     assert rescorer_from_name("auto", str(tmp_path / "mine.pt")) is None
     # the record says why "auto" is off with another detector
     assert describe_rescorer("auto", None) == "off (auto: the detector is not the shipped one)"
@@ -352,7 +359,14 @@ def test_assembled_pipelines_turn_the_shipped_rescorer_on_for_the_shipped_detect
     assert build_field_detector(rescorer=None).detector.rescorer is None
     assert build_field_detector(tiny_checkpoint).detector.rescorer is None  # another detector: off
     video, operating = build_video_detector()
-    assert isinstance(video.rescorer, CandidateRescorer) and operating == video.rescorer.operating_threshold
+    shipped = video.rescorer
+    assert isinstance(shipped, CandidateRescorer)
+    assert operating == (shipped.operating_threshold if shipped.track_threshold is None else shipped.track_threshold)
+    # a rescorer's track threshold comes before its operating threshold; without one, the operating threshold
+    both = CandidateRescorer(shipped.classifier, operating_threshold=0.6, track_threshold=0.55)
+    assert build_video_detector(rescorer=both)[1] == 0.55
+    only = CandidateRescorer(shipped.classifier, operating_threshold=0.6)
+    assert build_video_detector(rescorer=only)[1] == 0.6
     assert build_video_detector(tiny_checkpoint)[0].rescorer is None
 
 

@@ -67,6 +67,8 @@ def test_shipped_rescorer_tells_the_detectors_true_boxes_from_its_false_ones(fra
     rescorer = load_rescorer()
     assert rescorer.weight == 0.35 and rescorer.probability == "class"
     assert rescorer.operating_threshold is not None and 0.05 < rescorer.operating_threshold < 1.0
+    # round 15: tracks start at the track threshold chosen on the validation flights, below the frames' F1 point
+    assert rescorer.track_threshold == 0.56 < rescorer.operating_threshold
     frames, outs = frames_and_predictions
     true_p, false_p = [], []
     for (image, anns), out in zip(frames, outs):

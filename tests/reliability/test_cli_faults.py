@@ -13,7 +13,9 @@ from maritime_sod.outputs import LOCK_NAME, RunLock
 
 from .conftest import enospc, write_image
 
-FAST = ["--policy", "none", "--tile-size", "64", "--no-progress"]
+# the stand-in detector's one box on noise images is not re-scored: the shipped rescorer judges real candidates,
+# and which side of its operating threshold a noise box falls on is not what these tests are about
+FAST = ["--policy", "none", "--tile-size", "64", "--rescorer", "none", "--no-progress"]
 
 
 @pytest.fixture

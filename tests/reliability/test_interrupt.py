@@ -41,7 +41,7 @@ def test_sigint_keeps_the_images_done_and_says_interrupted(tmp_path):
     for i in range(40):
         write_image(src / f"{i:02d}.png", 24, 24, seed=i)
     proc = subprocess.Popen([PYTHON, "-c", SLOW_DETECT, "detect", str(src), "--out", str(out), "--policy", "none",
-                             "--tile-size", "32", "--no-progress"],
+                             "--tile-size", "32", "--rescorer", "none", "--no-progress"],  # a stand-in's box
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=python_env())
     try:
         deadline = time.time() + 60
