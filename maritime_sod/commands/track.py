@@ -476,7 +476,8 @@ def run(args: argparse.Namespace) -> int:
                         vout.target(stale).unlink(missing_ok=True)
                 entry.update({"status": "done", "kind": frames.kind, "mode": result.mode, "reason": result.reason,
                               "camera": None if camera is None else camera.name, "frames": len(result.frames),
-                              "tracks": len(result.tracks), "outputs": [_relative(folder, w) for w in written]})
+                              "tracks": len(result.tracks), "track_threshold": float(operating),
+                              "outputs": [_relative(folder, w) for w in written]})
                 entries.append(entry)
                 batch.done += 1
                 total_tracks += len(result.tracks)

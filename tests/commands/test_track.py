@@ -138,6 +138,17 @@ def test_one_video_without_srt_option_uses_the_srt_beside_it(flight, stand_in, t
     assert all(a is not None for a in stand_in.altitudes)
 
 
+def test_the_index_records_the_track_threshold_used(flight, stand_in, tmp_path, capsys):
+    # the stand-in build_video_detector gives 0.5 (a rescorer's track threshold in the real one); the option wins
+    for k, (extra, expected) in enumerate([((), 0.5), (("--track-threshold", "0.6"), 0.6)]):
+        out = tmp_path / str(k)
+        rc, _, err = run([flight / "flight.mp4", "--camera", "dji_m210_1080p", "--out", out, "--no-video", *extra],
+                         capsys)
+        assert rc == 0, err
+        (entry,) = json.loads((out / "videos.json").read_text())
+        assert entry["track_threshold"] == expected
+
+
 def test_track_errors(flight, stand_in, tmp_path, capsys):
     bad = tmp_path / "broken.mp4"
     bad.write_bytes(b"\x00\x01garbage" * 50)
