@@ -351,11 +351,8 @@ def build_video_detector(weights: Optional[PathLike] = None, policy: str = "dss_
     model, ckpt = load_checkpoint(default_weights_path() if weights is None else weights, device=device,
                                   fold_batchnorm=True)
     stored = stored_operating_threshold(ckpt)
-    if rescorer is not None:
-        for stored_by_rescorer in (rescorer.track_threshold, rescorer.operating_threshold):
-            if stored_by_rescorer is not None:
-                stored = stored_by_rescorer
-                break
+    if rescorer is not None:  # its track threshold, else its operating threshold, else the checkpoint's
+        stored = next((t for t in (rescorer.track_threshold, rescorer.operating_threshold) if t is not None), stored)
     operating = float(stored if stored is not None else FALLBACK_THRESHOLD)
     low = min(float(low_threshold), operating)
     if hasattr(model, "score_thresh"):

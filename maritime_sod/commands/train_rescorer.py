@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Optional
 
 from ._common import command_line
 
@@ -157,10 +156,6 @@ def _calibrate(rescorer, args: argparse.Namespace) -> None:
           file=sys.stderr)
 
 
-def _text(value: Optional[float]) -> str:
-    return "none" if value is None else f"{value:.3f}"
-
-
 def _rescorer_options(args: argparse.Namespace) -> dict:
     """The `CandidateRescorer` settings the command line gives (`--weight`, `--refine-min`, `--refine-steps`,
     `--views`, `--track-threshold`); those left out keep the checkpoint's (`--calibrate`) or the rescorer's
@@ -198,8 +193,9 @@ def _calibrate_only(args: argparse.Namespace) -> int:
     if args.val is not None:
         _calibrate(rescorer, args)
     if rescorer.track_threshold is not None:
+        op = rescorer.operating_threshold
         print(f"track threshold {rescorer.track_threshold:.3f} (maritime-sod track starts tracks there; operating "
-              f"threshold {_text(rescorer.operating_threshold)})", file=sys.stderr)
+              f"threshold {'none' if op is None else f'{op:.3f}'})", file=sys.stderr)
     meta = dict(blob.get("meta", {}))
     if "calibrated" in meta:  # an earlier calibration's command is kept, not replaced
         meta["calibrated_before"] = [*meta.get("calibrated_before", []), meta["calibrated"]]
