@@ -19,7 +19,9 @@ operating threshold is calibrated on (`maritime-sod calibrate-detector`) or the 
 
 With `--box-head` the classifier also regresses each candidate's box; `--part-copies N` (mining) adds boxes of
 the visible part of each object and `--part-cover F` (training) labels such part boxes as their objects, so the
-head learns to grow them to the object. `--calibrate CKPT --val COCO --out CKPT2` trains nothing: it calibrates
+head learns to grow them to the object. `--crop-size` and `--context` (mining) set the crops (default 32 px
+of a window twice the box's long side); training takes them from the mined sets, which must agree, and the
+checkpoint keeps them. `--calibrate CKPT --val COCO --out CKPT2` trains nothing: it calibrates
 an existing rescorer's operating threshold (with `--refine-min` / `--refine-steps` / `--views` / `--weight` /
 `--track-threshold` given: after setting them; `--track-threshold T` without `--val` sets only the score that
 starts a track in `maritime-sod track`); the command is stored in the checkpoint's meta (`calibrated`, earlier
@@ -58,6 +60,12 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="mine only the copies of the ground truth (jittered and --part-copies), no detector run "
                         "(fast; to add to a set mined with the detector)")
     p.add_argument("--mined-out", default=None, metavar="FILE", help="write the mined candidates here")
+    p.add_argument("--crop-size", type=int, default=None, metavar="S",
+                   help="mining: side of each candidate's crop in pixels, a multiple of 4 >= 8 "
+                        "(RescorerConfig.crop_size; default 32); training takes it from the mined sets")
+    p.add_argument("--context", type=float, default=None, metavar="C",
+                   help="mining: each crop shows a window of C times its box's long side, C >= 1 "
+                        "(RescorerConfig.context; default 2); training takes it from the mined sets")
     p.add_argument("--mined", nargs="+", default=[], metavar="FILE", help="mined sets to train on (from --mined-out)")
     p.add_argument("--out", default=None, metavar="CKPT", help="rescorer checkpoint to write")
     p.add_argument("--epochs", type=positive_int, default=6, metavar="N", help="passes over the crops (default 6)")
@@ -142,6 +150,16 @@ def _ticker(name: str):
     def tick(count: int) -> None:
         print(f"\r{name}: {count} frames mined", end="", file=sys.stderr, flush=True)
     return tick
+
+
+def _with_crop(config, option: str, **change):
+    """`config` with one crop setting changed; RescorerConfig's check, its message naming the option."""
+    from dataclasses import replace
+
+    try:
+        return replace(config, **change)
+    except ValueError as e:
+        raise ValueError(f"{option}: {e}") from None
 
 
 def _calibrate(rescorer, args: argparse.Namespace) -> None:
@@ -253,7 +271,14 @@ def run(args: argparse.Namespace) -> int:
             raise FileExistsError(f"{option}: {path!r} exists; remove it or choose another name")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    if (args.crop_size is not None or args.context is not None) and not args.coco:
+        raise ValueError("--crop-size / --context: set the crops of mining (--coco); training on --mined sets "
+                         "takes them from the sets")
     config = RescorerConfig()  # the crop settings of mining (no box head: that is the training's)
+    if args.crop_size is not None:
+        config = _with_crop(config, "--crop-size", crop_size=args.crop_size)
+    if args.context is not None:
+        config = _with_crop(config, "--context", context=args.context)
     if args.coco:
         device = None if args.device is None else resolve_device(args.device)
         pipeline = None if args.copies_only else mining_pipeline(args.weights, device)
@@ -273,14 +298,19 @@ def run(args: argparse.Namespace) -> int:
             print(f"mined {len(mined['labels'])} candidates ({int((mined['labels'] > 0).sum())} objects, "
                   f"{int((mined['labels'] == 0).sum())} background) into {args.mined_out}")
     else:
-        sets = []
+        sets, first = [], None
         for path in args.mined:
             from ..checkpoint_io import read_checkpoint
 
             blob = read_checkpoint(Path(path), MINED_FORMAT, label=f"--mined {str(path)!r}")
-            stored = RescorerConfig.from_dict(blob.get("config", {}))
-            if replace(stored, box_head=False) != config:
-                raise ValueError(f"--mined: {path!r} was mined with other crop settings {blob.get('config')}")
+            stored = replace(RescorerConfig.from_dict(blob.get("config", {})), box_head=False)
+            if first is None:
+                first, config = path, stored  # the crop settings of the sets are the classifier's
+            elif stored != config:
+                raise ValueError(f"--mined: {str(path)!r} was mined with other crop settings than {str(first)!r}: "
+                                 f"crop_size {stored.crop_size}, context {stored.context}, min_window "
+                                 f"{stored.min_window} against {config.crop_size}, {config.context}, "
+                                 f"{config.min_window}")
             sets.append({k: blob[k] for k in MINED_KEYS + MATCH_KEYS if k in blob})
         mined = merge_mined(sets)
     if args.out is None:

@@ -144,3 +144,40 @@ def test_train_rescorer_errors(tmp_path, quick_set, capsys):
     assert "--refine-steps: expected an int >= 1, got 0" in capsys.readouterr().err
     assert main(["train-rescorer", "--mined", str(existing), "--box-weight", "-1", "--out", o]) == 2
     assert "--box-weight" in capsys.readouterr().err
+
+
+def test_crop_settings_of_mining_are_the_classifiers(tmp_path, quick_set, capsys):
+    from maritime_sod.models.rescore import load_rescorer
+
+    wide = tmp_path / "wide.pt"
+    assert main(["train-rescorer", "--coco", str(quick_set), "--copies-only", "--crop-size", "40", "--context", "3",
+                 "--mined-out", str(wide), "--no-progress"]) == 0
+    blob = torch.load(wide, weights_only=True)
+    n = len(blob["labels"])
+    assert n > 0 and blob["crops"].shape == (n, 3, 40, 40)
+    assert blob["config"]["crop_size"] == 40 and blob["config"]["context"] == 3.0
+    plain = tmp_path / "plain.pt"
+    assert main(["train-rescorer", "--coco", str(quick_set), "--copies-only", "--mined-out", str(plain),
+                 "--no-progress"]) == 0
+    pblob = torch.load(plain, weights_only=True)
+    assert pblob["crops"].shape[-1] == 32 and pblob["config"]["context"] == 2.0
+    capsys.readouterr()
+    # training takes the crops' settings from the sets, and the checkpoint keeps them for inference
+    out = tmp_path / "r.pt"
+    assert main(["train-rescorer", "--mined", str(wide), "--epochs", "1", "--out", str(out), "--no-progress"]) == 0
+    config = load_rescorer(out).classifier.config
+    assert config.crop_size == 40 and config.context == 3.0 and config.min_window == 12
+    # sets of other crops cannot be trained on together
+    assert main(["train-rescorer", "--mined", str(wide), str(plain), "--out", str(tmp_path / "x.pt")]) == 2
+    err = capsys.readouterr().err
+    assert f"--mined: {str(plain)!r} was mined with other crop settings than {str(wide)!r}: crop_size 32, " \
+           "context 2.0, min_window 12 against 40, 3.0, 12" in err
+    assert not (tmp_path / "x.pt").exists()
+    for option, bad, message in (("--crop-size", "30", "--crop-size: crop_size: expected a multiple of 4, got 30"),
+                                 ("--context", "0.5", "--context: context: expected a finite number >= 1.0, got 0.5")):
+        assert main(["train-rescorer", "--coco", str(quick_set), "--copies-only", option, bad, "--mined-out",
+                     str(tmp_path / "bad.pt")]) == 2
+        assert message in capsys.readouterr().err
+    assert main(["train-rescorer", "--mined", str(wide), "--context", "2", "--out", str(tmp_path / "x.pt")]) == 2
+    assert "--crop-size / --context: set the crops of mining (--coco)" in capsys.readouterr().err
+    assert not (tmp_path / "bad.pt").exists() and not (tmp_path / "x.pt").exists()
