@@ -192,7 +192,7 @@ def _bin_of(altitude: float, lo: float) -> str:
 
 def run_descent(folder: Path, detector, device, camera, threshold: float, warmup: bool = True,
                 verify: object = True, max_tile_side: Optional[int] = None, rescorer: object = None,
-                rescored_threshold: Optional[float] = None) -> dict:
+                rescored_threshold: Optional[float] = None, max_stretch: Optional[float] = None) -> dict:
     """Recall, precision, fps and tiles per altitude bin of each row on the descent flight in `folder`.
 
     Each row's recall counts its boxes scoring >= its operating threshold: `rescored_threshold` (the rescorer's
@@ -206,7 +206,7 @@ def run_descent(folder: Path, detector, device, camera, threshold: float, warmup
     records = read_srt(folder / "flight.srt")
     frames = FrameSource(folder / "flight.mp4")
     setups = build_setups(detector, list(ROWS), device, camera_override=camera, verify=verify,
-                          max_tile_side=max_tile_side, rescorer=rescorer)
+                          max_tile_side=max_tile_side, max_stretch=max_stretch, rescorer=rescorer)
     thresholds = {s.name: float(rescored_threshold) if s.rescored and rescored_threshold is not None
                   else float(threshold) for s in setups}
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
@@ -455,7 +455,7 @@ def replay_thresholds(folder: Path, outputs: Sequence[list], camera, thresholds:
 def run_sweep(folder: Path, weights, device, camera, verify: object = True,
               track_threshold: Optional[float] = None, assignment: Optional[str] = None,
               replay: Sequence[float] = (), max_tile_side: Optional[int] = None,
-              rescorer: object = None) -> dict:
+              rescorer: object = None, max_stretch: Optional[float] = None) -> dict:
     """The sweep flight through `track`'s pipeline; `assignment`: the tracker's rule (None: `Tracker`'s default);
     `replay`: track thresholds at which the same detections are tracked again (`replay_thresholds`, in
     `"threshold_replay"`; the detector runs once)."""
@@ -466,7 +466,7 @@ def run_sweep(folder: Path, weights, device, camera, verify: object = True,
     gt, _, truth = _ground_truth(folder)
     detector, operating = build_video_detector(weights, policy="dss_v2", camera=camera, device=device,
                                                verifier=row_verifier(verify), max_tile_side=max_tile_side,
-                                               rescorer=rescorer)
+                                               max_stretch=max_stretch, rescorer=rescorer)
     if track_threshold is not None:  # the score a detection needs to start or re-find a track (track's option)
         operating = float(track_threshold)
     raw: Dict[int, Tuple[np.ndarray, np.ndarray]] = {}
@@ -706,9 +706,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--max-tile-side", type=int, default=None, metavar="N",
                    help="the dss_v2 rows and the sweep cut their frames into the fewest tiles of at most N px a side "
                         "(maritime-sod track --max-tile-side N); default: 640 px tiles fitted as track fits them")
+    p.add_argument("--max-stretch", type=float, default=None, metavar="S",
+                   help="the stretch of the dss_v2 rows' and the sweep's fitted tiles (maritime-sod track "
+                        "--max-stretch S; default 0.25, as track; 0: the fixed grid; excludes --max-tile-side)")
     args = p.parse_args(argv)
     if args.max_tile_side is not None and args.max_tile_side < 640:
         p.error(f"--max-tile-side: expected an int >= the tile side 640, got {args.max_tile_side}")
+    if args.max_stretch is not None:
+        if not (math.isfinite(args.max_stretch) and args.max_stretch >= 0):
+            p.error(f"--max-stretch: expected a finite number >= 0, got {args.max_stretch:g}")
+        if args.max_tile_side is not None:
+            p.error(f"--max-tile-side: cannot be combined with --max-stretch {args.max_stretch:g} (two ways of "
+                    "fitting tiles; give one)")
     check_verify_args(p, args)
     args.rescorer_module = rescorer_from_args(p, args)
     if args.threads < 1:
@@ -732,7 +741,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     torch.set_num_threads(args.threads)
     from maritime_sod.models import load_detector
     from maritime_sod.models.checkpoint import default_weights_path, load_checkpoint
-    from maritime_sod.models.pipeline import FALLBACK_THRESHOLD, stored_operating_threshold
+    from maritime_sod.models.pipeline import FALLBACK_THRESHOLD, stored_operating_threshold, tiling_options
 
     spec = QUICK if args.quick else FULL
     n_descent = args.descent_frames or spec["descent"]
@@ -759,13 +768,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         rescored = None if rescorer is None else rescorer.operating_threshold
         detector = load_detector(args.weights, device=device, fold_batchnorm=True).eval()  # as the pipelines load it
         descent = run_descent(descent_dir, detector, device, camera, threshold, verify=verifier_from_args(args),
-                              max_tile_side=args.max_tile_side, rescorer=rescorer, rescored_threshold=rescored)
+                              max_tile_side=args.max_tile_side, rescorer=rescorer, rescored_threshold=rescored,
+                              max_stretch=args.max_stretch)
     t_descent = time.perf_counter()
     if run_s:
         sweep = run_sweep(sweep_dir, args.weights, device, camera, verify=verifier_from_args(args),
                           track_threshold=args.track_threshold, assignment=args.assignment,
                           replay=args.replay_thresholds, max_tile_side=args.max_tile_side,
-                          rescorer=rescorer)
+                          rescorer=rescorer, max_stretch=args.max_stretch)
     t_end = time.perf_counter()
     result = {
         "command": "python -m benchmarks.descent " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -775,7 +785,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         "zoom_verification": not args.no_verify,
         "zoom_magnify": args.zoom_magnify,
         "zoom_take_box": None if args.no_verify else args.zoom_take_box,
-        "max_tile_side": args.max_tile_side,
+        **tiling_options(args.max_stretch, args.max_tile_side),  # the dss_v2 rows' and the sweep's tiles
         "rescorer": describe_rescorer(args.rescorer, rescorer),
         "batch_size": describe_batch_size(None, device),
         "flights": {k: str(v) for k, v in (("descent", descent_dir), ("sweep", sweep_dir)) if v is not None},

@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import secrets
 import sys
@@ -78,8 +79,11 @@ def register(subparsers) -> argparse.ArgumentParser:
                      "track threshold, where it stores one, comes first)")
     p.add_argument("--max-tile-side", type=positive_int, default=None, metavar="N",
                    help="cut each (scaled) frame into the fewest tiles of at most N px a side instead of 640 px "
-                        "tiles, the overlap in pixels kept, as maritime-sod detect --max-tile-side (faster on a "
-                        "CPU, a little less accurate: README, 'Covering tiles'; N >= 640)")
+                        "tiles, the overlap in pixels kept, as maritime-sod detect --max-tile-side (README, "
+                        "'Covering tiles'; N >= 640; excludes --max-stretch)")
+    p.add_argument("--max-stretch", type=float, default=None, metavar="S",
+                   help="let the 640 px tiles grow by up to this share where that saves a row or column of tiles, "
+                        "as maritime-sod detect --max-stretch (default 0.25; 0: the fixed grid of the common tools)")
     p.add_argument("--weights", metavar="CKPT", help="detector checkpoint (default: the shipped weights)")
     p.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N",
@@ -253,6 +257,12 @@ def check_options(args: argparse.Namespace) -> None:
         raise ValueError(f"--trail: expected a number of points >= 0, got {args.trail}")
     if args.max_tile_side is not None and args.max_tile_side < 640:
         raise ValueError(f"--max-tile-side: expected a side >= the tile size 640, got {args.max_tile_side}")
+    if args.max_stretch is not None:
+        if not (math.isfinite(args.max_stretch) and args.max_stretch >= 0):
+            raise ValueError(f"--max-stretch: expected a share >= 0 (e.g. 0.25), got {args.max_stretch!r}")
+        if args.max_tile_side is not None:
+            raise ValueError(f"--max-tile-side: cannot be combined with --max-stretch {args.max_stretch:g} (two "
+                             "ways of fitting tiles; give one)")
     inputs = [Path(p) for p in args.input]
     seen: Dict[str, Path] = {}
     for p in inputs:
@@ -432,7 +442,7 @@ def run(args: argparse.Namespace) -> int:
                                                           device=device, low_threshold=args.min_score,
                                                           verifier=None if args.no_verify else "default",
                                                           max_tile_side=args.max_tile_side,
-                                                          rescorer=rescorer)
+                                                          max_stretch=args.max_stretch, rescorer=rescorer)
                 detector, operating = detectors[key]
                 if args.track_threshold is not None:
                     operating = args.track_threshold

@@ -265,6 +265,7 @@ def test_track_several_finds_one_srt_beside_each(tmp_path):
 @pytest.mark.parametrize("key, runs", [
     ("verifier", [((), "default"), (("--no-verify",), None)]),
     ("max_tile_side", [((), None), (("--max-tile-side", "1000"), 1000)]),
+    ("max_stretch", [((), None), (("--max-stretch", "0.25"), 0.25)]),
 ])
 def test_track_passes_its_detector_options_on(key, runs, flight, monkeypatch, tmp_path, capsys):
     seen = []
@@ -284,6 +285,11 @@ def test_track_passes_its_detector_options_on(key, runs, flight, monkeypatch, tm
 def test_track_checks_max_tile_side_before_any_work(flight, stand_in, tmp_path, capsys):
     rc, _, err = run([flight / "flight.mp4", "--out", tmp_path / "bad", "--max-tile-side", "600"], capsys)
     assert rc == 2 and "--max-tile-side: expected a side >= the tile size 640, got 600" in err
+    rc, _, err = run([flight / "flight.mp4", "--out", tmp_path / "bad", "--max-stretch", "-0.1"], capsys)
+    assert rc == 2 and "--max-stretch: expected a share >= 0 (e.g. 0.25), got -0.1" in err
+    rc, _, err = run([flight / "flight.mp4", "--out", tmp_path / "bad", "--max-stretch", "0.25", "--max-tile-side",
+                      "1920"], capsys)
+    assert rc == 2 and "--max-tile-side: cannot be combined with --max-stretch 0.25 (two ways of fitting tiles" in err
     assert not (tmp_path / "bad").exists()
 
 
