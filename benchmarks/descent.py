@@ -670,7 +670,7 @@ def default_out_dir(given: Optional[str], quick: bool, camera: str, seed: int,
 def main(argv: Optional[List[str]] = None) -> int:
     from benchmarks.fps_vs_map import (add_verify_args, check_verify_args, describe_batch_size, rescorer_from_args,
                                        verifier_from_args)
-    from maritime_sod.commands._common import add_rescorer_arg
+    from maritime_sod.commands._common import add_rescorer_arg, check_tile_fitting
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.descent", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="tiny flights (320x180, a few frames): a smoke run")
@@ -710,14 +710,10 @@ def main(argv: Optional[List[str]] = None) -> int:
                    help="the stretch of the dss_v2 rows' and the sweep's fitted tiles (maritime-sod track "
                         "--max-stretch S; default 0.25, as track; 0: the fixed grid; excludes --max-tile-side)")
     args = p.parse_args(argv)
-    if args.max_tile_side is not None and args.max_tile_side < 640:
-        p.error(f"--max-tile-side: expected an int >= the tile side 640, got {args.max_tile_side}")
-    if args.max_stretch is not None:
-        if not (math.isfinite(args.max_stretch) and args.max_stretch >= 0):
-            p.error(f"--max-stretch: expected a finite number >= 0, got {args.max_stretch:g}")
-        if args.max_tile_side is not None:
-            p.error(f"--max-tile-side: cannot be combined with --max-stretch {args.max_stretch:g} (two ways of "
-                    "fitting tiles; give one)")
+    try:
+        check_tile_fitting(args.max_stretch, args.max_tile_side)
+    except ValueError as e:
+        p.error(str(e))
     check_verify_args(p, args)
     args.rescorer_module = rescorer_from_args(p, args)
     if args.threads < 1:

@@ -69,7 +69,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 import torch
 
 from benchmarks._common import default_output, machine_summary, pyplot, save_figure
-from maritime_sod.commands._common import add_rescorer_arg, positive_int
+from maritime_sod.commands._common import add_rescorer_arg, check_tile_fitting, positive_int
 from maritime_sod.data.coco import CocoDetection
 from maritime_sod.data.image import load_image
 from maritime_sod.eval import CocoAP, evaluate_coco, paired_bootstrap, recall_at_fppi_interval
@@ -736,14 +736,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.threads < 1:
             p.error(f"--threads: expected an int >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
-    if args.max_stretch is not None and not (args.max_stretch >= 0 and math.isfinite(args.max_stretch)):
-        p.error(f"--max-stretch: expected a finite number >= 0, got {args.max_stretch:g}")
-    if args.max_tile_side is not None:
-        if args.max_stretch:
-            p.error(f"--max-tile-side: cannot be combined with --max-stretch {args.max_stretch:g} (two ways of "
-                    "fitting tiles)")
-        if args.max_tile_side < TILE:
-            p.error(f"--max-tile-side: expected an int >= the tile side {TILE}, got {args.max_tile_side}")
+    try:
+        check_tile_fitting(args.max_stretch, args.max_tile_side, TILE)
+    except ValueError as e:
+        p.error(str(e))
     check_verify_args(p, args)
     args.rescorer_module = rescorer_from_args(p, args)  # read once, shared by the rows
     if args.bootstrap < 0:

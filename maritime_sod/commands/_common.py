@@ -114,6 +114,22 @@ def check_tile_options(tile_size: int, overlap: float, size_option: str = "--til
         raise ValueError(f"{overlap_option}: expected a ratio in [0, 1), got {overlap!r}")
 
 
+def check_tile_fitting(max_stretch: Optional[float], max_tile_side: Optional[int], tile_size: int = 640,
+                       size_label: str = "the tile size") -> None:
+    """`--max-stretch` (a share >= 0) and `--max-tile-side` (a side >= the tile size `tile_size`, named
+    `size_label` in the message) as the tiled commands and benchmarks take them; a stretch > 0 with a side is two
+    ways of fitting tiles (a stretch of 0 with one is `maritime_sod.models.pipeline.tiling_options`' own value)."""
+    if max_stretch is not None and not (math.isfinite(max_stretch) and max_stretch >= 0):
+        raise ValueError(f"--max-stretch: expected a share >= 0 (e.g. 0.25), got {max_stretch!r}")
+    if max_tile_side is None:
+        return
+    if max_tile_side < tile_size:
+        raise ValueError(f"--max-tile-side: expected a side >= {size_label} {tile_size}, got {max_tile_side}")
+    if max_stretch:
+        raise ValueError(f"--max-tile-side: cannot be combined with --max-stretch {max_stretch:g} (two ways of "
+                         "fitting tiles; give one)")
+
+
 def tile_limit_message(exc: Exception, size_option: str, size: Any, overlap_option: str, overlap: Any) -> str:
     """A `maritime_sod.tiling.grid.TileLimitError` told with the options the user typed."""
     return (f"{size_option} {size} with {overlap_option} {overlap} (a step of {exc.step} px) cuts a "

@@ -201,7 +201,7 @@ def check_options(args: argparse.Namespace) -> None:
     """Option checks whose errors name the option as typed (run before anything is loaded or written)."""
     from ..meta import check_altitude
     from ..tiling.camera import CAMERAS
-    from ._common import check_rescorer_option, check_tile_options, check_unit_interval
+    from ._common import check_rescorer_option, check_tile_fitting, check_tile_options, check_unit_interval
 
     check_altitude(getattr(args, "altitude", None), "--altitude")
     check_rescorer_option(getattr(args, "rescorer", None))
@@ -212,16 +212,8 @@ def check_options(args: argparse.Namespace) -> None:
         raise ValueError("--class-agnostic: asks for one box per object (the default), --no-consensus for "
                          "per-class boxes; give one of them")
     check_tile_options(args.tile_size, args.overlap)
-    stretch = getattr(args, "max_stretch", None)
-    if stretch is not None and not (math.isfinite(stretch) and stretch >= 0):
-        raise ValueError(f"--max-stretch: expected a share >= 0 (e.g. 0.25), got {stretch!r}")
-    side = getattr(args, "max_tile_side", None)
-    if side is not None:
-        if side < args.tile_size:
-            raise ValueError(f"--max-tile-side: expected a side >= --tile-size {args.tile_size}, got {side}")
-        if stretch:
-            raise ValueError(f"--max-tile-side: cannot be combined with --max-stretch {stretch:g} (two ways of "
-                             "fitting tiles; give one)")
+    check_tile_fitting(getattr(args, "max_stretch", None), getattr(args, "max_tile_side", None), args.tile_size,
+                       "--tile-size")
     if args.merge != "none" and args.match_threshold is not None:
         check_unit_interval(args.match_threshold, "--match-threshold", open_low=args.merge != "nms")
     if args.camera is not None and args.camera not in CAMERAS:

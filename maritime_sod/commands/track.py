@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import math
 import os
 import secrets
 import sys
@@ -50,8 +49,8 @@ from typing import Any, Deque, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from ..distributed import ShardedCommand
 from ..models.rescore import describe_rescorer
-from ._common import (add_rescorer_arg, check_rescorer_option, command_line, finite_float, positive_int,
-                      rescorer_option, resolve_device)
+from ._common import (add_rescorer_arg, check_rescorer_option, check_tile_fitting, command_line, finite_float,
+                      positive_int, rescorer_option, resolve_device)
 
 __all__ = ["register", "run", "TrackVideoWriter", "draw_tracks", "check_options", "list_inputs", "input_folders",
            "srt_candidates", "srt_beside", "gather_track_shards", "SHARDED_TRACK", "INDEX_NAME"]
@@ -255,14 +254,7 @@ def check_options(args: argparse.Namespace) -> None:
         raise ValueError(f"--fps: expected a positive number of frames per second, got {args.fps:g}")
     if args.trail < 0:
         raise ValueError(f"--trail: expected a number of points >= 0, got {args.trail}")
-    if args.max_tile_side is not None and args.max_tile_side < 640:
-        raise ValueError(f"--max-tile-side: expected a side >= the tile size 640, got {args.max_tile_side}")
-    if args.max_stretch is not None:
-        if not (math.isfinite(args.max_stretch) and args.max_stretch >= 0):
-            raise ValueError(f"--max-stretch: expected a share >= 0 (e.g. 0.25), got {args.max_stretch!r}")
-        if args.max_tile_side is not None:
-            raise ValueError(f"--max-tile-side: cannot be combined with --max-stretch {args.max_stretch:g} (two "
-                             "ways of fitting tiles; give one)")
+    check_tile_fitting(args.max_stretch, args.max_tile_side)
     inputs = [Path(p) for p in args.input]
     seen: Dict[str, Path] = {}
     for p in inputs:

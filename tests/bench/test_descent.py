@@ -189,8 +189,8 @@ def test_a_too_small_max_tile_side_is_refused_before_any_work(tmp_path, capsys):
     with pytest.raises(SystemExit):
         descent.main(["--quick", "--max-tile-side", "300", "--cache-dir", str(tmp_path / "cache"), "--out-dir",
                       str(tmp_path / "out")])
-    assert "--max-tile-side: expected an int >= the tile side 640, got 300" in capsys.readouterr().err
-    for bad, message in ((["--max-stretch", "-1"], "--max-stretch: expected a finite number >= 0, got -1"),
+    assert "--max-tile-side: expected a side >= the tile size 640, got 300" in capsys.readouterr().err
+    for bad, message in ((["--max-stretch", "-1"], "--max-stretch: expected a share >= 0 (e.g. 0.25), got -1.0"),
                          (["--max-stretch", "0.25", "--max-tile-side", "1920"],
                           "--max-tile-side: cannot be combined with --max-stretch 0.25")):
         with pytest.raises(SystemExit):

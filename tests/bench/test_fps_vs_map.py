@@ -271,7 +271,8 @@ def test_max_tile_side_cuts_the_dss_rows_into_the_fewest_covering_tiles():
 def test_max_tile_side_flag_is_checked_and_recorded(tiny_setup, capsys):
     ann, images, ckpt, root = tiny_setup
     base = ["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2", "--bootstrap", "0"]
-    for extra, message in ((["--max-tile-side", "600"], "--max-tile-side: expected an int >= the tile side 640, got 600"),
+    for extra, message in ((["--max-tile-side", "600"],
+                            "--max-tile-side: expected a side >= the tile size 640, got 600"),
                            (["--max-tile-side", "1920", "--max-stretch", "0.25"],
                             "--max-tile-side: cannot be combined with --max-stretch 0.25")):
         with pytest.raises(SystemExit):
@@ -288,7 +289,7 @@ def test_max_stretch_flag_is_checked_and_recorded(tiny_setup, capsys):
     with pytest.raises(SystemExit):
         fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--max-stretch", "-1",
                          "--out-dir", str(root / "r5")])
-    assert "--max-stretch: expected a finite number >= 0, got -1" in capsys.readouterr().err
+    assert "--max-stretch: expected a share >= 0 (e.g. 0.25), got -1.0" in capsys.readouterr().err
     out = root / "r6"
     assert fps_vs_map.main(["--coco", str(ann), "--images", str(images), "--weights", str(ckpt), "--rows", "dss_v2",
                             "--max-stretch", "0", "--bootstrap", "0", "--out-dir", str(out)]) == 0
